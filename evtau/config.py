@@ -1,0 +1,175 @@
+"""The configuration of evtau and the ground station: frozen, typed, documented sections.
+
+``config/default.toml`` holds every default of the paper (shared/DESIGN.md "Paper defaults");
+:func:`load_config` reads it, then an optional user file, then ``--set section.key=VALUE``
+overrides, and validates the result. Any unknown key, wrong type or out-of-range value raises
+:class:`ConfigError` naming the file (or flag), the key, the value and the allowed range.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from evtau._configbase import ConfigError, Section, build, load_toml, merge, param, parse_override
+from evtau.sim.params import SimConfig
+from evtau.tracking.params import EkfConfig, TrackerConfig
+
+__all__ = [
+    "CameraConfig",
+    "Config",
+    "ConfigError",
+    "GuidanceConfig",
+    "LimitsConfig",
+    "MountingConfig",
+    "config_dir",
+    "load_config",
+]
+
+
+def config_dir() -> Path:
+    """The repository's ``config/`` folder (override with the ``EVTAU_CONFIG_DIR`` variable)."""
+    env = os.environ.get("EVTAU_CONFIG_DIR")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parent.parent / "config"
+
+
+@dataclass(frozen=True)
+class CameraConfig(Section):
+    """Pinhole camera with radial-tangential distortion (OpenCV's k1, k2, p1, p2, k3)."""
+
+    model: str = param("DAVIS346", "Camera model name, informational")
+    width: int = param(346, "Sensor width", unit="px", gt=0, le=8192)
+    height: int = param(260, "Sensor height", unit="px", gt=0, le=8192)
+    fx: float = param(220.0, "Focal length along u", unit="px", gt=0)
+    fy: float = param(220.0, "Focal length along v", unit="px", gt=0)
+    cx: float = param(172.5, "Principal point u (origin: centre of the top-left pixel)", unit="px")
+    cy: float = param(129.5, "Principal point v", unit="px")
+    distortion: tuple[float, float, float, float, float] = param(
+        (0.0, 0.0, 0.0, 0.0, 0.0), "Distortion k1, k2, p1, p2, k3 (OpenCV order)"
+    )
+    calibration: str = param(
+        "",
+        "Calibration file overriding the intrinsics: a TOML file with a [camera] table, or an "
+        "RPG-dataset calib.txt (fx fy cx cy k1 k2 p1 p2 k3); relative to config/",
+    )
+
+    def check(self) -> None:
+        if not -self.width <= self.cx <= 2 * self.width:
+            raise ConfigError(f"cx = {self.cx} is out of range; allowed [-width, 2 width]")
+        if not -self.height <= self.cy <= 2 * self.height:
+            raise ConfigError(f"cy = {self.cy} is out of range; allowed [-height, 2 height]")
+
+
+_R_DOWN = ((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class MountingConfig(Section):
+    """Where the camera sits on the vehicle (body FRD frame)."""
+
+    R_body_cam: tuple[Vec3, Vec3, Vec3] = param(
+        _R_DOWN,
+        "Rotation from camera to body frame, rows; default: looking down, image top = forward",
+    )
+    t_body_cam_m: Vec3 = param((0.0, 0.0, 0.0), "Camera position in the body frame", unit="m")
+
+    def check(self) -> None:
+        import numpy as np
+
+        R = np.asarray(self.R_body_cam, dtype=float)
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or not np.isclose(
+            np.linalg.det(R), 1.0, atol=1e-6
+        ):
+            raise ConfigError(
+                f"R_body_cam = {self.R_body_cam} is not allowed; allowed a rotation matrix "
+                "(orthonormal rows, determinant +1)"
+            )
+
+
+@dataclass(frozen=True)
+class GuidanceConfig(Section):
+    """Intrinsic-tau guidance and the IBVS law (paper Section IV)."""
+
+    Tg_s: float = param(2.0, "Maneuver duration Tg", unit="s", gt=0.0, le=120.0)
+    k: float = param(0.5, "Intrinsic-tau constant k of Eq. (1)", gt=0.0, le=0.5)
+    kappa: float = param(1.0, "Tau coupling constant κ of Eq. (2)", gt=0.0, le=10.0)
+    K: float = param(0.2, "Diagonal gain of the IBVS law, Eq. (3)", unit="1/s", gt=0.0, le=50.0)
+    law: str = param(
+        "feedforward",
+        "feedforward: ν = J⁺(ṡ* − K e); derivative: the paper's printed form ν = −K J⁺e + J⁺ė",
+        choices=("feedforward", "derivative"),
+    )
+    settle_s: float = param(
+        2.0, "IBVS hold after Tg to remove the residual (0 disables settling)", unit="s", ge=0.0
+    )
+    max_condition: float = param(
+        200.0, "Largest condition number of J accepted before launch", gt=1.0
+    )
+
+
+@dataclass(frozen=True)
+class LimitsConfig(Section):
+    """Safety bounds of the commands sent to the vehicle."""
+
+    max_speed_m_s: float = param(2.0, "Bound on the commanded speed", unit="m/s", gt=0.0, le=20.0)
+    max_yaw_rate_deg_s: float = param(
+        60.0, "Bound on the commanded yaw rate", unit="deg/s", gt=0.0, le=360.0
+    )
+    max_goal_rotation_deg: float = param(
+        45.0, "Largest rotation between start and goal accepted (IBVS camera retreat)",
+        unit="deg", gt=0.0, le=90.0,
+    )
+    watchdog_s: float = param(
+        0.2, "Command becomes zero if the loop or the events stall longer", unit="s", gt=0.0
+    )
+
+
+@dataclass(frozen=True)
+class Config(Section):
+    """Everything evtau and the ground station read from config/."""
+
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    mounting: MountingConfig = field(default_factory=MountingConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    ekf: EkfConfig = field(default_factory=EkfConfig)
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+
+def load_config(
+    path: str | Path | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+    *,
+    defaults: str | Path | None = None,
+) -> Config:
+    """Load ``config/default.toml``, then ``path``, then ``--set`` overrides; validate all.
+
+    Raises :class:`ConfigError` naming the source, key, value and allowed range on any problem.
+    """
+    default_path = Path(defaults) if defaults is not None else config_dir() / "default.toml"
+    sources: dict[str, str] = {"": str(default_path)}
+    data: dict[str, Any] = merge({}, load_toml(default_path), sources, str(default_path))
+    if path is not None:
+        data = merge(data, load_toml(path), sources, str(path))
+    for text in overrides:
+        keys, value = parse_override(text)
+        overlay: dict[str, Any] = {keys[-1]: value}
+        for k in reversed(keys[:-1]):
+            overlay = {k: overlay}
+        data = merge(data, overlay, sources, f"--set {text}")
+    cal = data.get("camera", {}).get("calibration", "") if isinstance(data.get("camera"), dict) else ""
+    if cal:
+        from evtau.geometry.camera import read_calibration
+
+        cal_path = Path(cal) if Path(cal).is_absolute() else config_dir() / cal
+        calibrated = read_calibration(cal_path)
+        data["camera"] = {**data["camera"], **calibrated}
+        for key in calibrated:
+            sources[f"camera.{key}"] = str(cal_path)
+    return build(Config, data, sources)
