@@ -12,7 +12,9 @@ __all__ = ["add_common", "emit", "fail", "load_from_args"]
 
 def add_common(parser: argparse.ArgumentParser) -> None:
     """--config, --set and --json, the flags every command shares (shared/DESIGN.md)."""
-    parser.add_argument("--config", metavar="FILE", help="TOML file layered over config/default.toml")
+    parser.add_argument(
+        "--config", metavar="FILE", help="TOML file layered over config/default.toml"
+    )
     parser.add_argument(
         "--set",
         dest="overrides",
@@ -21,7 +23,9 @@ def add_common(parser: argparse.ArgumentParser) -> None:
         metavar="SECTION.KEY=VALUE",
         help="override one configuration key (repeatable), VALUE in TOML syntax",
     )
-    parser.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object as the last line"
+    )
 
 
 def load_from_args(args: argparse.Namespace):

@@ -83,7 +83,9 @@ class Section:
             if not meta:
                 continue
             if meta.get("choices") is not None and value not in meta["choices"]:
-                raise ConfigError(f"{f.name} = {value!r} is not allowed; allowed {_range_text(meta)}")
+                raise ConfigError(
+                    f"{f.name} = {value!r} is not allowed; allowed {_range_text(meta)}"
+                )
             values = value if isinstance(value, tuple) else (value,)
             for v in values:
                 if isinstance(v, int | float) and not isinstance(v, bool):
@@ -154,12 +156,11 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     """Check ``value`` against the annotation ``tp`` and convert lists to tuples."""
     origin = typing.get_origin(tp)
     if origin in (types.UnionType, typing.Union):
-        errors = []
         for alt in typing.get_args(tp):
             try:
                 return _coerce(value, alt, where)
-            except ConfigError as exc:
-                errors.append(str(exc))
+            except ConfigError:
+                continue
         raise ConfigError(f"{where} = {value!r}: expected {tp}")
     if tp is type(None):
         if value is not None:
@@ -173,7 +174,7 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
             return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(f"{where} = {value!r}: expected a list of {len(args)} items")
-        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where} = {value!r}: expected a number")
@@ -217,7 +218,7 @@ def build(cls: type, data: Mapping[str, Any], sources: Mapping[str, str], prefix
             known = ", ".join(sorted(fields))
             raise ConfigError(f"{source_of(dotted)}: unknown key {dotted!r}; known keys: {known}")
     kwargs: dict[str, Any] = {}
-    for name, f in fields.items():
+    for name in fields:
         if name not in data:
             continue
         dotted = prefix + name

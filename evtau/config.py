@@ -121,8 +121,11 @@ class LimitsConfig(Section):
         60.0, "Bound on the commanded yaw rate", unit="deg/s", gt=0.0, le=360.0
     )
     max_goal_rotation_deg: float = param(
-        45.0, "Largest rotation between start and goal accepted (IBVS camera retreat)",
-        unit="deg", gt=0.0, le=90.0,
+        45.0,
+        "Largest rotation between start and goal accepted (IBVS camera retreat)",
+        unit="deg",
+        gt=0.0,
+        le=90.0,
     )
     watchdog_s: float = param(
         0.2, "Command becomes zero if the loop or the events stall longer", unit="s", gt=0.0
@@ -163,7 +166,11 @@ def load_config(
         for k in reversed(keys[:-1]):
             overlay = {k: overlay}
         data = merge(data, overlay, sources, f"--set {text}")
-    cal = data.get("camera", {}).get("calibration", "") if isinstance(data.get("camera"), dict) else ""
+    cal = (
+        data.get("camera", {}).get("calibration", "")
+        if isinstance(data.get("camera"), dict)
+        else ""
+    )
     if cal:
         from evtau.geometry.camera import read_calibration
 

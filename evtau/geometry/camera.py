@@ -108,7 +108,9 @@ class Camera:
             raise ValueError(f"expected points of shape (..., 3), got {p_cam.shape}")
         return p_cam[..., :2] / p_cam[..., 2:3]
 
-    def project(self, p_world: np.ndarray, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def project(
+        self, p_world: np.ndarray, T_world_cam: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Project world points (N, 3) seen from pose ``T_world_cam`` (4, 4).
 
         Returns pixels (N, 2) and a mask (N,) of points in front of the camera.
@@ -167,7 +169,9 @@ def read_calibration(path: str | Path) -> dict[str, Any]:
         allowed = {"width", "height", "fx", "fy", "cx", "cy", "distortion", "model"}
         unknown = sorted(set(cam) - allowed)
         if unknown:
-            raise ConfigError(f"{p}: unknown key camera.{unknown[0]}; known keys: {sorted(allowed)}")
+            raise ConfigError(
+                f"{p}: unknown key camera.{unknown[0]}; known keys: {sorted(allowed)}"
+            )
         return dict(cam)
     try:
         text = p.read_text(encoding="utf-8")
@@ -177,8 +181,12 @@ def read_calibration(path: str | Path) -> dict[str, Any]:
     try:
         values = [float(w) for w in words]
     except ValueError:
-        raise ConfigError(f"{p}: expected numbers 'fx fy cx cy k1 k2 p1 p2 k3', got {text[:60]!r}") from None
+        raise ConfigError(
+            f"{p}: expected numbers 'fx fy cx cy k1 k2 p1 p2 k3', got {text[:60]!r}"
+        ) from None
     if len(values) not in (4, 8, 9):
-        raise ConfigError(f"{p}: expected 4, 8 or 9 numbers (fx fy cx cy k1 k2 p1 p2 k3), got {len(values)}")
+        raise ConfigError(
+            f"{p}: expected 4, 8 or 9 numbers (fx fy cx cy k1 k2 p1 p2 k3), got {len(values)}"
+        )
     dist = [*values[4:], 0.0, 0.0, 0.0, 0.0, 0.0][:5]
     return {"fx": values[0], "fy": values[1], "cx": values[2], "cy": values[3], "distortion": dist}

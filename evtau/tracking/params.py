@@ -15,8 +15,12 @@ class TrackerConfig(Section):
 
     n_prototypes: int = param(6, "Prototype events per line, N_P", ge=2, le=64)
     buffer_size: int = param(20, "Buffer B_l of events per line, |B_l|", ge=2, le=1024)
-    gamma_e: float = param(0.6, "Share of events sent to the event-by-event tracker, γe", ge=0.0, le=1.0)
-    gamma_i: float = param(0.4, "Share of events sent to the event-frame tracker, γi", ge=0.0, le=1.0)
+    gamma_e: float = param(
+        0.6, "Share of events sent to the event-by-event tracker, γe", ge=0.0, le=1.0
+    )
+    gamma_i: float = param(
+        0.4, "Share of events sent to the event-frame tracker, γi", ge=0.0, le=1.0
+    )
     frame_events: int = param(2000, "Event frame = the last N events (a count window)", ge=10)
     seed: int = param(0, "Seed of the random event split", ge=0)
 

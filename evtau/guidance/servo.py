@@ -1,0 +1,127 @@
+"""Tau-guided line servoing: gaps → references (Eq. 1–2) → IBVS (Eq. 3) → body velocity command.
+
+:class:`TauServo` is built once when a maneuver is launched (goal lines, the lines at t = 0) and then
+called at every new line estimate. Lines are normalized and on the virtual image plane (Eq. 6–7:
+the caller reprojects them with the IMU roll and pitch); planes are in that virtual camera frame.
+The command is a body velocity in the yaw-aligned level frame (forward, right, down) plus a yaw
+rate — what MAVSDK ``set_velocity_body`` carries — saturated keeping its direction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from evtau.config import GuidanceConfig, LimitsConfig
+from evtau.geometry.lines import as_lines
+from evtau.guidance.gaps import features_near_goal, gap_vector
+from evtau.guidance.ibvs import (
+    check_servo_lines,
+    interaction_matrix,
+    reduced_interaction_matrix,
+    saturate,
+    servo_velocity,
+)
+from evtau.guidance.tau import CoupledGaps, TauProfile
+
+__all__ = ["ServoCommand", "TauServo"]
+
+
+@dataclass(frozen=True)
+class ServoCommand:
+    """One velocity command and the gaps that produced it (stacked [θ₁, ρ₁, θ₂, ρ₂, …])."""
+
+    t: float
+    """Seconds since the maneuver started."""
+    v_body: np.ndarray
+    """Body forward, right, down velocity in the yaw-aligned level frame, m/s, shape (3,)."""
+    yaw_rate: float
+    """Yaw rate, rad/s (positive: clockwise seen from above, NED)."""
+    scale: float
+    """Saturation factor applied (1: none)."""
+    gaps: np.ndarray
+    """Actual gaps, tracked − goal, shape (2N,)."""
+    ref_gaps: np.ndarray
+    """Reference gaps of Eq. (1)–(2) at t, shape (2N,)."""
+    ref_rates: np.ndarray
+    """Reference gap closure velocities, 1/s, shape (2N,)."""
+    condition: float
+    """Condition number of the 4-column J."""
+
+    @property
+    def error(self) -> np.ndarray:
+        """e = s − s*(t), shape (2N,)."""
+        return self.gaps - self.ref_gaps
+
+    @property
+    def yawspeed_deg_s(self) -> float:
+        return float(np.degrees(self.yaw_rate))
+
+
+class TauServo:
+    """Closes every line gap along its tau reference by IBVS (paper Section IV)."""
+
+    def __init__(
+        self,
+        goal_lines: np.ndarray,
+        lines0: np.ndarray,
+        guidance: GuidanceConfig,
+        limits: LimitsConfig,
+        R_body_cam: np.ndarray,
+    ) -> None:
+        self.goal = np.atleast_2d(as_lines(goal_lines, "goal_lines")).copy()
+        lines0 = np.atleast_2d(as_lines(lines0, "lines0"))
+        check_servo_lines(self.goal)
+        self.guidance = guidance
+        self.limits = limits
+        self.R_body_cam = np.asarray(R_body_cam, dtype=float)
+        gaps0 = gap_vector(lines0, self.goal)
+        # the main gap: the largest ρ gap at t = 0 (the paper's Fig. 4a "main ρ gap")
+        main = 1 + 2 * int(np.argmax(np.abs(gaps0[1::2])))
+        self.references = CoupledGaps(
+            gaps0, TauProfile(guidance.Tg_s, guidance.k), guidance.kappa, main
+        )
+
+    @property
+    def main_gap(self) -> int:
+        """Index of the main gap in the stacked gap vector."""
+        return self.references.main
+
+    def command(
+        self,
+        t: float,
+        lines: np.ndarray,
+        planes: np.ndarray,
+        *,
+        check: bool = True,
+        gap_rates: np.ndarray | None = None,
+    ) -> ServoCommand:
+        """The command at ``t`` s for tracked ``lines`` (N, 2) on planes (N, 4) or (4,).
+
+        ``gap_rates`` (2N,), the measured gap velocities, is needed by the ``derivative`` law only.
+        Raises :class:`evtau.guidance.ibvs.ServoError` if the lines cannot servo (with check=True).
+        """
+        s = features_near_goal(np.atleast_2d(lines), self.goal)
+        gaps = (s - self.goal).reshape(-1)
+        ref, rate = self.references.reference(t)
+        J4 = reduced_interaction_matrix(interaction_matrix(s, planes), self.R_body_cam)
+        cond = check_servo_lines(s, J4, self.guidance.max_condition) if check else float("nan")
+        err_rate = None if gap_rates is None else np.asarray(gap_rates, dtype=float) - rate
+        nu = servo_velocity(
+            J4, gaps - ref, rate, self.guidance.K, law=self.guidance.law, error_rate=err_rate
+        )
+        v_body = self.R_body_cam @ nu[:3]
+        sat = saturate(
+            v_body, nu[3], self.limits.max_speed_m_s, np.radians(self.limits.max_yaw_rate_deg_s)
+        )
+        return ServoCommand(
+            t=float(t),
+            v_body=sat.v_body,
+            yaw_rate=sat.yaw_rate,
+            scale=sat.scale,
+            gaps=gaps,
+            ref_gaps=ref,
+            ref_rates=rate,
+            condition=cond,
+        )

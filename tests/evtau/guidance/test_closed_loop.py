@@ -1,0 +1,71 @@
+"""Kinematic closed loop: an ideal camera (velocity integrated exactly) flown by the tau servo."""
+
+import numpy as np
+import pytest
+
+from evtau.config import load_config
+from evtau.geometry.frames import rot_z, transform_from
+from evtau.guidance import TauServo, lines_from_segments, planes_in_camera
+
+CFG = load_config()
+R_BODY_CAM = np.asarray(CFG.mounting.R_body_cam)
+GROUND = np.array([0.0, 0.0, 1.0, 0.0])  # NED z = 0
+
+
+def square_pad(side=1.0):
+    h = side / 2
+    c = [(-h, -h), (h, -h), (h, h), (-h, h)]
+    return np.array([[[*c[i], 0.0], [*c[(i + 1) % 4], 0.0]] for i in range(4)])
+
+
+def T_world_cam(p, yaw):
+    return transform_from(rot_z(yaw) @ R_BODY_CAM, p)
+
+
+def integrate(p, yaw, v_body, yaw_rate, dt):
+    """Exact pose after dt with a constant body velocity in the yaw-aligned frame and yaw rate."""
+    vx, vy, vz = v_body
+    if abs(yaw_rate) < 1e-12:
+        dxy = rot_z(yaw)[:2, :2] @ np.array([vx, vy]) * dt
+    else:
+        # ∫ Rz(yaw + r s) ds = (1/r) [[sin, cos-1], [1-cos, sin]] evaluated from yaw
+        a0, a1 = yaw, yaw + yaw_rate * dt
+        Ix = (
+            np.array(
+                [
+                    [np.sin(a1) - np.sin(a0), np.cos(a1) - np.cos(a0)],
+                    [-(np.cos(a1) - np.cos(a0)), np.sin(a1) - np.sin(a0)],
+                ]
+            )
+            / yaw_rate
+        )
+        dxy = Ix @ np.array([vx, vy])
+    return p + np.array([dxy[0], dxy[1], vz * dt]), yaw + yaw_rate * dt
+
+
+@pytest.mark.parametrize("Tg", [2.0, 5.0, 10.0])
+def test_gaps_follow_tau_and_camera_reaches_goal(Tg):
+    seg = square_pad()
+    goal_p, goal_yaw = np.array([0.05, -0.03, -1.0]), 0.1
+    p, yaw = np.array([0.25, 0.15, -2.5]), goal_yaw + np.radians(30.0)  # 1.5 m above the goal
+    goal = lines_from_segments(seg, T_world_cam(goal_p, goal_yaw))
+    lines0 = lines_from_segments(seg, T_world_cam(p, yaw))
+    guidance = CFG.guidance.__class__(Tg_s=Tg)
+    servo = TauServo(goal, lines0, guidance, CFG.limits, R_BODY_CAM)
+    dt = 1e-3
+    max_dev = np.zeros(8)
+    gaps0 = None
+    for i in range(int(round(Tg / dt))):
+        t = i * dt
+        T = T_world_cam(p, yaw)
+        cmd = servo.command(t, lines_from_segments(seg, T), planes_in_camera(GROUND, T)[0])
+        if gaps0 is None:
+            gaps0 = cmd.gaps.copy()
+        max_dev = np.maximum(max_dev, np.abs(cmd.gaps - cmd.ref_gaps))
+        p, yaw = integrate(p, yaw, cmd.v_body, cmd.yaw_rate, dt)
+    rel = max_dev / np.maximum(np.abs(gaps0), 1e-9)
+    big = np.abs(gaps0) > 1e-3  # relative deviation of a gap that barely moves is meaningless
+    assert np.all(rel[big] < 0.02), rel
+    assert np.all(max_dev[~big] < 2e-5)
+    assert np.linalg.norm(p - goal_p) < 0.01
+    assert abs(np.degrees(yaw - goal_yaw)) < 0.5
