@@ -1,0 +1,619 @@
+"""The browser dashboard on viser: reads runtime snapshots, sends operator intents.
+
+It never sits in the control path: a thread of its own reads the newest :class:`Snapshot` at
+~30 Hz and updates the scene; buttons call :class:`~groundstation.runtime.Runtime` intents, which
+the loop thread executes between packets.
+
+Access: viser has no authentication. When the server is bound to anything but loopback, an
+operator token is required to command (entered in the "Operator" field of each browser, checked on
+the server for every intent); other browsers are read-only viewers.
+"""
+
+from __future__ import annotations
+
+import hmac
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import viser
+import viser.uplot
+
+from evtau.config import ConfigError
+from groundstation.dashboard.overlay import draw_event_view
+from groundstation.dashboard.picking import Screen, nearest_line
+from groundstation.dashboard.scene3d import Scene3D
+from groundstation.runtime import Runtime
+from groundstation.snapshots import Snapshot
+
+__all__ = ["Dashboard", "GuidanceField", "is_loopback", "validate_guidance_text"]
+
+GUIDANCE_FIELDS = {
+    "Tg_s": ("Tg [s]", "maneuver duration"),
+    "k": ("k", "intrinsic-tau constant, (0, 0.5]"),
+    "kappa": ("κ", "tau coupling, > 0"),
+    "K": ("K [1/s]", "IBVS gain, > 0"),
+}
+
+
+def is_loopback(host: str) -> bool:
+    return host in ("127.0.0.1", "localhost", "::1") or host.startswith("127.")
+
+
+@dataclass
+class GuidanceField:
+    key: str
+    handle: Any
+    error: str = ""
+
+
+def validate_guidance_text(runtime: Runtime, texts: dict[str, str]) -> dict[str, float]:
+    """Parse and validate the guidance fields; raises ConfigError naming the field and the reason."""
+    values: dict[str, float] = {}
+    for key, text in texts.items():
+        label = GUIDANCE_FIELDS[key][0]
+        try:
+            values[key] = float(text)
+        except ValueError:
+            raise ConfigError(f"{label}: {text!r} is not a number") from None
+    from dataclasses import replace
+
+    try:
+        replace(runtime.guidance, **values)
+    except ConfigError as exc:
+        key = str(exc).split(" ", 1)[0]
+        label = GUIDANCE_FIELDS.get(key, (key,))[0]
+        raise ConfigError(f"{label}: {str(exc).split(' ', 1)[1]}") from None
+    return values
+
+
+@dataclass
+class _Client:
+    """Per-browser controls and whether the browser may command."""
+
+    client: viser.ClientHandle
+    operator: bool
+    handles: dict[str, Any] = field(default_factory=dict)
+    fields: dict[str, GuidanceField] = field(default_factory=dict)
+    last_checks: str = ""
+    last_state: str = ""
+
+
+class Dashboard:
+    """The viser application over one :class:`Runtime`."""
+
+    def __init__(
+        self,
+        runtime: Runtime,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        token: str | None = None,
+        patterns: list[str] | None = None,
+        choose_pattern: Callable[[str], Future] | None = None,
+        world: dict[str, Any] | None = None,
+        fps: float = 30.0,
+    ) -> None:
+        self.runtime = runtime
+        self.host, self.port = host, port
+        self.require_token = not is_loopback(host)
+        self.token = token or (secrets.token_urlsafe(12) if self.require_token else None)
+        self.patterns = patterns or []
+        self.choose_pattern = choose_pattern
+        self.fps = fps
+        cam = runtime.camera
+        self.screen = Screen(
+            center=np.array([0.0, 7.0, -2.0]),
+            R_world_screen=np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]).T,
+            width_m=cam.width / 100.0,
+            height_m=cam.height / 100.0,
+            width_px=cam.width,
+            height_px=cam.height,
+        )
+        self.server = viser.ViserServer(host=host, port=port, label="evtau ground station")
+        self.server.scene.set_up_direction("-z")
+        self.picked_px: list[np.ndarray] = []
+        self.window_mode = "count"
+        self.window_value = 2000
+        self.denoise = False
+        self._clients: dict[int, _Client] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.frames_sent = 0
+        self.last_pick: dict[str, Any] = {}
+        self._build_shared()
+        self.scene3d = Scene3D(self.server, runtime, world or {})
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(lambda c: self._clients.pop(c.client_id, None))
+        self._thread = threading.Thread(target=self._loop, name="evtau-dashboard", daemon=True)
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
+        return f"http://{host}:{self.server.get_port()}"
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.server.stop()
+
+    # ------------------------------------------------------------------ shared view
+    def _build_shared(self) -> None:
+        s = self.server
+        cam = self.runtime.camera
+        blank = draw_event_view(None, cx=cam.cx, cy=cam.cy, width=cam.width, height=cam.height)
+        self.event_node = s.scene.add_image(
+            "/event_view",
+            blank,
+            render_width=self.screen.width_m,
+            render_height=self.screen.height_m,
+            format="jpeg",
+            jpeg_quality=85,
+            position=self.screen.center,
+            wxyz=viser.transforms.SO3.from_matrix(self.screen.R_world_screen).wxyz,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self.event_node.on_click(self._on_image_click)
+        self.status_md = s.gui.add_markdown("**evtau** — starting…", order=0)
+        with s.gui.add_folder("Event view", order=5, expand_by_default=False):
+            self.window_dd = s.gui.add_dropdown("Window", ("count", "time"), initial_value="count")
+            self.window_num = s.gui.add_number("Events / ms", 2000, min=1, max=30000, step=1)
+            self.denoise_cb = s.gui.add_checkbox("Noise filter", False)
+
+        @self.window_dd.on_update
+        def _(_) -> None:
+            self.window_mode = self.window_dd.value
+            self.window_num.value = 2000 if self.window_mode == "count" else 10
+
+        @self.window_num.on_update
+        def _(_) -> None:
+            self.window_value = int(self.window_num.value)
+
+        @self.denoise_cb.on_update
+        def _(_) -> None:
+            self.denoise = bool(self.denoise_cb.value)
+
+        self.checks_md = s.gui.add_markdown("", order=35)
+        self.vehicle_md = s.gui.add_markdown("", order=45)
+        self.gap_md = s.gui.add_markdown("", order=49)
+        x = np.zeros(2)
+        self.rho_plot = s.gui.add_uplot(
+            (x, x),
+            ({"label": "t [s]"}, {"label": "—"}),
+            title="ρ gaps (normalized)",
+            aspect=1.6,
+            order=50,
+        )
+        self.theta_plot = s.gui.add_uplot(
+            (x, x), ({"label": "t [s]"}, {"label": "—"}), title="θ gaps [deg]", aspect=1.6, order=51
+        )
+        self.log_md = s.gui.add_markdown("", order=60)
+        self._log: list[str] = []
+        self._plot_keys: set[tuple[int, int, int]] = set()
+
+    # ------------------------------------------------------------------ per-client controls
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        c = _Client(client, operator=not self.require_token)
+        self._clients[client.client_id] = c
+        g = client.gui
+        pos, look, up = self.screen.viewer_pose(np.radians(50.0))
+        client.camera.up_direction = tuple(up)
+        client.camera.position = tuple(pos)
+        client.camera.look_at = tuple(look)
+        if self.require_token:
+            with g.add_folder("Operator", order=10):
+                tok = g.add_text(
+                    "Operator token", "", hint="printed by the ground station at start"
+                )
+                info = g.add_markdown("*viewer: read-only*")
+
+            @tok.on_update
+            def _(_) -> None:
+                ok = hmac.compare_digest(tok.value.strip(), self.token or "")
+                c.operator = ok
+                info.content = (
+                    "**operator**: commands enabled" if ok else "*viewer: read-only (wrong token)*"
+                )
+                self._set_enabled(c)
+
+        with g.add_folder("View", order=12):
+            bg = g.add_button_group("Camera", ("Event image", "3-D scene"))
+
+            @bg.on_click
+            def _(ev) -> None:
+                if ev.target.value == "Event image":
+                    p, la, u = self.screen.viewer_pose(client.camera.fov)
+                else:
+                    p, la, u = np.array([-3.5, -3.5, -4.0]), np.zeros(3), np.array([0.0, 0.0, -1.0])
+                client.camera.up_direction = tuple(u)
+                client.camera.position = tuple(p)
+                client.camera.look_at = tuple(la)
+
+        with g.add_folder("Goal", order=20):
+            if self.patterns:
+                pat = g.add_dropdown(
+                    "Pattern", tuple(self.patterns), initial_value=self.patterns[0]
+                )
+                use_pat = g.add_button("Track pattern lines", icon=viser.Icon.GRID_DOTS)
+                c.handles["use_pattern"] = use_pat
+
+                @use_pat.on_click
+                def _(_) -> None:
+                    if self._guard(c) and self.choose_pattern is not None:
+                        self._report(c, self.choose_pattern(pat.value), f"pattern {pat.value}")
+
+            pick = g.add_checkbox(
+                "Pick lines on the image", False, hint="click a line in the event image"
+            )
+            picked = g.add_markdown("picked: none")
+            use_pick = g.add_button("Track picked lines")
+            clear_pick = g.add_button("Clear picked")
+            c.handles.update(pick=pick, picked_md=picked, use_pick=use_pick, clear_pick=clear_pick)
+
+            @use_pick.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    self._report(
+                        c,
+                        self.runtime.set_reference_from_picked(list(self.picked_px)),
+                        "picked lines",
+                    )
+
+            @clear_pick.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    self.picked_px.clear()
+
+            mode = g.add_dropdown(
+                "Goal pose", ("above pattern", "relative to now"), initial_value="above pattern"
+            )
+            goal_xyz = g.add_vector3("Offset F/R/D [m]", (0.0, 0.0, -1.0), step=0.05)
+            goal_yaw = g.add_number("Goal yaw [deg]", 0.0, step=1.0)
+            set_goal = g.add_button("Set goal", icon=viser.Icon.TARGET)
+            c.handles.update(set_goal=set_goal)
+            mode_hint = g.add_markdown(
+                "*above pattern: D is the height above the pattern (negative up)*"
+            )
+
+            @mode.on_update
+            def _(_) -> None:
+                if mode.value == "above pattern":
+                    goal_xyz.value = (0.0, 0.0, -1.0)
+                    mode_hint.content = (
+                        "*above pattern: D is the height above the pattern (negative up)*"
+                    )
+                else:
+                    goal_xyz.value = (0.0, 0.0, 1.5)
+                    mode_hint.content = "*relative: forward/right/down from the current pose*"
+
+            @set_goal.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    fut = self.runtime.set_goal_spec(
+                        mode.value, np.array(goal_xyz.value), np.radians(goal_yaw.value)
+                    )
+                    self._report(c, fut, "goal")
+
+        with g.add_folder("Maneuver", order=30):
+            for key, (label, hint) in GUIDANCE_FIELDS.items():
+                h = g.add_text(label, f"{getattr(self.runtime.guidance, key):g}", hint=hint)
+                c.fields[key] = GuidanceField(key, h)
+            err = g.add_markdown("")
+            apply = g.add_button("Apply parameters")
+            launch = g.add_button("Launch", color="green", icon=viser.Icon.ROCKET, disabled=True)
+            abort = g.add_button("Abort (space)", color="red", icon=viser.Icon.HAND_STOP)
+            c.handles.update(err_md=err, apply=apply, launch=launch, abort=abort)
+
+            def validate(_=None) -> dict[str, float] | None:
+                try:
+                    values = validate_guidance_text(
+                        self.runtime, {k: f.handle.value for k, f in c.fields.items()}
+                    )
+                except ConfigError as exc:
+                    err.content = f"<span style='color:#c00'>refused — {exc}</span>"
+                    c.handles["apply"].disabled = True
+                    return None
+                err.content = ""
+                c.handles["apply"].disabled = not c.operator
+                return values
+
+            for f in c.fields.values():
+                f.handle.on_update(validate)
+
+            @apply.on_click
+            def _(_) -> None:
+                values = validate()
+                if values is not None and self._guard(c):
+                    try:
+                        self._report(c, self.runtime.set_guidance(**values), "parameters")
+                    except ConfigError as exc:
+                        err.content = f"<span style='color:#c00'>refused — {exc}</span>"
+
+            @launch.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    self._report(c, self.runtime.launch(), "launch")
+
+            @abort.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    self.runtime.abort("operator abort")
+
+            cmd = g.add_command(
+                "Abort maneuver", hotkey="space", description="zero velocity, then hold"
+            )
+
+            @cmd.on_trigger
+            def _(_) -> None:
+                if self._guard(c):
+                    self.runtime.abort("operator abort (key)")
+
+        with g.add_folder("Vehicle", order=40):
+            arm = g.add_button("Arm")
+            alt = g.add_number("Takeoff altitude [m]", 2.5, min=0.5, max=20.0, step=0.1)
+            takeoff = g.add_button("Take off")
+            hold = g.add_button("Hold")
+            land = g.add_button("Land")
+            kill = g.add_button("Kill motors…", color="red")
+            c.handles.update(arm=arm, takeoff=takeoff, hold=hold, land=land, kill=kill)
+
+            @arm.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    self._report(c, self.runtime.vehicle_action("arm"), "arm")
+
+            @takeoff.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    self._report(
+                        c, self.runtime.vehicle_action("takeoff", float(alt.value)), "takeoff"
+                    )
+
+            @hold.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    self.runtime.abort("operator hold")
+
+            @land.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    self._report(c, self.runtime.vehicle_action("land"), "land")
+
+            @kill.on_click
+            def _(_) -> None:
+                if not self._guard(c):
+                    return
+                with client.gui.add_modal("Kill motors?") as modal:
+                    client.gui.add_markdown("The motors stop **at once**; the vehicle falls.")
+                    yes = client.gui.add_button("Kill", color="red")
+                    no = client.gui.add_button("Cancel")
+
+                    @yes.on_click
+                    def _(_) -> None:
+                        if self._guard(c):
+                            self._report(c, self.runtime.vehicle_action("kill"), "kill")
+                        modal.close()
+
+                    @no.on_click
+                    def _(_) -> None:
+                        modal.close()
+
+        self._set_enabled(c)
+
+    def _set_enabled(self, c: _Client) -> None:
+        for name, h in c.handles.items():
+            if name in ("picked_md", "err_md", "launch", "abort"):
+                continue
+            h.disabled = not c.operator
+        c.handles["abort"].disabled = not c.operator
+        c.last_state = ""  # re-evaluate launch on the next frame
+
+    def _guard(self, c: _Client) -> bool:
+        """Server-side check that this browser may command (the UI state is not trusted)."""
+        if not c.operator:
+            c.client.add_notification(
+                "Read-only",
+                "enter the operator token to command",
+                color="red",
+                auto_close_seconds=4.0,
+            )
+        return c.operator
+
+    def _report(self, c: _Client, fut: Future, what: str) -> None:
+        def done(f: Future) -> None:
+            exc = f.exception()
+            if exc is not None:
+                c.client.add_notification(
+                    f"{what} refused", str(exc), color="red", auto_close_seconds=8.0
+                )
+                self._log.append(f"[error] {what}: {exc}")
+            else:
+                res = f.result()
+                if isinstance(res, Future):  # a vehicle action: report its own outcome
+                    self._report(c, res, what)
+
+        fut.add_done_callback(done)
+
+    def _on_image_click(self, ev) -> None:
+        c = self._clients.get(ev.client_id)
+        uv = self.screen.pixel_from_ray(np.array(ev.ray_origin), np.array(ev.ray_direction))
+        self.last_pick = {"uv": uv, "client": ev.client_id, "line": None}
+        if uv is None or c is None or not c.handles.get("pick") or not c.handles["pick"].value:
+            return
+        if not self._guard(c):
+            return
+        _, snap = self.runtime.latest.get()
+        cands = self.runtime.detect_candidates()
+        cam = self.runtime.camera
+        i = nearest_line(cands, uv, cam.cx, cam.cy, max_px=8.0)
+        if i is None:
+            c.client.add_notification(
+                "No line here",
+                f"no detected line within 8 px of ({uv[0]:.0f}, {uv[1]:.0f})",
+                auto_close_seconds=3.0,
+            )
+            return
+        line = cands[i]
+        if any(np.allclose(line, p) for p in self.picked_px):
+            return
+        self.picked_px.append(line.copy())
+        self.last_pick["line"] = line.copy()
+
+    # ------------------------------------------------------------------ update loop
+    def _loop(self) -> None:
+        period = 1.0 / self.fps
+        seq = -1
+        last_plot = 0.0
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += period
+            seq, snap = self.runtime.latest.wait_newer(seq, timeout=period)
+            if snap is not None:
+                try:
+                    self._update(snap)
+                    now = time.monotonic()
+                    if now - last_plot > 0.1:
+                        last_plot = now
+                        self._update_plots(snap)
+                except Exception as exc:  # noqa: BLE001 - the view must not die on one bad frame
+                    self._log.append(f"[error] dashboard: {exc!r}")
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.monotonic()
+
+    def event_counts(self, snap: Snapshot) -> np.ndarray:
+        """(H, W, 2) OFF/ON counts of the chosen window of the snapshot's newest events."""
+        cam = self.runtime.camera
+        ev = snap.recent_events
+        if len(ev) and self.window_mode == "count":
+            ev = ev[-max(1, self.window_value) :]
+        elif len(ev):
+            t_end = ev["t"][-1]
+            ev = ev[ev["t"] > t_end - self.window_value * 1000]
+        idx = (ev["y"].astype(np.int64) * cam.width + ev["x"]) * 2 + (ev["p"] > 0)
+        counts = np.bincount(idx, minlength=cam.width * cam.height * 2)
+        return counts.reshape(cam.height, cam.width, 2).astype(np.uint16)
+
+    def _update(self, snap: Snapshot) -> None:
+        cam = self.runtime.camera
+        picked = np.array(self.picked_px) if self.picked_px else None
+        img = draw_event_view(
+            self.event_counts(snap),
+            cx=cam.cx,
+            cy=cam.cy,
+            width=cam.width,
+            height=cam.height,
+            tracked=snap.lines.lines_px,
+            healthy=snap.lines.healthy,
+            goal=snap.goal_lines_px,
+            picked=picked,
+            denoise=self.denoise,
+        )
+        self.event_node.image = img
+        self.frames_sent += 1
+        self.scene3d.update(snap, img)
+        r = snap.rates
+        v = snap.vehicle
+        state = snap.maneuver_state
+        tm = f" t = {snap.t_maneuver:.2f} s" if np.isfinite(snap.t_maneuver) else ""
+        self.status_md.content = (
+            f"**{state.upper()}**{tm} — {snap.maneuver_reason[:160]}\n\n"
+            f"events {r.events_hz / 1e3:.0f} k/s · tracker {r.estimates_hz:.0f} Hz · "
+            f"commands {r.commands_hz:.0f} Hz · loop {r.loop_hz:.0f} Hz · display {self.fps:.0f} fps · "
+            f"×{r.realtime_factor:.2f} real time"
+        )
+        checks = "**Preflight**\n\n" + "\n".join(
+            f"- {'✅' if ch.ok else '❌'} `{ch.name}` {ch.detail}" for ch in snap.checks
+        )
+        if checks != self.checks_md.content:
+            self.checks_md.content = checks
+        cmd = snap.command
+        self.vehicle_md.content = (
+            f"**Vehicle** {'🟢 link' if v.link_ok else '🔴 no link'} (telemetry {v.telemetry_age_s * 1e3:.0f} ms) · "
+            f"{v.flight_mode} · {'armed' if v.armed else 'disarmed'} · {'in air' if v.in_air else 'on ground'} · "
+            f"battery {v.battery_percent:.0f} % · health {'ok' if v.health_ok else 'NOT OK'}\n\n"
+            f"position NED {np.array2string(v.position_ned_m, precision=2)} m · yaw {np.degrees(v.yaw):.1f}° · "
+            f"command F/R/D {cmd[0]:+.2f} {cmd[1]:+.2f} {cmd[2]:+.2f} m/s, {cmd[3]:+.1f}°/s"
+        )
+        for m in snap.messages:
+            self._log.append(m)
+        if snap.messages or not self.log_md.content:
+            self._log = self._log[-12:]
+            self.log_md.content = "**Messages**\n\n" + (
+                "\n".join(f"- {m}" for m in reversed(self._log)) or "- none"
+            )
+        launch_ok = state == "ready"
+        for c in list(self._clients.values()):
+            if c.last_state != state:
+                c.last_state = state
+                c.handles["launch"].disabled = not (launch_ok and c.operator)
+            n = len(self.picked_px)
+            text = f"picked: {n} line{'s' if n != 1 else ''}"
+            if c.handles["picked_md"].content != text:
+                c.handles["picked_md"].content = text
+
+    def _update_plots(self, snap: Snapshot) -> None:
+        hist = snap.gap_history
+        if not hist:
+            return
+        step = max(1, len(hist) // 400)
+        sel = hist[::step]
+        t = np.array([s.t for s in sel])
+        gaps = np.array([s.gaps for s in sel])
+        refs = np.array([s.ref_gaps for s in sel])
+        n = gaps.shape[1] // 2
+        colors = [
+            "#1f77b4",
+            "#2ca02c",
+            "#d62728",
+            "#9467bd",
+            "#8c564b",
+            "#e377c2",
+            "#17becf",
+            "#bcbd22",
+        ]
+        for plot, off, scale, unit in (
+            (self.rho_plot, 1, 1.0, ""),
+            (self.theta_plot, 0, 180 / np.pi, "°"),
+        ):
+            data = [t]
+            series = [{"label": "t [s]"}]
+            for i in range(n):
+                j = 2 * i + off
+                main = j == snap.main_gap
+                col = colors[i % len(colors)]
+                data += [gaps[:, j] * scale, refs[:, j] * scale]
+                name = f"{'ρ' if off else 'θ'}{i}{' (main)' if main else ''}"
+                series += [
+                    {"label": name, "stroke": col, "width": 3 if main else 1.5},
+                    {"label": f"{name} ref", "stroke": col, "dash": [6, 4], "width": 1},
+                ]
+            key = (id(plot), snap.main_gap, len(series))
+            plot.data = tuple(data)
+            if key not in self._plot_keys:
+                self._plot_keys = {k for k in self._plot_keys if k[0] != id(plot)} | {key}
+                plot.series = tuple(series)
+        if snap.t_maneuver >= self.runtime.guidance.Tg_s and snap.maneuver_state in (
+            "settling",
+            "done",
+        ):
+            g = snap.gap_history
+            at_tg = min(g, key=lambda s: abs(s.t - self.runtime.guidance.Tg_s))
+            f = self.runtime.camera.fx
+            rho_px = np.abs(at_tg.gaps[1::2]).mean() * f
+            th_deg = np.degrees(np.abs(at_tg.gaps[0::2]).mean())
+            self.gap_md.content = f"**Gap error at Tg**: ρ {rho_px:.2f} px · θ {th_deg:.2f}°"
+        elif snap.maneuver_state == "running":
+            self.gap_md.content = ""

@@ -1,0 +1,233 @@
+"""``groundstation maneuver --headless``: fly one maneuver (or a Tg sweep) and print a summary.
+
+On the simulated vehicle the runtime runs lockstep, as fast as the CPU allows: sim time advances
+1 ms per packet whatever the wall clock does, so results are deterministic given the seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from evtau._cli import add_common, emit, fail, load_from_args
+from evtau.config import Config
+from groundstation.maneuver import ManeuverState
+from groundstation.runtime import Runtime
+
+__all__ = ["ManeuverSpec", "fly", "main"]
+
+
+@dataclass(frozen=True)
+class ManeuverSpec:
+    """One maneuver: the goal relative to the pattern and the start pose (sim)."""
+
+    goal_height_m: float = 1.0
+    """Goal height above the pattern centre."""
+    goal_offset_m: tuple[float, float] = (0.0, 0.0)
+    """Goal north/east offset from the pattern centre."""
+    yaw_offset_deg: float = 20.0
+    """Goal yaw minus start yaw."""
+    warmup_s: float = 0.3
+    """Tracking before launch."""
+
+
+def _pose_error(state, goal) -> tuple[float, float]:
+    d = float(np.linalg.norm(state.position_ned_m - goal.position_ned_m))
+    yaw = float(np.degrees(abs((state.yaw - goal.yaw + np.pi) % (2 * np.pi) - np.pi)))
+    return d, yaw
+
+
+def fly(
+    config: Config, spec: ManeuverSpec, *, world=None, wall_timeout_s: float = 600.0
+) -> dict[str, Any]:
+    """Fly one maneuver lockstep on the simulated vehicle; returns the summary dict."""
+    from groundstation.vehicles.sim import SimWorld
+
+    world = world if world is not None else SimWorld(config)
+    rt = Runtime(config, world, world, paced=False)
+    pattern = world.pattern
+    seg = pattern.tracked_segments_m
+    rt.set_reference(seg, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))).result()
+    t = world.now()
+    dt = rt.packet_s
+    wall0 = time.perf_counter()
+    for _ in range(int(round(spec.warmup_s / dt))):
+        t += dt
+        rt.step(t)
+    center = seg.reshape(-1, 3).mean(axis=0)
+    goal_pos = np.array(
+        [
+            center[0] + spec.goal_offset_m[0],
+            center[1] + spec.goal_offset_m[1],
+            center[2] - spec.goal_height_m,
+        ]
+    )
+    goal_yaw = world.state().yaw + np.radians(spec.yaw_offset_deg)
+    rt.set_goal(goal_pos, goal_yaw, "headless").result()
+    rt._evaluate(world.state())
+    try:
+        rt.launch().result()
+    except ValueError as exc:
+        return {"state": rt.maneuver.state.value, "error": str(exc)}
+    n_commands = 0
+    counting: dict[str, Any] = {}
+
+    def on_command(_t: float, _cmd: np.ndarray) -> None:
+        nonlocal n_commands
+        n_commands += 1
+
+    rt.on_command = on_command
+    state_at_tg = None
+    Tg = rt.guidance.Tg_s
+    t_end = None
+    while True:
+        t += dt
+        rt.step(t)
+        st = rt.maneuver.state
+        tm = rt.maneuver.elapsed(t)
+        if state_at_tg is None and np.isfinite(tm) and tm >= Tg:
+            state_at_tg = world.state()
+            counting["commands_to_tg"] = n_commands
+            counting["t_tg"] = tm
+        if st in (ManeuverState.DONE, ManeuverState.ABORTED):
+            t_end = t
+            break
+        if time.perf_counter() - wall0 > wall_timeout_s:
+            rt.abort("headless wall-clock timeout")
+            t += dt
+            rt.step(t)
+            t_end = t
+            break
+    wall = time.perf_counter() - wall0
+    goal = rt.goal
+    end = world.state()
+    f = rt.camera.fx
+    gaps = rt.summary.get("gaps_at_tg")
+    out: dict[str, Any] = {"state": rt.maneuver.state.value, "reason": rt.maneuver.reason}
+    if gaps is not None:
+        out["gap_error_rho_px"] = float(np.mean(np.abs(gaps[1::2])) * f)
+        out["gap_error_theta_deg"] = float(np.degrees(np.mean(np.abs(gaps[0::2]))))
+        out["gap_error_rho_px_max"] = float(np.max(np.abs(gaps[1::2])) * f)
+    if state_at_tg is not None:
+        d, y = _pose_error(state_at_tg, goal)
+        out["pose_error_tg_m"], out["yaw_error_tg_deg"] = d, y
+    d, y = _pose_error(end, goal)
+    out["pose_error_settled_m"], out["yaw_error_settled_deg"] = d, y
+    out["peak_speed_m_s"] = float(rt.summary.get("peak_speed", 0.0))
+    sim_dur = (t_end - rt.summary.get("t0", t_end)) if t_end is not None else float("nan")
+    out["command_rate_hz"] = n_commands / sim_dur if sim_dur > 0 else 0.0
+    lat = np.fromiter(rt._latency_ms, float) if rt._latency_ms else np.array([np.nan])
+    out["latency_p50_ms"] = float(np.percentile(lat, 50))
+    out["latency_p99_ms"] = float(np.percentile(lat, 99))
+    out["realtime_factor"] = (t - spec.warmup_s) / wall if wall > 0 else float("nan")
+    health = rt.tracker.health() if rt.tracker is not None else ()
+    elapsed_us = max(1, int((t - 0.0) * 1e6))
+    out["lifetime"] = [min(1.0, h.tracked_us / elapsed_us) for h in health]
+    out["Tg_s"] = Tg
+    out["seed"] = config.sim.seed
+    return out
+
+
+def _table(rows: dict[float, dict[str, float]]) -> str:
+    head = f"{'Tg [s]':>7} {'runs':>5} {'pose err Tg [cm]':>17} {'± std':>7} {'settled [cm]':>13} {'ρ gap [px]':>11} {'θ gap [°]':>10} {'peak [m/s]':>11}"
+    lines = [head, "-" * len(head)]
+    for Tg, r in rows.items():
+        lines.append(
+            f"{Tg:>7g} {r['runs']:>5d} {100 * r['pose_error_tg_m']:>17.1f} {100 * r['pose_error_tg_std_m']:>7.1f} "
+            f"{100 * r['pose_error_settled_m']:>13.1f} {r['gap_error_rho_px']:>11.2f} {r['gap_error_theta_deg']:>10.2f} "
+            f"{r['peak_speed_m_s']:>11.2f}"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="groundstation maneuver", description=__doc__)
+    add_common(p)
+    p.add_argument("--headless", action="store_true", help="no dashboard (required for now)")
+    p.add_argument("--pattern", help="scene pattern (sim.scene), e.g. landing_pad")
+    p.add_argument("--Tg", type=float, help="maneuver duration, s (guidance.Tg_s)")
+    p.add_argument("--k", type=float, help="intrinsic-tau k (guidance.k)")
+    p.add_argument("--kappa", type=float, help="tau coupling κ (guidance.kappa)")
+    p.add_argument("--K", type=float, help="IBVS gain (guidance.K)")
+    p.add_argument("--seed", type=int, help="simulation seed (sim.seed)")
+    p.add_argument("--lighting", choices=("good", "dark"), help="sim.lighting")
+    p.add_argument(
+        "--goal-height", type=float, default=1.0, help="goal height above the pattern, m"
+    )
+    p.add_argument(
+        "--goal-offset",
+        type=float,
+        nargs=2,
+        default=(0.0, 0.0),
+        metavar=("N", "E"),
+        help="goal offset from the pattern centre, m",
+    )
+    p.add_argument("--yaw-offset", type=float, default=20.0, help="goal yaw − start yaw, deg")
+    p.add_argument(
+        "--sweep", action="store_true", help="Fig. 6: Tg = 2, 4, 6, 8, 10 s × --runs seeds"
+    )
+    p.add_argument("--runs", type=int, default=20, help="seeded runs per Tg in a sweep")
+    p.add_argument("--connect", help="fly a MAVSDK vehicle instead (not yet in headless mode)")
+    args = p.parse_args(argv)
+    if not args.headless:
+        fail(
+            "maneuver: only --headless is available from the command line; run `groundstation` for the dashboard"
+        )
+    if args.connect:
+        fail("maneuver --headless --connect: flying a MAVSDK vehicle headless is not available yet")
+    mapping = {
+        "pattern": "sim.scene",
+        "Tg": "guidance.Tg_s",
+        "k": "guidance.k",
+        "kappa": "guidance.kappa",
+        "K": "guidance.K",
+        "seed": "sim.seed",
+        "lighting": "sim.lighting",
+    }
+    for attr, key in mapping.items():
+        v = getattr(args, attr)
+        if v is not None:
+            args.overrides.append(f"{key}={json.dumps(v)}")
+    cfg = load_from_args(args)
+    spec = ManeuverSpec(args.goal_height, tuple(args.goal_offset), args.yaw_offset)
+    if not args.sweep:
+        out = fly(cfg, spec)
+        emit(out, args.json)
+        return 0 if out["state"] == "done" else 1
+    from evtau.config import load_config
+
+    rows: dict[float, dict[str, float]] = {}
+    for Tg in (2.0, 4.0, 6.0, 8.0, 10.0):
+        runs = []
+        for i in range(args.runs):
+            c = load_config(
+                args.config,
+                [*args.overrides, f"guidance.Tg_s={Tg}", f"sim.seed={cfg.sim.seed + i}"],
+            )
+            runs.append(fly(c, spec))
+        ok = [r for r in runs if r["state"] == "done"]
+        key = (
+            "pose_error_tg_m",
+            "pose_error_settled_m",
+            "gap_error_rho_px",
+            "gap_error_theta_deg",
+            "peak_speed_m_s",
+        )
+        row = {k: float(np.mean([r[k] for r in ok])) if ok else float("nan") for k in key}
+        row["pose_error_tg_std_m"] = (
+            float(np.std([r["pose_error_tg_m"] for r in ok])) if ok else float("nan")
+        )
+        row["runs"] = len(ok)
+        row["failed"] = len(runs) - len(ok)
+        rows[Tg] = row
+        print(
+            _table({Tg: row}).splitlines()[-1] if rows and len(rows) > 1 else _table({Tg: row}),
+            flush=True,
+        )
+    emit({str(k): v for k, v in rows.items()}, args.json, text="\n" + _table(rows))
+    return 0

@@ -1,0 +1,215 @@
+"""The maneuver state machine and its preflight checks (shared/DESIGN.md "Safety").
+
+States: ``idle`` → ``ready`` → ``running`` (0 ≤ t ≤ Tg) → ``settling`` (optional IBVS hold after
+Tg, which the paper suggests to reduce the residual) → ``done``, or ``aborted`` from anywhere.
+
+- ``idle``: no goal, or a goal whose preflight checks do not all pass.
+- ``ready``: a goal is set and every check passes; :meth:`Maneuver.launch` is allowed.
+- ``running``/``settling``: the runtime computes a command at every line estimate. Tracker loss
+  (< 3 healthy lines), an event or loop stall, link loss or a servo error abort the maneuver.
+- ``done``/``aborted``: the command is zero and the vehicle is asked to hold.
+
+The machine holds no threads and does no I/O: the runtime calls :meth:`update` with the newest
+facts and executes the returned :class:`Action`.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from evtau.config import GuidanceConfig, LimitsConfig
+from evtau.guidance.ibvs import (
+    ServoError,
+    check_servo_lines,
+    interaction_matrix,
+    reduced_interaction_matrix,
+)
+from evtau.guidance.tau import TauProfile, shortest_tg
+
+__all__ = ["Check", "Facts", "Maneuver", "ManeuverState", "preflight_checks"]
+
+
+class ManeuverState(enum.StrEnum):
+    IDLE = "idle"
+    READY = "ready"
+    RUNNING = "running"
+    SETTLING = "settling"
+    DONE = "done"
+    ABORTED = "aborted"
+
+
+@dataclass(frozen=True)
+class Check:
+    """One preflight check: its name, whether it passes, and why (shown to the operator)."""
+
+    name: str
+    ok: bool
+    detail: str
+
+
+@dataclass(frozen=True)
+class Facts:
+    """What the checks need to know, gathered by the runtime at one instant."""
+
+    link_ok: bool
+    armed: bool
+    in_air: bool
+    healthy_lines: np.ndarray
+    """Healthy tracked lines on the virtual plane, normalized, (N, 2)."""
+    planes: np.ndarray
+    """Their planes in the virtual camera frame, (N, 4) or (4,)."""
+    goal_lines: np.ndarray | None
+    """Goal lines matched to ``healthy_lines`` (N, 2), or None when no goal is set."""
+    distance_to_goal_m: float
+    """Straight-line distance from the current to the goal pose (estimate)."""
+    rotation_to_goal_rad: float
+    """Yaw rotation from the current to the goal pose (estimate)."""
+    R_body_cam: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+
+def preflight_checks(facts: Facts, guidance: GuidanceConfig, limits: LimitsConfig) -> list[Check]:
+    """Every check of DESIGN.md "Safety", each named, in the order the operator reads them."""
+    checks = [
+        Check("link", facts.link_ok, "vehicle link up" if facts.link_ok else "no vehicle link"),
+        Check(
+            "airborne",
+            facts.armed and facts.in_air,
+            "armed and in air"
+            if facts.armed and facts.in_air
+            else ("not armed" if not facts.armed else "armed but on the ground: take off first"),
+        ),
+    ]
+    n = len(facts.healthy_lines)
+    checks.append(Check("lines", n >= 3, f"{n} healthy lines (need ≥ 3)"))
+    if facts.goal_lines is None:
+        checks.append(Check("goal", False, "no goal set: pick a pattern or goal lines"))
+    else:
+        checks.append(Check("goal", True, f"{len(facts.goal_lines)} goal lines"))
+    if n >= 3:
+        try:
+            J4 = reduced_interaction_matrix(
+                interaction_matrix(facts.healthy_lines, facts.planes), facts.R_body_cam
+            )
+            cond = check_servo_lines(facts.healthy_lines, J4, guidance.max_condition)
+            checks.append(Check("geometry", True, f"J well-conditioned (cond {cond:.1f})"))
+        except (ServoError, ValueError) as exc:
+            checks.append(Check("geometry", False, str(exc)))
+    else:
+        checks.append(Check("geometry", False, "needs ≥ 3 lines"))
+    prof = TauProfile(guidance.Tg_s, guidance.k)
+    d = facts.distance_to_goal_m
+    if np.isfinite(d):
+        peak = d * prof.peak_rate()
+        ok = peak <= limits.max_speed_m_s
+        detail = f"predicted peak speed {peak:.2f} m/s (bound {limits.max_speed_m_s:g})"
+        if not ok:
+            detail += (
+                f"; the shortest Tg within the bound is "
+                f"{shortest_tg(d, limits.max_speed_m_s, guidance.k):.2f} s"
+            )
+        checks.append(Check("peak_speed", ok, detail))
+    else:
+        checks.append(Check("peak_speed", False, "distance to the goal unknown"))
+    rot = abs(facts.rotation_to_goal_rad)
+    rmax = np.radians(limits.max_goal_rotation_deg)
+    checks.append(
+        Check(
+            "rotation",
+            rot < rmax,
+            f"rotation to goal {np.degrees(rot):.1f}° (must be < {limits.max_goal_rotation_deg:g}°)",
+        )
+    )
+    yaw_peak = rot * prof.peak_rate()
+    ymax = np.radians(limits.max_yaw_rate_deg_s)
+    checks.append(
+        Check(
+            "yaw_rate",
+            yaw_peak <= ymax,
+            f"predicted peak yaw rate {np.degrees(yaw_peak):.1f}°/s "
+            f"(bound {limits.max_yaw_rate_deg_s:g})",
+        )
+    )
+    return checks
+
+
+class Action(enum.StrEnum):
+    """What the runtime must do after an update."""
+
+    NONE = "none"
+    START = "start"  # start offboard (zero setpoint first), then fly
+    COMMAND = "command"  # compute and send the servo command
+    STOP = "stop"  # zero velocity, then hold
+
+
+@dataclass
+class Maneuver:
+    """The state machine. Not thread-safe by itself: the runtime serialises calls."""
+
+    guidance: GuidanceConfig
+    state: ManeuverState = ManeuverState.IDLE
+    checks: list[Check] = field(default_factory=list)
+    t0: float = float("nan")
+    """Start time (runtime clock, s)."""
+    reason: str = ""
+    """Why the machine is where it is (abort reason, failed checks)."""
+
+    def evaluate(self, checks: list[Check]) -> None:
+        """Preflight: idle ⇄ ready as the checks pass or fail (only before launch)."""
+        self.checks = checks
+        if self.state in (ManeuverState.IDLE, ManeuverState.READY):
+            failing = [c for c in checks if not c.ok]
+            self.state = ManeuverState.READY if not failing else ManeuverState.IDLE
+            self.reason = "; ".join(f"{c.name}: {c.detail}" for c in failing)
+
+    @property
+    def failing(self) -> list[Check]:
+        return [c for c in self.checks if not c.ok]
+
+    def launch(self, now: float) -> None:
+        """Start the maneuver at ``now``; raises ValueError naming the failing checks otherwise."""
+        if self.state != ManeuverState.READY:
+            names = ", ".join(c.name for c in self.failing) or self.state.value
+            raise ValueError(f"cannot launch: {self.state.value}; failing checks: {names}")
+        self.state = ManeuverState.RUNNING
+        self.t0 = now
+        self.reason = ""
+
+    def elapsed(self, now: float) -> float:
+        return now - self.t0 if np.isfinite(self.t0) else float("nan")
+
+    def abort(self, reason: str) -> bool:
+        """Abort from any active state; returns whether the state changed."""
+        if self.state in (ManeuverState.DONE, ManeuverState.ABORTED, ManeuverState.IDLE):
+            if self.state == ManeuverState.IDLE:
+                self.reason = reason
+            return False
+        self.state = ManeuverState.ABORTED
+        self.reason = reason
+        return True
+
+    def reset(self) -> None:
+        """Back to idle after done/aborted (a new goal must pass the checks again)."""
+        self.state = ManeuverState.IDLE
+        self.t0 = float("nan")
+        self.reason = ""
+
+    def advance(self, now: float, *, fault: str = "") -> Action:
+        """Move running → settling → done by time; any ``fault`` aborts. Returns the action."""
+        if self.state not in (ManeuverState.RUNNING, ManeuverState.SETTLING):
+            return Action.NONE
+        if fault:
+            self.abort(fault)
+            return Action.STOP
+        t = self.elapsed(now)
+        Tg, settle = self.guidance.Tg_s, self.guidance.settle_s
+        if self.state == ManeuverState.RUNNING and t >= Tg:
+            self.state = ManeuverState.SETTLING if settle > 0 else ManeuverState.DONE
+        if self.state == ManeuverState.SETTLING and t >= Tg + settle:
+            self.state = ManeuverState.DONE
+        if self.state == ManeuverState.DONE:
+            self.reason = "maneuver complete"
+            return Action.STOP
+        return Action.COMMAND

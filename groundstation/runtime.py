@@ -1,0 +1,580 @@
+"""The runtime: one loop from events to velocity commands (shared/DESIGN.md "Data flow").
+
+    source --events--> tracker --lines--> virtual plane --> gaps vs goal --> TauServo --> vehicle
+
+The loop runs in its own thread and never waits on a consumer: it publishes a :class:`Snapshot`
+into a latest-wins slot that the dashboard reads at its own pace. Operator intents (goal, launch,
+abort, vehicle actions) are queued as closures and executed by the loop thread between packets, so
+all runtime state is touched by one thread only.
+
+Safety (DESIGN.md): every command is saturated by the servo; a maneuver launches only when every
+preflight check passes; abort, done, tracker loss (< 3 healthy lines), an event stall longer than
+``limits.watchdog_s`` or link loss set the command to zero and ask the vehicle to hold. An
+exception in one step is reported to the operator and the loop goes on with a zero command.
+"""
+
+from __future__ import annotations
+
+import collections
+import queue
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, replace
+from typing import Any, Protocol
+
+import numpy as np
+
+from evtau.config import Config, ConfigError, GuidanceConfig
+from evtau.events.dtype import EVENT_DTYPE
+from evtau.geometry.camera import Camera
+from evtau.geometry.frames import rot_z, transform_from, virtual_from_camera_rotation
+from evtau.geometry.lines import hough_from_normalized, line_through_rotation, normalized_from_hough
+from evtau.guidance.goal import lines_from_segments, planes_in_camera
+from evtau.guidance.ibvs import ServoError
+from evtau.guidance.servo import TauServo
+from evtau.tracking.tracker import LineTracker, TrackerOutput
+from groundstation.maneuver import Action, Facts, Maneuver, ManeuverState, preflight_checks
+from groundstation.snapshots import GapSample, Latest, LineView, Rates, Snapshot
+from groundstation.vehicles.base import MessageLog, Vehicle, VehicleState
+
+__all__ = ["EventSource", "Goal", "Runtime"]
+
+GROUND_PLANE_NED = np.array([0.0, 0.0, 1.0, 0.0])
+
+
+class EventSource(Protocol):
+    """Where events come from: the simulator, a file replay or a camera."""
+
+    camera: Camera
+
+    def read(self, t_until_s: float) -> np.ndarray:
+        """Events with time < ``t_until_s`` not returned before (EVENT_DTYPE, time-ordered)."""
+        ...
+
+    def now(self) -> float:
+        """The source's clock, s (sim time, or monotonic time for live sources)."""
+        ...
+
+
+@dataclass(frozen=True)
+class Goal:
+    """A goal: the reference lines in 3-D and the vehicle pose that should see them as goal lines."""
+
+    segments_world: np.ndarray
+    """(N, 2, 3) world NED segments of the reference lines (tracked in this order)."""
+    planes_world: np.ndarray
+    """(N, 4) the plane of each segment, n·X + d = 0 in world NED."""
+    position_ned_m: np.ndarray
+    """(3,) the vehicle position at the goal."""
+    yaw: float
+    """The vehicle yaw at the goal, rad."""
+    description: str = ""
+
+
+def _percentile(values: collections.deque, q: float) -> float:
+    return float(np.percentile(np.fromiter(values, float), q)) if values else float("nan")
+
+
+class _RateMeter:
+    """Counts per second over a sliding 1 s wall-clock window."""
+
+    def __init__(self) -> None:
+        self._t0 = time.monotonic()
+        self._counts: dict[str, float] = collections.defaultdict(float)
+        self.rates: dict[str, float] = {}
+
+    def add(self, key: str, n: float = 1.0) -> None:
+        self._counts[key] += n
+
+    def tick(self) -> bool:
+        now = time.monotonic()
+        dt = now - self._t0
+        if dt < 1.0:
+            return False
+        self.rates = {k: v / dt for k, v in self._counts.items()}
+        self._counts.clear()
+        self._t0 = now
+        return True
+
+
+class Runtime:
+    """Wires a source, the tracker, guidance and a vehicle; runs them in one thread."""
+
+    def __init__(
+        self,
+        config: Config,
+        source: EventSource,
+        vehicle: Vehicle,
+        *,
+        paced: bool = True,
+        packet_s: float = 1e-3,
+        snapshot_hz: float = 30.0,
+        recent_events: int = 30_000,
+    ) -> None:
+        self.config = config
+        self.source = source
+        self.vehicle = vehicle
+        self.camera = source.camera
+        self.paced = paced
+        self.packet_s = packet_s
+        self.snapshot_period = 1.0 / snapshot_hz
+        self.R_body_cam = np.asarray(config.mounting.R_body_cam, dtype=float)
+        self.guidance: GuidanceConfig = config.guidance
+        self.maneuver = Maneuver(self.guidance)
+        self.latest: Latest[Snapshot] = Latest()
+        self.log = MessageLog()
+        self.tracker: LineTracker | None = None
+        self.output: TrackerOutput | None = None
+        self.goal: Goal | None = None
+        self.goal_lines: np.ndarray | None = None  # normalized, virtual plane
+        self.reference_segments: np.ndarray | None = None
+        self.reference_planes: np.ndarray | None = None
+        self.servo: TauServo | None = None
+        self.candidates_px = np.zeros((0, 2))
+        self.command = np.zeros(4)
+        self._intents: queue.Queue[tuple[Callable[[], Any], Future]] = queue.Queue()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._recent = np.zeros(recent_events, dtype=EVENT_DTYPE)
+        self._recent_n = 0
+        self._recent_head = 0
+        self._gaps: collections.deque[GapSample] = collections.deque(maxlen=4000)
+        self._trail: collections.deque[np.ndarray] = collections.deque(maxlen=2000)
+        self._latency_ms: collections.deque[float] = collections.deque(maxlen=2000)
+        self._meter = _RateMeter()
+        self._rates = Rates()
+        self._last_event_t = float("nan")
+        self._last_estimate_t = float("nan")
+        self._last_snapshot_wall = 0.0
+        self._last_gap_t = -1.0
+        self._seq = 0
+        self._wall0 = 0.0
+        self._t0 = 0.0
+        self._pending_start: Future | None = None
+        self.summary: dict[str, Any] = {}
+        self.on_command: Callable[[float, np.ndarray], None] | None = None
+
+    # ---------------------------------------------------------------- thread
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="evtau-runtime", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def call(self, fn: Callable[[], Any]) -> Future:
+        """Run ``fn`` on the loop thread between packets; the Future has its result or error."""
+        fut: Future = Future()
+        if self._thread is None or not self._thread.is_alive():
+            try:
+                fut.set_result(fn())
+            except Exception as exc:  # noqa: BLE001 - handed to the caller through the future
+                fut.set_exception(exc)
+            return fut
+        self._intents.put((fn, fut))
+        return fut
+
+    def _run(self) -> None:
+        self._wall0 = time.monotonic()
+        self._t0 = self.source.now()
+        t = self._t0
+        while not self._stop.is_set():
+            self._drain_intents()
+            t += self.packet_s
+            if self.paced:
+                delay = (t - self._t0) - (time.monotonic() - self._wall0)
+                if delay > 0:
+                    time.sleep(delay)
+                elif delay < -0.5:  # fell behind: do not try to catch up in a burst
+                    self._t0 += -delay
+            try:
+                self.step(t)
+            except Exception as exc:  # noqa: BLE001 - the loop must go on, safely
+                self._fail_safe(f"runtime step failed: {exc!r}")
+                traceback.print_exc()
+
+    def _drain_intents(self) -> None:
+        while True:
+            try:
+                fn, fut = self._intents.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                fut.set_result(fn())
+            except Exception as exc:  # noqa: BLE001 - handed to the caller through the future
+                fut.set_exception(exc)
+
+    def _fail_safe(self, reason: str) -> None:
+        self.log.add("error", reason)
+        self._send_zero()
+        if self.maneuver.abort(reason):
+            self._fut_report(self.vehicle.hold(), "hold")
+
+    # ---------------------------------------------------------------- one step
+    def step(self, t: float) -> None:
+        """Process the events up to ``t`` and act on them (public for lockstep use)."""
+        wall_in = time.perf_counter()
+        events = self.source.read(t)
+        self._meter.add("loop")
+        if len(events):
+            self._meter.add("events", len(events))
+            self._remember(events)
+            self._last_event_t = t
+        state = self.vehicle.state()
+        if self.tracker is not None and len(events):
+            self.output = self.tracker.process(events)
+            if self.output.n_estimates:
+                self._last_estimate_t = t
+                self._meter.add("estimates", self.output.n_estimates)
+        self._maybe_started(t)
+        fault = self._fault(t, state)
+        action = self.maneuver.advance(t, fault=fault)
+        if action == Action.COMMAND and self.output is not None and self.output.n_estimates:
+            try:
+                self._servo(t, state)
+            except ServoError as exc:
+                self._fail_safe(f"servo stopped: {exc}")
+                self.summary["state_end"] = state
+            else:
+                self._latency_ms.append((time.perf_counter() - wall_in) * 1e3)
+        elif action == Action.STOP:
+            self._finish(t, state)
+        if len(self._trail) == 0 or t - self._trail[-1][3] > 0.05:
+            self._trail.append(np.array([*state.position_ned_m, t]))
+        if self._meter.tick():
+            r = self._meter.rates
+            wall = max(time.monotonic() - self._wall0, 1e-9)
+            self._rates = Rates(
+                events_hz=r.get("events", 0.0),
+                estimates_hz=r.get("estimates", 0.0),
+                commands_hz=r.get("commands", 0.0),
+                loop_hz=r.get("loop", 0.0),
+                realtime_factor=(t - self._t0) / wall,
+                latency_p99_ms=_percentile(self._latency_ms, 99),
+            )
+        now = time.monotonic()
+        if now - self._last_snapshot_wall >= self.snapshot_period:
+            self._last_snapshot_wall = now
+            self._publish(t, state)
+
+    def _fault(self, t: float, state: VehicleState) -> str:
+        if self.maneuver.state not in (ManeuverState.RUNNING, ManeuverState.SETTLING):
+            return ""
+        wd = self.config.limits.watchdog_s
+        if not state.link_ok:
+            return "vehicle link lost"
+        if not t - self._last_event_t <= wd:
+            return f"event stream stalled for more than {wd * 1e3:.0f} ms"
+        if not t - self._last_estimate_t <= wd:
+            return f"tracker produced no estimate for more than {wd * 1e3:.0f} ms"
+        if self.output is not None and int(self.output.tracked.sum()) < 3:
+            return f"tracker lost: {int(self.output.tracked.sum())} healthy lines (need ≥ 3)"
+        return ""
+
+    # ---------------------------------------------------------------- geometry
+    def T_world_virtual(self, state: VehicleState) -> np.ndarray:
+        """The virtual (level, same yaw) camera pose from the vehicle state."""
+        R = rot_z(state.yaw) @ self.R_body_cam
+        t = state.position_ned_m + rot_z(state.yaw) @ np.asarray(self.config.mounting.t_body_cam_m)
+        return transform_from(R, t)
+
+    def virtual_lines(self, lines_px: np.ndarray, state: VehicleState) -> np.ndarray:
+        """Tracked pixel lines → normalized lines on the virtual image plane (Eq. 6–7)."""
+        n = normalized_from_hough(lines_px, self.camera.fx, self.camera.fy)
+        R_vc = virtual_from_camera_rotation(state.roll, state.pitch, self.R_body_cam)
+        return line_through_rotation(n, R_vc)
+
+    def pixel_lines_from_virtual(self, lines: np.ndarray, state: VehicleState) -> np.ndarray:
+        """Virtual-plane normalized lines → pixel-centred Hough lines of the real camera."""
+        R_vc = virtual_from_camera_rotation(state.roll, state.pitch, self.R_body_cam)
+        return hough_from_normalized(
+            line_through_rotation(lines, R_vc.T), self.camera.fx, self.camera.fy
+        )
+
+    def planes(self, state: VehicleState) -> np.ndarray:
+        """Planes of the reference lines in the virtual camera frame, (N, 4)."""
+        T = self.T_world_virtual(state)
+        if self.reference_planes is not None:
+            return planes_in_camera(self.reference_planes, T)
+        return planes_in_camera(GROUND_PLANE_NED, T)
+
+    # ---------------------------------------------------------------- maneuver
+    def _facts(self, state: VehicleState) -> Facts:
+        healthy = np.zeros((0, 2))
+        goal = None
+        planes = np.array([0.0, 0.0, 1.0, -1.0])
+        if self.output is not None and self.goal_lines is not None:
+            mask = self.output.tracked
+            lines = self.virtual_lines(self.output.lines_px, state)
+            healthy = lines[mask]
+            goal = self.goal_lines[mask]
+            planes = self.planes(state)[mask]
+        dist, rot = float("nan"), float("nan")
+        if self.goal is not None:
+            dist = float(np.linalg.norm(self.goal.position_ned_m - state.position_ned_m))
+            rot = float((self.goal.yaw - state.yaw + np.pi) % (2 * np.pi) - np.pi)
+        return Facts(
+            link_ok=state.link_ok,
+            armed=state.armed,
+            in_air=state.in_air,
+            healthy_lines=healthy,
+            planes=planes,
+            goal_lines=goal,
+            distance_to_goal_m=dist,
+            rotation_to_goal_rad=rot,
+            R_body_cam=self.R_body_cam,
+        )
+
+    def _evaluate(self, state: VehicleState) -> None:
+        if self.maneuver.state in (ManeuverState.IDLE, ManeuverState.READY):
+            self.maneuver.evaluate(
+                preflight_checks(self._facts(state), self.guidance, self.config.limits)
+            )
+
+    def _maybe_started(self, t: float) -> None:
+        fut = self._pending_start
+        if fut is None or not fut.done():
+            return
+        self._pending_start = None
+        exc = fut.exception()
+        if exc is not None:
+            self.log.add("error", f"offboard start refused: {exc}")
+            self.maneuver.reason = f"offboard start refused: {exc}"
+            self._send_zero()
+            return
+        state = self.vehicle.state()
+        self._evaluate(state)
+        if self.maneuver.state != ManeuverState.READY:
+            self.log.add("error", f"launch cancelled: {self.maneuver.reason}")
+            return
+        lines0 = self.virtual_lines(self.output.lines_px, state)
+        self.servo = TauServo(
+            self.goal_lines, lines0, self.guidance, self.config.limits, self.R_body_cam
+        )
+        self.maneuver.launch(t)
+        self._gaps.clear()
+        self._last_estimate_t = t
+        self.summary = {"t0": t, "position0": state.position_ned_m.copy()}
+        self.log.add("info", f"maneuver launched: Tg = {self.guidance.Tg_s:g} s")
+
+    def _servo(self, t: float, state: VehicleState) -> None:
+        lines = self.virtual_lines(self.output.lines_px, state)
+        tm = self.maneuver.elapsed(t)
+        cmd = self.servo.command(tm, lines, self.planes(state))
+        self.command = np.array([*cmd.v_body, cmd.yawspeed_deg_s])
+        self.vehicle.set_velocity_body(*self.command)
+        self._meter.add("commands")
+        if self.on_command is not None:
+            self.on_command(t, self.command)
+        if tm - self._last_gap_t >= 0.01 or tm < self._last_gap_t:
+            self._last_gap_t = tm
+            self._gaps.append(GapSample(tm, cmd.gaps, cmd.ref_gaps))
+        if tm <= self.guidance.Tg_s:
+            self.summary["gaps_at_tg"] = cmd.gaps
+            self.summary["state_at_tg"] = state
+        self.summary["peak_speed"] = max(
+            self.summary.get("peak_speed", 0.0), float(np.linalg.norm(cmd.v_body))
+        )
+
+    def _finish(self, t: float, state: VehicleState) -> None:
+        self._send_zero()
+        if self.maneuver.state == ManeuverState.DONE:
+            self.log.add("info", "maneuver done: holding")
+        else:
+            self.log.add("error", f"maneuver aborted: {self.maneuver.reason}")
+        self.summary["state_end"] = state
+        self._fut_report(self.vehicle.hold(), "hold")
+
+    def _send_zero(self) -> None:
+        self.command = np.zeros(4)
+        self.vehicle.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+
+    def _fut_report(self, fut: Future, what: str) -> Future:
+        def done(f: Future) -> None:
+            exc = f.exception()
+            if exc is not None:
+                self.log.add("error", f"{what} failed: {exc}")
+
+        fut.add_done_callback(done)
+        return fut
+
+    # ---------------------------------------------------------------- snapshots
+    def _remember(self, events: np.ndarray) -> None:
+        n, cap = len(events), len(self._recent)
+        if n >= cap:
+            self._recent[:] = events[-cap:]
+            self._recent_head, self._recent_n = 0, cap
+            return
+        end = self._recent_head + n
+        if end <= cap:
+            self._recent[self._recent_head : end] = events
+        else:
+            k = cap - self._recent_head
+            self._recent[self._recent_head :] = events[:k]
+            self._recent[: n - k] = events[k:]
+        self._recent_head = end % cap
+        self._recent_n = min(cap, self._recent_n + n)
+
+    def recent_events(self) -> np.ndarray:
+        """The newest events (up to the ring size), oldest first (a copy)."""
+        if self._recent_n < len(self._recent):
+            return self._recent[: self._recent_n].copy()
+        return np.concatenate(
+            [self._recent[self._recent_head :], self._recent[: self._recent_head]]
+        )
+
+    def _publish(self, t: float, state: VehicleState) -> None:
+        self._evaluate(state)
+        out = self.output
+        if out is not None:
+            view = LineView(
+                out.lines_px.copy(),
+                out.tracked.copy(),
+                out.support_rate_hz.copy(),
+                tuple(range(len(out.lines_px))),
+            )
+        else:
+            view = LineView(np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0))
+        goal_px = None
+        if self.goal_lines is not None:
+            goal_px = self.pixel_lines_from_virtual(self.goal_lines, state)
+        self._seq += 1
+        goal_pose = None
+        if self.goal is not None:
+            goal_pose = np.array([*self.goal.position_ned_m, self.goal.yaw])
+        snap = Snapshot(
+            seq=self._seq,
+            t=t,
+            recent_events=self.recent_events(),
+            lines=view,
+            goal_lines_px=goal_px,
+            vehicle=state,
+            maneuver_state=self.maneuver.state.value,
+            maneuver_reason=self.maneuver.reason,
+            checks=tuple(self.maneuver.checks),
+            t_maneuver=self.maneuver.elapsed(t),
+            main_gap=self.servo.main_gap if self.servo is not None else -1,
+            gap_history=tuple(self._gaps),
+            command=self.command.copy(),
+            rates=self._rates,
+            messages=tuple(
+                f"[{m.severity}] {m.text}" for m in self.log.drain() + self.vehicle.messages()
+            ),
+            candidates_px=self.candidates_px.copy(),
+            goal_pose=goal_pose,
+            trail=np.array([p[:3] for p in self._trail]) if self._trail else np.zeros((0, 3)),
+        )
+        self.latest.put(snap)
+
+    # ---------------------------------------------------------------- intents
+    def set_guidance(self, **values: Any) -> Future:
+        """Validate new guidance values now (raises ConfigError naming the key), apply on the loop."""
+        try:
+            new = replace(self.guidance, **values)
+        except ConfigError as exc:
+            raise ConfigError(f"guidance.{exc}") from None
+        except TypeError as exc:
+            raise ConfigError(str(exc)) from None
+
+        def apply() -> GuidanceConfig:
+            if self.maneuver.state in (ManeuverState.RUNNING, ManeuverState.SETTLING):
+                raise ValueError("cannot change guidance during a maneuver")
+            self.guidance = new
+            self.maneuver.guidance = new
+            return new
+
+        return self.call(apply)
+
+    def set_reference(self, segments_world: np.ndarray, planes_world: np.ndarray) -> Future:
+        """Track these 3-D reference lines: the tracker starts from their projection now."""
+
+        def apply() -> int:
+            self._require_not_flying()
+            state = self.vehicle.state()
+            R_vc = virtual_from_camera_rotation(state.roll, state.pitch, self.R_body_cam)
+            lines_v = lines_from_segments(segments_world, self.T_world_virtual(state))
+            lines_px = hough_from_normalized(
+                line_through_rotation(lines_v, R_vc.T), self.camera.fx, self.camera.fy
+            )
+            self.reference_segments = np.asarray(segments_world, dtype=float)
+            self.reference_planes = np.asarray(planes_world, dtype=float)
+            self.tracker = LineTracker.from_config(self.config, lines_px)
+            self.output = None
+            self.goal = None
+            self.goal_lines = None
+            return len(lines_px)
+
+        return self.call(apply)
+
+    def set_goal(self, position_ned_m: np.ndarray, yaw: float, description: str = "") -> Future:
+        """Set the goal pose; the goal lines are the reference lines seen from there."""
+
+        def apply() -> np.ndarray:
+            self._require_not_flying()
+            if self.reference_segments is None:
+                raise ValueError("no reference lines: choose a pattern or pick lines first")
+            pos = np.asarray(position_ned_m, dtype=float)
+            T = transform_from(rot_z(yaw) @ self.R_body_cam, pos)
+            self.goal_lines = lines_from_segments(self.reference_segments, T)
+            self.goal = Goal(
+                self.reference_segments, self.reference_planes, pos, float(yaw), description
+            )
+            self.maneuver.reset()
+            return self.goal_lines
+
+        return self.call(apply)
+
+    def _require_not_flying(self) -> None:
+        if (
+            self.maneuver.state in (ManeuverState.RUNNING, ManeuverState.SETTLING)
+            or self._pending_start
+        ):
+            raise ValueError("not allowed during a maneuver: abort first")
+
+    def launch(self) -> Future:
+        """Start the maneuver if every check passes (raises ValueError naming the failing ones)."""
+
+        def apply() -> None:
+            state = self.vehicle.state()
+            if self.maneuver.state in (ManeuverState.DONE, ManeuverState.ABORTED):
+                self.maneuver.reset()
+            self._evaluate(state)
+            if self.maneuver.state != ManeuverState.READY:
+                names = ", ".join(f"{c.name} ({c.detail})" for c in self.maneuver.failing)
+                raise ValueError(f"cannot launch, failing checks: {names}")
+            if self._pending_start is None:
+                self._send_zero()
+                self._pending_start = self.vehicle.start_offboard()
+
+        return self.call(apply)
+
+    def abort(self, reason: str = "operator abort") -> Future:
+        """Zero velocity, then hold — from any state."""
+
+        def apply() -> None:
+            self._pending_start = None
+            self._send_zero()
+            self.maneuver.abort(reason)
+            self.log.add("warning", reason)
+            self._fut_report(self.vehicle.hold(), "hold")
+
+        return self.call(apply)
+
+    def vehicle_action(self, name: str, *args: float) -> Future:
+        """arm, disarm, takeoff(alt), land, hold, return_to_launch, kill — on the vehicle."""
+        allowed = {"arm", "disarm", "takeoff", "land", "hold", "return_to_launch", "kill"}
+        if name not in allowed:
+            raise ValueError(f"unknown vehicle action {name!r}; allowed {sorted(allowed)}")
+
+        def apply() -> Future:
+            if name in ("land", "hold", "return_to_launch", "kill", "disarm"):
+                self._send_zero()
+                self.maneuver.abort(f"operator {name}")
+            return self._fut_report(getattr(self.vehicle, name)(*args), name)
+
+        return self.call(apply)

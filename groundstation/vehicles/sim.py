@@ -1,0 +1,213 @@
+"""The simulated vehicle: evtau's quadrotor and event camera, as a Vehicle and an event source.
+
+One :class:`SimWorld` steps the PX4-like quadrotor and the simulated DAVIS346 together (lockstep
+in simulated time; the runtime paces it to the wall clock for the dashboard). The flight modes
+stand in for PX4's: the vehicle starts hovering (armed, in air) in HOLD at the configured start
+pose; OFFBOARD passes velocity commands through; HOLD holds the position where it was entered;
+TAKEOFF climbs to an altitude then holds; LAND descends at 0.5 m/s and disarms on the ground;
+RTL flies back above the start then lands; KILL disarms and zeroes the command (no fall is
+modelled).
+Like PX4, offboard can only start after a setpoint has been received.
+"""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import Future
+
+import numpy as np
+
+from evtau.config import Config
+from evtau.sim.simulation import Simulation
+from groundstation.vehicles.base import (
+    MessageLog,
+    VehicleError,
+    VehicleState,
+    done_future,
+    failed_future,
+)
+
+__all__ = ["SimWorld"]
+
+HOLD_GAIN_PER_S = 1.0
+HOLD_MAX_M_S = 1.0
+LAND_SPEED_M_S = 0.5
+
+
+class SimWorld:
+    """The simulated quadrotor (Vehicle) and its event camera (event source)."""
+
+    name = "simulated quadrotor"
+
+    def __init__(self, config: Config, *, pattern=None) -> None:
+        self.config = config
+        self.sim = Simulation(config, pattern=pattern)
+        self.camera = self.sim.camera
+        self.pattern = self.sim.pattern
+        self._lock = threading.Lock()
+        self._log = MessageLog()
+        self._mode = "HOLD"
+        self._armed = True
+        self._setpoint: tuple[float, float, float, float] | None = None
+        s = self.sim.state()
+        self._hold_p = s.position_ned_m.copy()
+        self._hold_yaw = float(s.euler_rad[2])
+        self._target_alt = 0.0
+        self._frozen = False
+        self._last_packet = None
+
+    # ------------------------------------------------------------------ event source
+    def now(self) -> float:
+        return self.sim.t_s
+
+    def read(self, t_until_s: float) -> np.ndarray:
+        """Simulate up to ``t_until_s`` and return the events produced on the way."""
+        with self._lock:
+            self._apply_mode()
+            packet = self.sim.step_until(t_until_s)
+        self._last_packet = packet
+        return packet.events
+
+    def _apply_mode(self) -> None:
+        s = self.sim.state()
+        p, yaw = s.position_ned_m, float(s.euler_rad[2])
+        if self._mode == "OFFBOARD":
+            cmd = self._setpoint or (0.0, 0.0, 0.0, 0.0)
+        elif self._mode in ("HOLD", "TAKEOFF", "RTL_FLY"):
+            target = self._hold_p.copy()
+            if self._mode == "TAKEOFF":
+                target[2] = -self._target_alt
+                if abs(p[2] - target[2]) < 0.05:
+                    self._mode, self._hold_p = "HOLD", target
+            if self._mode == "RTL_FLY" and np.linalg.norm((p - target)[:2]) < 0.1:
+                self._mode = "LAND"
+            e_ned = np.clip(HOLD_GAIN_PER_S * (target - p), -HOLD_MAX_M_S, HOLD_MAX_M_S)
+            c, s_ = np.cos(yaw), np.sin(yaw)
+            fwd, right = c * e_ned[0] + s_ * e_ned[1], -s_ * e_ned[0] + c * e_ned[1]
+            dyaw = (self._hold_yaw - yaw + np.pi) % (2 * np.pi) - np.pi
+            cmd = (fwd, right, e_ned[2], np.degrees(np.clip(dyaw, -0.5, 0.5)))
+        elif self._mode == "LAND":
+            cmd = (0.0, 0.0, LAND_SPEED_M_S, 0.0)
+            if s.height_m < 0.05:
+                self._mode, self._armed, self._frozen = "LANDED", False, True
+                self._log.add("info", "landed, disarmed")
+        else:  # LANDED, KILLED
+            cmd = (0.0, 0.0, 0.0, 0.0)
+        self.sim.set_velocity_body(*cmd)
+
+    # ------------------------------------------------------------------ vehicle
+    def state(self) -> VehicleState:
+        s = self.sim.state()
+        roll, pitch, yaw = (float(a) for a in s.euler_rad)
+        return VehicleState(
+            t_s=s.t_s,
+            position_ned_m=s.position_ned_m.copy(),
+            velocity_ned_m_s=s.velocity_ned_m_s.copy(),
+            roll=roll,
+            pitch=pitch,
+            yaw=yaw,
+            angular_velocity_body=s.body_rates_rad_s.copy(),
+            height_above_ground_m=float(s.height_m),
+            armed=self._armed,
+            in_air=not self._frozen and s.height_m > 0.05,
+            flight_mode=self._mode if self._mode != "RTL_FLY" else "RTL",
+            battery_percent=100.0,
+            health_ok=True,
+            link_ok=True,
+            offboard=self._mode == "OFFBOARD",
+            telemetry_age_s=0.0,
+        )
+
+    def set_velocity_body(
+        self, forward_m_s: float, right_m_s: float, down_m_s: float, yawspeed_deg_s: float
+    ) -> None:
+        self._setpoint = (
+            float(forward_m_s),
+            float(right_m_s),
+            float(down_m_s),
+            float(yawspeed_deg_s),
+        )
+
+    def _enter_hold(self) -> None:
+        s = self.sim.state()
+        self._hold_p = s.position_ned_m.copy()
+        self._hold_yaw = float(s.euler_rad[2])
+        self._mode = "HOLD"
+
+    def start_offboard(self) -> Future:
+        with self._lock:
+            if self._setpoint is None:
+                return self._refuse("offboard start refused: no setpoint received yet (as PX4)")
+            if not self._armed or self._frozen:
+                return self._refuse("offboard start refused: vehicle not armed and flying")
+            self._mode = "OFFBOARD"
+        self._log.add("info", "offboard started")
+        return done_future()
+
+    def stop_offboard(self) -> Future:
+        with self._lock:
+            if self._mode == "OFFBOARD":
+                self._enter_hold()
+        return done_future()
+
+    def arm(self) -> Future:
+        with self._lock:
+            self._armed = True
+            if self._frozen and self._mode in ("LANDED", "KILLED"):
+                self._mode = "LANDED"
+        self._log.add("info", "armed")
+        return done_future()
+
+    def disarm(self) -> Future:
+        with self._lock:
+            if self.sim.state().height_m > 0.1 and not self._frozen:
+                return self._refuse("disarm refused: vehicle in air (land first, or kill)")
+            self._armed = False
+        return done_future()
+
+    def takeoff(self, altitude_m: float) -> Future:
+        with self._lock:
+            if not self._armed:
+                return self._refuse("takeoff refused: not armed")
+            self._frozen = False
+            self._target_alt = float(altitude_m)
+            self._hold_p = self.sim.state().position_ned_m.copy()
+            self._mode = "TAKEOFF"
+        return done_future()
+
+    def hold(self) -> Future:
+        with self._lock:
+            if not self._frozen:
+                self._enter_hold()
+        return done_future()
+
+    def land(self) -> Future:
+        with self._lock:
+            if not self._frozen:
+                self._mode = "LAND"
+        return done_future()
+
+    def return_to_launch(self) -> Future:
+        with self._lock:
+            if not self._frozen:
+                start = np.asarray(self.config.sim.start_position_m, dtype=float)
+                self._hold_p = start
+                self._mode = "RTL_FLY"
+        return done_future()
+
+    def kill(self) -> Future:
+        with self._lock:
+            self._mode, self._armed, self._frozen = "KILLED", False, True
+            self.sim.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+        self._log.add("warning", "motors killed")
+        return done_future()
+
+    def _refuse(self, reason: str) -> Future:
+        self._log.add("error", reason)
+        return failed_future(VehicleError(reason))
+
+    def messages(self):
+        return self._log.drain()
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,102 @@
+"""The maneuver state machine and its named preflight checks."""
+
+import numpy as np
+import pytest
+
+from evtau.config import load_config
+from groundstation.maneuver import Action, Facts, Maneuver, ManeuverState, preflight_checks
+
+CFG = load_config()
+R_BODY_CAM = np.asarray(CFG.mounting.R_body_cam)
+PAD = np.array([[np.pi / 2, -0.2], [0.0, 0.2], [np.pi / 2, 0.2], [0.0, -0.2]])
+GROUND = np.array([0.0, 0.0, 1.0, -2.5])
+
+
+def facts(**kw):
+    base = dict(
+        link_ok=True,
+        armed=True,
+        in_air=True,
+        healthy_lines=PAD,
+        planes=GROUND,
+        goal_lines=PAD * [1, 2],
+        distance_to_goal_m=1.5,
+        rotation_to_goal_rad=0.3,
+        R_body_cam=R_BODY_CAM,
+    )
+    base.update(kw)
+    return Facts(**base)
+
+
+def by_name(checks):
+    return {c.name: c for c in checks}
+
+
+def test_all_checks_pass_for_a_good_setup():
+    checks = preflight_checks(facts(), CFG.guidance, CFG.limits)
+    assert all(c.ok for c in checks), [c for c in checks if not c.ok]
+    assert {"link", "airborne", "lines", "goal", "geometry", "peak_speed", "rotation"} <= set(
+        by_name(checks)
+    )
+
+
+@pytest.mark.parametrize(
+    "kw, name, words",
+    [
+        ({"link_ok": False}, "link", "no vehicle link"),
+        ({"armed": False}, "airborne", "not armed"),
+        ({"in_air": False}, "airborne", "take off"),
+        ({"healthy_lines": PAD[:2]}, "lines", "2 healthy lines"),
+        ({"goal_lines": None}, "goal", "no goal"),
+        (
+            {"healthy_lines": np.array([[0.3, 0.1], [0.3, -0.2], [0.3, 0.4]])},
+            "geometry",
+            "degenerate",
+        ),
+        ({"distance_to_goal_m": 3.0}, "peak_speed", "shortest Tg within the bound is 2.31 s"),
+        ({"rotation_to_goal_rad": np.radians(50)}, "rotation", "must be < 45°"),
+    ],
+)
+def test_each_failing_check_is_named_with_its_reason(kw, name, words):
+    checks = by_name(preflight_checks(facts(**kw), CFG.guidance, CFG.limits))
+    assert not checks[name].ok
+    assert words in checks[name].detail
+    others = [c for n, c in checks.items() if n != name and not c.ok and n != "geometry"]
+    assert not others or name in ("lines",), others
+
+
+def test_state_machine_runs_through_settling_to_done():
+    m = Maneuver(CFG.guidance)
+    m.evaluate(preflight_checks(facts(goal_lines=None), CFG.guidance, CFG.limits))
+    assert m.state == ManeuverState.IDLE
+    with pytest.raises(ValueError, match="failing checks: goal"):
+        m.launch(0.0)
+    m.evaluate(preflight_checks(facts(), CFG.guidance, CFG.limits))
+    assert m.state == ManeuverState.READY
+    m.launch(10.0)
+    assert m.advance(10.5) == Action.COMMAND and m.state == ManeuverState.RUNNING
+    assert m.advance(12.0) == Action.COMMAND and m.state == ManeuverState.SETTLING
+    assert m.advance(13.9) == Action.COMMAND and m.state == ManeuverState.SETTLING
+    assert m.advance(14.0) == Action.STOP and m.state == ManeuverState.DONE
+    assert m.advance(15.0) == Action.NONE
+
+
+def test_fault_aborts_with_reason():
+    m = Maneuver(CFG.guidance)
+    m.evaluate(preflight_checks(facts(), CFG.guidance, CFG.limits))
+    m.launch(0.0)
+    assert m.advance(0.5, fault="tracker lost: 2 healthy lines") == Action.STOP
+    assert m.state == ManeuverState.ABORTED and "tracker lost" in m.reason
+    # checks no longer move an aborted maneuver
+    m.evaluate(preflight_checks(facts(), CFG.guidance, CFG.limits))
+    assert m.state == ManeuverState.ABORTED
+    m.reset()
+    assert m.state == ManeuverState.IDLE
+
+
+def test_no_settling_when_disabled():
+    g = CFG.guidance.__class__(settle_s=0.0)
+    m = Maneuver(g)
+    m.evaluate(preflight_checks(facts(), g, CFG.limits))
+    m.launch(0.0)
+    assert m.advance(2.0) == Action.STOP and m.state == ManeuverState.DONE
