@@ -11,6 +11,7 @@ __all__ = ["main"]
 # subcommand → module whose ``main(argv)`` runs it; imported only when used
 _COMMANDS = {
     ("bench", "sim"): ("evtau.sim.bench", "simulator speed, simulated s per wall s"),
+    ("bench", "tracker"): ("evtau.tracking.bench", "line tracker events/s, estimate rate vs Hough"),
 }
 
 
