@@ -1,4 +1,8 @@
-"""Configuration of the line tracker (paper Section III) and of its per-line EKF."""
+"""Configuration of the line tracker (paper Section III) and of its per-line EKF.
+
+Distances are in pixels of the tracker's Hough space (centred on the principal point); times of
+the event stream in milliseconds of stream time (event timestamps, not wall time).
+"""
 
 from __future__ import annotations
 
@@ -24,6 +28,88 @@ class TrackerConfig(Section):
     frame_events: int = param(2000, "Event frame = the last N events (a count window)", ge=10)
     seed: int = param(0, "Seed of the random event split", ge=0)
 
+    # --- Algorithm 1 (event by event) ---------------------------------------------------------
+    consistency_px: float = param(
+        2.5,
+        "belongToLine: |ρe − ρl| at θl below this assigns the event to line l",
+        unit="px",
+        gt=0.0,
+    )
+    prototype_near_px: float = param(
+        8.0,
+        "nearToAnyPrototype: Manhattan distance to the nearest prototype below this replaces it",
+        unit="px",
+        gt=0.0,
+    )
+    prototype_spacing_px: float = param(
+        16.0,
+        "fitsIn: a new prototype must be farther than this (Manhattan) from every prototype",
+        unit="px",
+        gt=0.0,
+    )
+    max_per_prototype: int = param(
+        4, "Bound on the entries of B_l coming from the same prototype", ge=1, le=1024
+    )
+    aging_ms: float = param(
+        50.0,
+        "Prototypes and buffer entries older than this (stream time) are deleted",
+        unit="ms",
+        gt=0.0,
+    )
+    min_fit_spread_px: float = param(
+        4.0,
+        "θ of B_l is estimated only when its events spread at least this (std along the line)",
+        unit="px",
+        gt=0.0,
+    )
+    min_fit_events: int = param(
+        8, "B_l moves the EKF only once it holds at least this many events", ge=2, le=1024
+    )
+    max_step_deg: float = param(
+        10.0,
+        "A centroid θ jump larger than this is a re-anchoring, not a motion",
+        unit="deg",
+        gt=0.0,
+    )
+
+    # --- event-frame tracker (Section III-B) ---------------------------------------------------
+    frame_stride: int = param(
+        0, "New events between two event frames (0: frame_events, i.e. disjoint frames)", ge=0
+    )
+    hough_theta_deg: float = param(0.5, "Hough θ resolution", unit="deg", gt=0.0, le=10.0)
+    hough_rho_px: float = param(1.0, "Hough ρ resolution", unit="px", gt=0.0, le=20.0)
+    assoc_gate_theta_deg: float = param(
+        4.0,
+        "Association gate in θ between a tracked line and a frame candidate",
+        unit="deg",
+        gt=0.0,
+    )
+    assoc_gate_rho_px: float = param(
+        6.0, "Association gate in ρ between a tracked line and a frame candidate", unit="px", gt=0.0
+    )
+    theta_scale_px: float = param(
+        100.0, "Weight of θ in the Manhattan Hough distance |Δθ|·s + |Δρ|", unit="px/rad", gt=0.0
+    )
+    frame_min_votes: int = param(12, "Votes a Hough cluster needs to be a candidate", ge=2)
+
+    # --- health, loss and re-acquisition -------------------------------------------------------
+    lost_age_ms: float = param(
+        100.0, "A line whose newest accepted event is older than this is lost", unit="ms", gt=0.0
+    )
+    lost_std_px: float = param(
+        5.0, "A line whose ρ standard deviation exceeds this is lost", unit="px", gt=0.0
+    )
+    reacquire_gate_factor: float = param(
+        2.0, "Association gates of a lost line are widened by this factor", ge=1.0, le=10.0
+    )
+    support_window_ms: float = param(
+        50.0, "Time constant of the support-rate average", unit="ms", gt=0.0
+    )
+
+    # --- detector (candidate lines for the operator) -------------------------------------------
+    detect_min_votes: int = param(30, "Votes a line needs to be proposed by the detector", ge=2)
+    detect_max_lines: int = param(16, "Most lines the detector proposes", ge=1, le=256)
+
     def check(self) -> None:
         if self.gamma_e + self.gamma_i > 1.0 + 1e-12:
             raise ConfigError(
@@ -35,6 +121,21 @@ class TrackerConfig(Section):
                 f"buffer_size = {self.buffer_size} is out of range; allowed ≥ n_prototypes "
                 f"({self.n_prototypes})"
             )
+        if self.max_per_prototype > self.buffer_size:
+            raise ConfigError(
+                f"max_per_prototype = {self.max_per_prototype} is out of range; allowed ≤ "
+                f"buffer_size ({self.buffer_size})"
+            )
+        if self.min_fit_events > self.buffer_size:
+            raise ConfigError(
+                f"min_fit_events = {self.min_fit_events} is out of range; allowed ≤ buffer_size "
+                f"({self.buffer_size})"
+            )
+        if self.frame_stride > self.frame_events:
+            raise ConfigError(
+                f"frame_stride = {self.frame_stride} is out of range; allowed ≤ frame_events "
+                f"({self.frame_events}) (0: frame_events)"
+            )
 
 
 @dataclass(frozen=True)
@@ -43,4 +144,22 @@ class EkfConfig(Section):
 
     observation_reliability: float = param(
         2.0, "How much more reliable observations are than predictions (variance ratio)", gt=0.0
+    )
+    prediction_std_theta_deg: float = param(
+        0.02, "Process noise of one event-by-event prediction, θ", unit="deg", gt=0.0
+    )
+    prediction_std_rho_px: float = param(
+        0.05, "Process noise of one event-by-event prediction, ρ", unit="px", gt=0.0
+    )
+    min_observation_std_theta_deg: float = param(
+        0.05, "Floor of the event-frame observation noise, θ", unit="deg", gt=0.0
+    )
+    min_observation_std_rho_px: float = param(
+        0.1, "Floor of the event-frame observation noise, ρ", unit="px", gt=0.0
+    )
+    initial_std_theta_deg: float = param(
+        1.0, "Standard deviation of an initial (given) line, θ", unit="deg", gt=0.0
+    )
+    initial_std_rho_px: float = param(
+        2.0, "Standard deviation of an initial (given) line, ρ", unit="px", gt=0.0
     )

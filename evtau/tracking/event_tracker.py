@@ -1,0 +1,261 @@
+"""Event-by-event line tracker: Algorithm 1 of the paper (Section III-A), as numba kernels.
+
+State of line l (arrays indexed by l, allocated by :class:`EventTrackerState`):
+
+- prototypes P_l: ``proto_u/proto_v`` (pixel) and ``proto_t`` (µs; −1 marks an empty slot);
+- buffer B_l: ``buf_u/buf_v/buf_t`` grouped by the prototype each entry came from (FIFOs);
+- the event Hough space of B_l, kept as the moment sums ``sums`` = (n, Σu, Σv, Σu², Σuv, Σv²)
+  in int64 over integer pixels, so adding and removing an entry is exact (no drift after
+  millions of updates);
+- the event-by-event line ``line`` (θ, ρ) and whether it is defined, ``valid``.
+
+The line as the centroid of the event Hough space of B_l
+--------------------------------------------------------
+Each buffered event (u, v) is a curve ρ = u cos θ + v sin θ in the Hough space. Summing the votes
+of the curves over a θ window around θ_l gives a centroid that cannot move in θ (every curve votes
+once per column), so the centroid is taken where the curves concentrate: in the column θ where the
+votes of B_l are tightest (the minimum spread of ρ_e(θ) over B_l), at their mean ρ̄(θ). Equivalently,
+every pair (e_i, e_j) of B_l defines one Hough point (θ_ij, ρ_ij) exactly, and this is their centroid
+weighted by the squared baseline |e_i − e_j|² (Lagrange's identity turns the pairwise sum into the
+moments of B_l, in doubled angle because θ is defined modulo π). It is the total-least-squares line
+of B_l, computed in O(1) from the sums: adding the new entry and removing the deleted one is the
+paper's incremental update of the Hough space (Section III-A, "This computation is efficient").
+
+Distances follow Algorithm 1 ("For efficiency, it uses the Manhattan distance"): |Δu| + |Δv|
+between an event and a prototype; the consistency test compares (θl, ρl) with (θl, ρe),
+ρe = u cos θl + v sin θl, i.e. |ρe − ρl|.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["EventTrackerState", "age_line", "assign_event", "consistent_line", "fit_buffer"]
+
+# outcomes of one event
+NO_LINE = -1
+SEVERAL_LINES = -2
+SPURIOUS = 0
+ACCEPTED = 1
+
+
+class EventTrackerState:
+    """Arrays of Algorithm 1 for ``n_lines`` lines (see the module docstring).
+
+    B_l is stored by prototype: prototype k of line l owns a FIFO of at most ``max_per`` entries
+    (``buf_*[l, k, :]``, oldest at ``head[l, k]``, ``count[l, k]`` of them), so the oldest entry of
+    a prototype, and of B_l, are found in O(N_P) without scanning the buffer.
+    """
+
+    def __init__(self, n_lines: int, n_prototypes: int, buffer_size: int, max_per: int) -> None:
+        shape = (n_lines, n_prototypes, max_per)
+        self.proto_u = np.zeros((n_lines, n_prototypes), dtype=np.int64)
+        self.proto_v = np.zeros((n_lines, n_prototypes), dtype=np.int64)
+        self.proto_t = np.full((n_lines, n_prototypes), -1, dtype=np.int64)
+        self.buf_u = np.zeros(shape, dtype=np.int64)
+        self.buf_v = np.zeros(shape, dtype=np.int64)
+        self.buf_t = np.zeros(shape, dtype=np.int64)
+        self.head = np.zeros((n_lines, n_prototypes), dtype=np.int64)
+        self.count = np.zeros((n_lines, n_prototypes), dtype=np.int64)
+        self.sums = np.zeros((n_lines, 6), dtype=np.int64)
+        self.line = np.zeros((n_lines, 2), dtype=np.float64)
+        self.valid = np.zeros(n_lines, dtype=np.int8)
+        self.buffer_size = buffer_size
+
+    def clear(self, l: int) -> None:
+        """Forget P_l and B_l (re-initialisation of line ``l``)."""
+        self.proto_t[l] = -1
+        self.count[l] = 0
+        self.head[l] = 0
+        self.sums[l] = 0
+        self.valid[l] = 0
+
+    def buffer_len(self) -> np.ndarray:
+        """|B_l| per line (N,)."""
+        return self.count.sum(axis=1)
+
+    def buffer_events(self, l: int) -> np.ndarray:
+        """The (u, v, t, prototype) rows of B_l, shape (|B_l|, 4)."""
+        rows = []
+        m = self.buf_u.shape[2]
+        for k in range(self.proto_t.shape[1]):
+            for j in range(int(self.count[l, k])):
+                i = (int(self.head[l, k]) + j) % m
+                rows.append((self.buf_u[l, k, i], self.buf_v[l, k, i], self.buf_t[l, k, i], k))
+        return np.array(rows, dtype=np.int64).reshape(-1, 4)
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        return (
+            self.proto_u,
+            self.proto_v,
+            self.proto_t,
+            self.buf_u,
+            self.buf_v,
+            self.buf_t,
+            self.head,
+            self.count,
+            self.sums,
+            self.line,
+            self.valid,
+        )
+
+
+@njit(cache=True, nogil=True, inline="always")
+def consistent_line(x, y, cos_t, sin_t, rho, gate):
+    """belongToLine over all lines: the only consistent line, NO_LINE or SEVERAL_LINES.
+
+    ``x, y`` are centred pixel coordinates; line k is consistent when |x cos θk + y sin θk − ρk|
+    is below ``gate`` (the distance of (θk, ρe) from (θk, ρk) in the Hough space).
+    """
+    found = NO_LINE
+    for k in range(cos_t.shape[0]):
+        d = x * cos_t[k] + y * sin_t[k] - rho[k]
+        if -gate < d < gate:
+            if found != NO_LINE:
+                return SEVERAL_LINES
+            found = k
+    return found
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pop_oldest(l, k, buf_u, buf_v, head, count, sums):
+    """Remove the oldest entry of prototype k from B_l and from the Hough-space sums."""
+    i = head[l, k]
+    u = buf_u[l, k, i]
+    v = buf_v[l, k, i]
+    sums[l, 0] -= 1
+    sums[l, 1] -= u
+    sums[l, 2] -= v
+    sums[l, 3] -= u * u
+    sums[l, 4] -= u * v
+    sums[l, 5] -= v * v
+    head[l, k] = i + 1 if i + 1 < buf_u.shape[2] else 0
+    count[l, k] -= 1
+
+
+@njit(cache=True, nogil=True)
+def age_line(l, t_old, proto_t, buf_u, buf_v, buf_t, head, count, sums):
+    """Delete prototypes and buffer entries of line l with timestamps before ``t_old``."""
+    for k in range(proto_t.shape[1]):
+        if 0 <= proto_t[l, k] < t_old:
+            proto_t[l, k] = -1
+        while count[l, k] > 0 and buf_t[l, k, head[l, k]] < t_old:
+            _pop_oldest(l, k, buf_u, buf_v, head, count, sums)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2):
+    """Centroid of the event Hough space of B_l (module docstring): (θ, ρ, defined).
+
+    θ is given in the representation closest to ``theta_ref``; ρ in centred pixels. The line is
+    defined when B_l holds at least ``min_events`` events spreading along it with variance at
+    least ``min_spread2``.
+    """
+    n = sums_l[0]
+    if n < max(min_events, 2):
+        return theta_ref, 0.0, False
+    su = sums_l[1]
+    sv = sums_l[2]
+    # n² × central second moments, exact in int64
+    cuu = float(n * sums_l[3] - su * su)
+    cuv = float(n * sums_l[4] - su * sv)
+    cvv = float(n * sums_l[5] - sv * sv)
+    nn = float(n) * float(n)
+    half_diff = 0.5 * (cuu - cvv)
+    lam1 = (0.5 * (cuu + cvv) + math.sqrt(half_diff * half_diff + cuv * cuv)) / nn
+    if lam1 < min_spread2:
+        return theta_ref, 0.0, False
+    # direction of largest spread φ; the normal is φ + π/2
+    theta = 0.5 * math.atan2(2.0 * cuv, cuu - cvv) + 0.5 * math.pi
+    theta += math.pi * math.floor((theta_ref - theta) / math.pi + 0.5)
+    mu = su / n - cx
+    mv = sv / n - cy
+    return theta, mu * math.cos(theta) + mv * math.sin(theta), True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def assign_event(
+    l,
+    u,
+    v,
+    t,
+    near,
+    spacing,
+    buffer_size,
+    t_old,
+    proto_u,
+    proto_v,
+    proto_t,
+    buf_u,
+    buf_v,
+    buf_t,
+    head,
+    count,
+    sums,
+):
+    """Algorithm 1 after belongToLine chose line l: prototypes P_l, then buffer B_l.
+
+    Returns ACCEPTED (P_l and B_l updated, the Hough space of B_l changed) or SPURIOUS.
+    Entries older than ``t_old`` are aged out on the way (Section III-A, "old elements of P_l and
+    B_l are deleted by using their timestamp").
+    """
+    n_proto = proto_t.shape[1]
+    max_per = buf_u.shape[2]
+    best = -1
+    best_d = 1 << 62
+    free = -1
+    n_p = 0
+    for k in range(n_proto):
+        while count[l, k] > 0 and buf_t[l, k, head[l, k]] < t_old:  # aging of B_l
+            _pop_oldest(l, k, buf_u, buf_v, head, count, sums)
+        tk = proto_t[l, k]
+        if tk < 0 or tk < t_old:  # empty (−1) or aged prototype
+            proto_t[l, k] = -1
+            if free < 0:
+                free = k
+            continue
+        n_p += 1
+        d = abs(u - proto_u[l, k]) + abs(v - proto_v[l, k])  # Manhattan
+        if d < best_d:
+            best_d = d
+            best = k
+    if best >= 0 and best_d <= near:  # nearToAnyPrototype → replacePrototype
+        k = best
+    elif n_p < n_proto and (best < 0 or best_d > spacing):  # ¬isFull ∧ fitsIn → addPrototype
+        k = free
+    else:  # far from every prototype: spurious
+        return SPURIOUS
+    proto_u[l, k] = u
+    proto_v[l, k] = v
+    proto_t[l, k] = t
+    # B_l: at most max_per entries per prototype (its oldest makes room), at most buffer_size
+    # entries in all (the oldest of B_l makes room)
+    if count[l, k] >= max_per:
+        _pop_oldest(l, k, buf_u, buf_v, head, count, sums)
+    elif sums[l, 0] >= buffer_size:
+        oldest = -1
+        t_min = 1 << 62
+        for j in range(n_proto):
+            if count[l, j] > 0:
+                tj = buf_t[l, j, head[l, j]]
+                if tj < t_min:
+                    t_min = tj
+                    oldest = j
+        _pop_oldest(l, oldest, buf_u, buf_v, head, count, sums)
+    i = head[l, k] + count[l, k]
+    if i >= max_per:
+        i -= max_per
+    buf_u[l, k, i] = u
+    buf_v[l, k, i] = v
+    buf_t[l, k, i] = t
+    count[l, k] += 1
+    sums[l, 0] += 1
+    sums[l, 1] += u
+    sums[l, 2] += v
+    sums[l, 3] += u * u
+    sums[l, 4] += u * v
+    sums[l, 5] += v * v
+    return ACCEPTED

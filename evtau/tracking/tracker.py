@@ -1,0 +1,380 @@
+"""The line tracker of the paper (Section III): split, event-by-event, event-frame, EKF per line.
+
+Usage::
+
+    tracker = LineTracker(TrackerConfig(), camera, initial_lines_px)  # (N, 2) [θ, ρ] centred px
+    out = tracker.process(events)     # one packet (EVENT_DTYPE), time-ordered
+    out.lines_px, out.covariances, out.health
+
+Lines are in the tracker's Hough space: pixels centred on the principal point (u − cx, v − cy),
+ρ = x cos θ + y sin θ, canonical θ ∈ [0, π) on output.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from evtau.events.dtype import EVENT_DTYPE
+from evtau.geometry.camera import Camera
+from evtau.geometry.lines import as_lines
+from evtau.tracking.ekf import canonical_state
+from evtau.tracking.event_tracker import EventTrackerState
+from evtau.tracking.frame_tracker import FrameTrackerState
+from evtau.tracking.health import LineHealth
+from evtau.tracking.packet import (
+    C_FRAMES,
+    C_MULTI,
+    C_NONE,
+    C_PRED,
+    C_REACQ,
+    C_SPUR,
+    C_UPD,
+    F_AGE_US,
+    F_SUPPORT,
+    F_TRACKED_US,
+    H_ACCEPTED,
+    H_LAST_T,
+    H_LAST_UPDATE_T,
+    H_LOST_COUNT,
+    H_UPDATES,
+    N_COUNTERS,
+    N_FHEALTH,
+    N_HEALTH,
+    N_PARAMS,
+    P_AGING,
+    P_BUFSIZE,
+    P_CX,
+    P_CY,
+    P_DRH,
+    P_DTH,
+    P_GATE,
+    P_GRH,
+    P_GTH,
+    P_LOSTAGE,
+    P_LOSTVAR,
+    P_MAXSTEP,
+    P_MINFIT,
+    P_MINVOTES,
+    P_NEAR,
+    P_QRH,
+    P_QTH,
+    P_REL,
+    P_RMINRH,
+    P_RMINTH,
+    P_SCALE,
+    P_SPACING,
+    P_SPREAD2,
+    P_STRIDE,
+    P_WIDEN,
+    check_packet,
+    process_packet,
+)
+from evtau.tracking.params import EkfConfig, TrackerConfig
+from evtau.tracking.split import EventSplitter
+
+__all__ = ["LineTracker", "TrackerOutput", "check_events"]
+
+
+@dataclass(frozen=True)
+class TrackerOutput:
+    """The fused estimate after one packet."""
+
+    lines_px: np.ndarray
+    """Fused lines, shape (N, 2) [θ, ρ], canonical, centred pixels."""
+    covariances: np.ndarray
+    """EKF covariances, shape (N, 2, 2), in the canonical representation."""
+    tracked: np.ndarray
+    """Boolean mask (N,) of lines currently tracked (not lost); details: LineTracker.health()."""
+    support_rate_hz: np.ndarray
+    """Events accepted per second of stream time, per line (N,)."""
+    age_us: np.ndarray
+    """Stream time since each line's newest accepted event (N,) int64."""
+    t_us: int
+    """Timestamp of the estimate: the newest event processed (−1 before any event)."""
+    n_estimates: int
+    """Fused estimates produced in this packet: EKF predictions + updates."""
+    n_predictions: int
+    n_updates: int
+    n_discarded_several: int
+    """Events consistent with several lines (intersections), discarded."""
+    n_discarded_none: int
+    """Events consistent with no line, discarded."""
+    n_spurious: int
+    """Events consistent with one line but far from its prototypes, discarded."""
+    n_frames: int
+    n_reacquired: int
+
+
+def check_events(events: np.ndarray, camera: Camera, t_min: int | None = None) -> None:
+    """Raise ValueError/TypeError if ``events`` is not a valid, time-ordered packet for ``camera``.
+
+    ``t_min``: the previous packet's last timestamp (time must not run backwards across packets).
+    """
+    if not isinstance(events, np.ndarray) or (
+        events.dtype is not EVENT_DTYPE and events.dtype != EVENT_DTYPE
+    ):
+        got = events.dtype if isinstance(events, np.ndarray) else type(events).__name__
+        raise TypeError(f"events: expected a numpy array of EVENT_DTYPE {EVENT_DTYPE}, got {got}")
+    if events.ndim != 1:
+        raise ValueError(f"events: expected shape (N,), got {events.shape}")
+    if len(events) == 0:
+        return
+    t, x, y = events["t"], events["x"], events["y"]
+    code, i = check_packet(
+        t, x, y, -(2**62) if t_min is None else t_min, camera.width, camera.height
+    )
+    if code == 1:
+        raise ValueError(
+            f"events: timestamps must not run backwards; packet starts at t={int(t[0])} µs, "
+            f"before the previous packet's last event t={t_min} µs"
+        )
+    if code == 2:
+        raise ValueError(
+            f"events: timestamps must be non-decreasing; t[{i}]={int(t[i])} µs < "
+            f"t[{i - 1}]={int(t[i - 1])} µs"
+        )
+    if code == 3:
+        bad = int(np.count_nonzero((x >= camera.width) | (y >= camera.height)))
+        raise ValueError(
+            f"events: pixel ({int(x[i])}, {int(y[i])}) at index {i} is outside the "
+            f"{camera.width}×{camera.height} sensor ({bad} such events)"
+        )
+
+
+class LineTracker:
+    """Tracks N lines through the event stream (paper Section III).
+
+    ``initial_lines_px``: shape (N, 2) [θ, ρ] in centred pixels (the operator's pick or a
+    pattern's projection). ``process`` takes time-ordered packets of EVENT_DTYPE.
+    """
+
+    def __init__(
+        self,
+        config: TrackerConfig,
+        camera: Camera,
+        initial_lines_px: np.ndarray,
+        ekf: EkfConfig | None = None,
+    ) -> None:
+        if not isinstance(config, TrackerConfig):
+            raise TypeError(f"config: expected TrackerConfig, got {type(config).__name__}")
+        self.config = config
+        self.ekf_config = ekf if ekf is not None else EkfConfig()
+        self.camera = camera
+        self._prm = self._params()
+        self._init_state(self._check_lines(initial_lines_px))
+
+    @classmethod
+    def from_config(cls, cfg, initial_lines_px: np.ndarray) -> LineTracker:
+        """From an :class:`evtau.config.Config` (its tracker, ekf and camera sections)."""
+        return cls(cfg.tracker, Camera.from_config(cfg.camera), initial_lines_px, cfg.ekf)
+
+    # --- set-up --------------------------------------------------------------------------------
+    @staticmethod
+    def _check_lines(lines: np.ndarray) -> np.ndarray:
+        a = np.asarray(lines, dtype=float)
+        if a.ndim != 2 or a.shape[1] != 2:
+            raise ValueError(
+                f"initial_lines_px: expected shape (N, 2) of [theta, rho], got {a.shape}"
+            )
+        if a.shape[0] == 0:
+            raise ValueError("initial_lines_px: expected at least one line, got 0")
+        return as_lines(a, "initial_lines_px")
+
+    def _params(self) -> np.ndarray:
+        c, e, cam = self.config, self.ekf_config, self.camera
+        p = np.zeros(N_PARAMS)
+        p[P_CX], p[P_CY] = cam.cx, cam.cy
+        p[P_GATE] = c.consistency_px
+        p[P_NEAR] = c.prototype_near_px
+        p[P_SPACING] = c.prototype_spacing_px
+        p[P_BUFSIZE] = c.buffer_size
+        p[P_AGING] = round(c.aging_ms * 1000.0)
+        p[P_SPREAD2] = c.min_fit_spread_px**2
+        p[P_MINFIT] = c.min_fit_events
+        p[P_MAXSTEP] = math.radians(c.max_step_deg)
+        p[P_STRIDE] = c.frame_stride or c.frame_events
+        p[P_DTH] = math.radians(c.hough_theta_deg)
+        p[P_DRH] = c.hough_rho_px
+        p[P_GTH] = math.radians(c.assoc_gate_theta_deg)
+        p[P_GRH] = c.assoc_gate_rho_px
+        p[P_SCALE] = c.theta_scale_px
+        p[P_MINVOTES] = c.frame_min_votes
+        p[P_WIDEN] = c.reacquire_gate_factor
+        p[P_QTH] = math.radians(e.prediction_std_theta_deg) ** 2
+        p[P_QRH] = e.prediction_std_rho_px**2
+        p[P_REL] = e.observation_reliability
+        p[P_RMINTH] = math.radians(e.min_observation_std_theta_deg) ** 2
+        p[P_RMINRH] = e.min_observation_std_rho_px**2
+        p[P_LOSTAGE] = c.lost_age_ms * 1000.0
+        p[P_LOSTVAR] = c.lost_std_px**2
+        return p
+
+    def _init_state(self, lines: np.ndarray) -> None:
+        c, cam = self.config, self.camera
+        n = lines.shape[0]
+        self._x = lines.copy()
+        self._P = np.zeros((n, 2, 2))
+        self._P[:, 0, 0] = math.radians(self.ekf_config.initial_std_theta_deg) ** 2
+        self._P[:, 1, 1] = self.ekf_config.initial_std_rho_px**2
+        self._Qacc = np.zeros((n, 2))
+        self._cos = np.cos(self._x[:, 0])
+        self._sin = np.sin(self._x[:, 0])
+        self._lost = np.zeros(n, dtype=np.int8)
+        self._hl = np.zeros((n, N_HEALTH), dtype=np.int64)
+        self._hl[:, H_LAST_T] = -1
+        self._hl[:, H_LAST_UPDATE_T] = -1
+        self._ev = EventTrackerState(n, c.n_prototypes, c.buffer_size, c.max_per_prototype)
+        self._ev.line[:] = self._x
+        widen = c.reacquire_gate_factor
+        ht = math.ceil(widen * c.assoc_gate_theta_deg / c.hough_theta_deg)
+        hr = math.ceil(widen * c.assoc_gate_rho_px / c.hough_rho_px)
+        self._fr = FrameTrackerState(
+            n, c.frame_events, cam.width, cam.height, (2 * ht + 3, 2 * hr + 3)
+        )
+        self._splitter = EventSplitter(c.gamma_e, c.gamma_i, c.seed)
+        self._counters = np.zeros(N_COUNTERS, dtype=np.int64)
+        self._t_us = -1
+        self._t_start = -1
+        self._fh = np.zeros((n, N_FHEALTH))
+        self._tau_us = self.config.support_window_ms * 1000.0
+
+    def reset(self, lines_px: np.ndarray) -> None:
+        """Restart tracking from the lines (N, 2) (the number of lines may change).
+
+        The split's random stream and the stream clock carry on; everything else starts afresh.
+        """
+        lines = self._check_lines(lines_px)
+        splitter, t = self._splitter, self._t_us
+        self._init_state(lines)
+        self._splitter, self._t_us = splitter, t
+
+    # --- processing ----------------------------------------------------------------------------
+    def process(self, events: np.ndarray, *, check: bool = True) -> TrackerOutput:
+        """Process one packet (EVENT_DTYPE, shape (M,), time-ordered) and return the estimate.
+
+        With ``check`` (the default) a packet with decreasing timestamps (also across packets),
+        pixels outside the sensor or the wrong dtype is refused with ValueError/TypeError before
+        any state changes. An empty packet returns the current estimate with no new estimates.
+        ``check=False`` skips the O(M) checks for trusted sources (pixels outside the sensor are
+        then ignored by the event frame but are not otherwise rejected).
+        """
+        if check:
+            check_events(events, self.camera, self._t_us if self._t_us >= 0 else None)
+        n = len(events)
+        self._counters[:] = 0
+        if n == 0:
+            return self._output()
+        # contiguous columns: one compiled specialisation, streaming memory access
+        t = np.ascontiguousarray(events["t"])
+        if self._t_start < 0:
+            self._t_start = int(t[0])
+            self._hl[self._hl[:, H_LAST_T] < 0, H_LAST_T] = int(t[0])
+        t_prev = self._t_us if self._t_us >= 0 else int(t[0])
+        labels = self._splitter.labels(n)
+        ev, fr = self._ev, self._fr
+        t_last = process_packet(
+            t,
+            np.ascontiguousarray(events["x"]),
+            np.ascontiguousarray(events["y"]),
+            labels,
+            self._prm,
+            self._x,
+            self._P,
+            self._Qacc,
+            self._cos,
+            self._sin,
+            self._lost,
+            self._hl,
+            *ev.arrays(),
+            fr.ring_u,
+            fr.ring_v,
+            fr.counters,
+            fr.image,
+            fr.pix_x,
+            fr.pix_y,
+            fr.acc,
+            fr.cand,
+            self._counters,
+            t_prev,
+            self._tau_us,
+            self._fh,
+        )
+        if t_last >= 0:
+            self._t_us = int(t_last)
+        return self._output()
+
+    def _output(self) -> TrackerOutput:
+        c = self._counters
+        lines, cov = canonical_state(self._x, self._P)
+        return TrackerOutput(
+            lines_px=lines,
+            covariances=cov,
+            tracked=self._lost == 0,
+            support_rate_hz=self._fh[:, F_SUPPORT].copy(),
+            age_us=self._fh[:, F_AGE_US].astype(np.int64),
+            t_us=self._t_us,
+            n_estimates=int(c[C_PRED] + c[C_UPD]),
+            n_predictions=int(c[C_PRED]),
+            n_updates=int(c[C_UPD]),
+            n_discarded_several=int(c[C_MULTI]),
+            n_discarded_none=int(c[C_NONE]),
+            n_spurious=int(c[C_SPUR]),
+            n_frames=int(c[C_FRAMES]),
+            n_reacquired=int(c[C_REACQ]),
+        )
+
+    # --- state ---------------------------------------------------------------------------------
+    @property
+    def n_lines(self) -> int:
+        return self._x.shape[0]
+
+    @property
+    def lines_px(self) -> np.ndarray:
+        """Fused lines (N, 2), canonical [θ, ρ] in centred pixels."""
+        return canonical_state(self._x, self._P)[0]
+
+    @property
+    def covariances(self) -> np.ndarray:
+        """EKF covariances (N, 2, 2) of :attr:`lines_px`."""
+        return canonical_state(self._x, self._P)[1]
+
+    @property
+    def event_lines_px(self) -> np.ndarray:
+        """The event-by-event tracker's own lines (N, 2) (centroids of B_l), canonical."""
+        return canonical_state(self._ev.line, self._P)[0]
+
+    @property
+    def event_state(self) -> EventTrackerState:
+        """Algorithm 1's state (prototypes, buffers), for inspection; do not modify."""
+        return self._ev
+
+    def health(self) -> tuple[LineHealth, ...]:
+        """Health of every line (see :class:`LineHealth`)."""
+        t = self._t_us
+        elapsed = max(t - self._t_start, 0) if self._t_start >= 0 else 0
+        out = []
+        for l in range(self.n_lines):
+            last = int(self._hl[l, H_LAST_T])
+            upd = int(self._hl[l, H_LAST_UPDATE_T])
+            out.append(
+                LineHealth(
+                    index=l,
+                    tracked=not bool(self._lost[l]),
+                    support_rate_hz=float(self._fh[l, F_SUPPORT]),
+                    age_us=max(t - last, 0) if last >= 0 and t >= 0 else 0,
+                    frame_age_us=(t - upd) if upd >= 0 else -1,
+                    std_theta_rad=float(math.sqrt(max(self._P[l, 0, 0], 0.0))),
+                    std_rho_px=float(math.sqrt(max(self._P[l, 1, 1], 0.0))),
+                    n_accepted=int(self._hl[l, H_ACCEPTED]),
+                    n_updates=int(self._hl[l, H_UPDATES]),
+                    tracked_us=int(self._fh[l, F_TRACKED_US]),
+                    lost_count=int(self._hl[l, H_LOST_COUNT]),
+                    lifetime=min(float(self._fh[l, F_TRACKED_US] / elapsed), 1.0)
+                    if elapsed > 0
+                    else 1.0,
+                )
+            )
+        return tuple(out)

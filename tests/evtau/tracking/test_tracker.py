@@ -1,0 +1,161 @@
+"""The whole tracker: accuracy, θ wrap, loss and re-acquisition, malformed input."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from conftest import events_on_line
+
+from evtau.config import load_config
+from evtau.events.dtype import make_events
+from evtau.geometry.lines import closest_representation
+from evtau.tracking.detector import detect_lines
+from evtau.tracking.params import TrackerConfig
+from evtau.tracking.synthetic import MovingSegments, line_error_px, square_pattern
+from evtau.tracking.tracker import LineTracker
+
+
+def _run(scene, events, cfg=None, packet_us=1000):
+    tr = LineTracker(cfg or TrackerConfig(), scene.camera, scene.lines_at(0))
+    t = events["t"]
+    idx = np.searchsorted(t, np.arange(0, int(t[-1]) + packet_us + 1, packet_us))
+    outs = [tr.process(events[a:b]) for a, b in zip(idx[:-1], idx[1:], strict=True)]
+    return tr, [o for o in outs if o.t_us >= 0]
+
+
+def test_tracks_moving_lines_within_one_pixel():
+    scene = MovingSegments(square_pattern(), omega_rad_s=0.4, amplitude_px=(20.0, 12.0))
+    ev = scene.events(0.6, rate_per_line_hz=150_000, noise_rate_hz=50_000, seed=1)
+    tr, outs = _run(scene, ev)
+    err = np.array(
+        [line_error_px(o.lines_px, scene.segments_at(o.t_us), scene.camera) for o in outs]
+    )
+    assert err.mean() < 1.0, err.mean(axis=0)
+    assert np.percentile(err, 99) < 2.5
+    assert all(h.tracked for h in tr.health())
+    assert sum(o.n_updates for o in outs) > 50  # the event frames did contribute
+    # the scene moved far more than the error: the tracker followed it
+    moved = line_error_px(scene.lines_at(0), scene.segments_at(outs[-1].t_us), scene.camera)
+    assert moved.min() > 5.0
+
+
+def test_line_rotating_through_theta_zero_is_tracked_without_jump():
+    # a vertical line (θ = 0 ≡ π) off the centre, rotating through vertical at t = 0.3 s
+    seg = np.array([[[40.0, -90.0], [40.0, 90.0]]])
+    c, s = math.cos(-0.3), math.sin(-0.3)
+    seg = seg @ np.array([[c, -s], [s, c]]).T
+    scene = MovingSegments(seg, omega_rad_s=1.0, amplitude_px=(0.0, 0.0))
+    ev = scene.events(0.6, rate_per_line_hz=150_000, noise_rate_hz=10_000, seed=2)
+    _, outs = _run(scene, ev)
+    thetas = np.array([o.lines_px[0, 0] for o in outs])
+    assert thetas.min() < 0.2 and thetas.max() > math.pi - 0.2  # canonical θ did wrap
+    err = np.array([line_error_px(o.lines_px, scene.segments_at(o.t_us))[0] for o in outs])
+    assert err.max() < 2.0
+    steps = [
+        np.abs(closest_representation(b.lines_px[0], a.lines_px[0]) - a.lines_px[0])
+        for a, b in zip(outs[:-1], outs[1:], strict=True)
+    ]
+    steps = np.array(steps)
+    assert steps[:, 0].max() < 0.05 and steps[:, 1].max() < 2.0  # no jump (a flip: ≈ π, 2ρ)
+
+
+def test_lost_line_is_reported_and_reacquired(rng, camera):
+    cfg = TrackerConfig(lost_age_ms=20.0, frame_events=400)
+    lines = [[math.pi / 2, -40.0], [0.0, 30.0]]
+    tr = LineTracker(cfg, camera, lines)
+    t = 0
+    for _ in range(20):  # both lines visible
+        ev = np.sort(
+            np.concatenate([events_on_line(rng, camera, *l, 200, t0=t, dt=5) for l in lines]),
+            order="t",
+        )
+        out = tr.process(ev)
+        t += 1000
+    assert out.tracked.all()
+    for _ in range(40):  # line 0 disappears (occluded) for 40 ms
+        out = tr.process(events_on_line(rng, camera, 0.0, 30.0, 200, t0=t, dt=5))
+        t += 1000
+    assert not out.tracked[0] and out.tracked[1]
+    h = tr.health()[0]
+    assert h.lost_count == 1 and h.age_us > 20_000 and h.lifetime < 1.0
+    for _ in range(40):  # it comes back 3 px away: re-acquired by an event frame
+        ev = np.sort(
+            np.concatenate(
+                [
+                    events_on_line(rng, camera, math.pi / 2, -37.0, 200, t0=t, dt=5),
+                    events_on_line(rng, camera, 0.0, 30.0, 200, t0=t, dt=5),
+                ]
+            ),
+            order="t",
+        )
+        out = tr.process(ev)
+        t += 1000
+    assert out.tracked.all()
+    assert abs(out.lines_px[0, 1] - (-37.0)) < 0.7
+
+
+def test_empty_packet_returns_current_estimate(camera):
+    tr = LineTracker(TrackerConfig(), camera, [[0.5, 10.0]])
+    out = tr.process(make_events([], [], [], []))
+    assert out.n_estimates == 0 and out.t_us == -1
+    assert np.allclose(out.lines_px, [[0.5, 10.0]])
+
+
+def test_malformed_input_is_refused_with_a_clear_error(camera):
+    tr = LineTracker(TrackerConfig(), camera, [[0.5, 10.0]])
+    with pytest.raises(ValueError, match="non-decreasing"):
+        tr.process(make_events([5, 3, 7], [1, 2, 3], [1, 2, 3], 1))
+    with pytest.raises(ValueError, match="outside the 346×260 sensor"):
+        tr.process(make_events([1, 2], [10, 400], [5, 5], 1))
+    with pytest.raises(TypeError, match="EVENT_DTYPE"):
+        tr.process(np.zeros(3))
+    tr.process(make_events([100, 200], [1, 2], [1, 2], 1))
+    with pytest.raises(ValueError, match="run backwards"):
+        tr.process(make_events([150], [1], [1], 1))
+    assert tr.process(make_events([300], [1], [1], 1)).t_us == 300  # still works afterwards
+    for bad in ([[np.nan, 1.0]], [[0.1, np.inf]], np.zeros((0, 2)), np.zeros((2, 3))):
+        with pytest.raises(ValueError, match="initial_lines_px"):
+            LineTracker(TrackerConfig(), camera, bad)
+        with pytest.raises(ValueError, match="initial_lines_px"):
+            tr.reset(bad)
+
+
+def test_reset_and_outputs_are_canonical(camera):
+    tr = LineTracker(TrackerConfig(), camera, [[math.pi + 0.2, 5.0]])
+    assert np.allclose(tr.lines_px, [[0.2, -5.0]])
+    tr.reset([[0.1, 1.0], [1.0, 2.0]])
+    assert tr.n_lines == 2 and tr.covariances.shape == (2, 2, 2)
+    assert np.all(np.linalg.eigvalsh(tr.covariances) > 0)
+
+
+def test_detector_proposes_the_pattern_lines():
+    scene = MovingSegments(square_pattern(), omega_rad_s=0.0, amplitude_px=(0.0, 0.0))
+    ev = scene.events(0.02, rate_per_line_hz=100_000, noise_rate_hz=50_000, seed=3)[-2000:]
+    lines, votes = detect_lines(ev, scene.camera, max_lines=4)
+    assert len(lines) == 4 and np.all(np.diff(votes) <= 0)
+    truth = scene.lines_at(0)
+    for l in truth:
+        d = np.abs(closest_representation(lines, l) - l)
+        assert np.min(d[:, 0] * 100 + d[:, 1]) < 1.5
+
+
+def test_from_config_and_bench_json(capsys):
+    cfg = load_config()
+    tr = LineTracker.from_config(cfg, [[0.0, 0.0]])
+    assert tr.config == cfg.tracker
+    from evtau.tracking import bench
+
+    assert bench.main(["--json", "--duration", "0.1", "--rate", "3e5"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    r = json.loads(last)
+    for key in (
+        "events_per_s",
+        "events_per_s_by_lines",
+        "rate_hz",
+        "latency_p99_ms",
+        "method1_rate_hz",
+        "method2_rate_hz",
+    ):
+        assert key in r
+    assert set(r["events_per_s_by_lines"]) == {"4", "8", "16", "32"}
