@@ -107,6 +107,19 @@ class GuidanceConfig(Section):
     settle_s: float = param(
         2.0, "IBVS hold after Tg to remove the residual (0 disables settling)", unit="s", ge=0.0
     )
+    settle_K: float = param(
+        2.0,
+        "IBVS gain while settling after Tg (the reference is then the goal)",
+        unit="1/s",
+        gt=0.0,
+        le=50.0,
+    )
+    velocity_kp: float = param(
+        2.0, "Outer velocity loop P gain on the measured velocity (0: off)", ge=0.0, le=10.0
+    )
+    velocity_ki: float = param(
+        0.0, "Outer velocity loop I gain (0: off)", unit="1/s", ge=0.0, le=20.0
+    )
     max_condition: float = param(
         200.0, "Largest condition number of J accepted before launch", gt=1.0
     )

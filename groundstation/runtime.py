@@ -32,8 +32,9 @@ from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.camera import Camera
 from evtau.geometry.frames import rot_z, transform_from, virtual_from_camera_rotation
 from evtau.geometry.lines import hough_from_normalized, line_through_rotation, normalized_from_hough
+from evtau.guidance.compensation import VelocityCompensator
 from evtau.guidance.goal import lines_from_segments, planes_in_camera
-from evtau.guidance.ibvs import ServoError
+from evtau.guidance.ibvs import ServoError, saturate
 from evtau.guidance.servo import TauServo
 from evtau.tracking.tracker import LineTracker, TrackerOutput
 from groundstation.maneuver import Action, Facts, Maneuver, ManeuverState, preflight_checks
@@ -357,6 +358,7 @@ class Runtime:
             self.goal_lines, lines0, self.guidance, self.config.limits, self.R_body_cam
         )
         self.maneuver.launch(t)
+        self.compensator = VelocityCompensator(self.guidance.velocity_kp, self.guidance.velocity_ki)
         self._gaps.clear()
         self._last_estimate_t = t
         self.summary = {"t0": t, "position0": state.position_ned_m.copy()}
@@ -366,7 +368,12 @@ class Runtime:
         lines = self.virtual_lines(self.output.lines_px, state)
         tm = self.maneuver.elapsed(t)
         cmd = self.servo.command(tm, lines, self.planes(state))
-        self.command = np.array([*cmd.v_body, cmd.yawspeed_deg_s])
+        v = cmd.v_body
+        if self.guidance.velocity_kp > 0 or self.guidance.velocity_ki > 0:
+            v_level = rot_z(state.yaw).T @ state.velocity_ned_m_s
+            v = self.compensator.update(t, v, v_level)
+            v = saturate(v, 0.0, self.config.limits.max_speed_m_s, 1.0).v_body
+        self.command = np.array([*v, cmd.yawspeed_deg_s])
         self.vehicle.set_velocity_body(*self.command)
         self._meter.add("commands")
         if self.on_command is not None:

@@ -108,9 +108,8 @@ class TauServo:
         J4 = reduced_interaction_matrix(interaction_matrix(s, planes), self.R_body_cam)
         cond = check_servo_lines(s, J4, self.guidance.max_condition) if check else float("nan")
         err_rate = None if gap_rates is None else np.asarray(gap_rates, dtype=float) - rate
-        nu = servo_velocity(
-            J4, gaps - ref, rate, self.guidance.K, law=self.guidance.law, error_rate=err_rate
-        )
+        K = self.guidance.K if t <= self.guidance.Tg_s else self.guidance.settle_K
+        nu = servo_velocity(J4, gaps - ref, rate, K, law=self.guidance.law, error_rate=err_rate)
         v_body = self.R_body_cam @ nu[:3]
         sat = saturate(
             v_body, nu[3], self.limits.max_speed_m_s, np.radians(self.limits.max_yaw_rate_deg_s)

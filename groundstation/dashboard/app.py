@@ -584,10 +584,7 @@ class Dashboard:
             "#17becf",
             "#bcbd22",
         ]
-        for plot, off, scale, unit in (
-            (self.rho_plot, 1, 1.0, ""),
-            (self.theta_plot, 0, 180 / np.pi, "°"),
-        ):
+        for plot, off, scale in ((self.rho_plot, 1, 1.0), (self.theta_plot, 0, 180 / np.pi)):
             data = [t]
             series = [{"label": "t [s]"}]
             for i in range(n):

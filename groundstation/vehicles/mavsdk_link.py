@@ -1,0 +1,469 @@
+"""The PX4 vehicle link through MAVSDK 4.x (the native binding, ``mavsdk.asyncio``).
+
+One asyncio loop, on its own daemon thread, owns every MAVSDK call. The public methods only hand
+work to it with :func:`asyncio.run_coroutine_threadsafe` (actions, returning a
+``concurrent.futures.Future``) or touch a lock-protected value (:meth:`MavsdkVehicle.state`,
+:meth:`MavsdkVehicle.set_velocity_body`), so the control loop and the dashboard never block on the
+vehicle.
+
+Decisions written down here:
+
+- Telemetry streams are consumed by one task each that keeps only the newest sample, so nothing
+  queues up while nobody reads. Angular velocity comes from ATTITUDE (the attitude stream), height
+  above ground from ALTITUDE's bottom clearance, else from the altitude above home.
+- The link is "up" while telemetry is younger than ``link_timeout_s``. When it goes down the stored
+  velocity command becomes zero (a link that comes back never resumes a stale command) and the
+  operator is told; MAVSDK and PX4's own offboard-loss failsafe take it from there.
+- While offboard is active a task streams the newest command at ``setpoint_rate_hz``; MAVSDK
+  additionally re-sends the last setpoint at 20 Hz by itself. ``start_offboard`` resets the command
+  to zero and sends it before ``start()``, as PX4 refuses offboard without a setpoint stream.
+- ``hold()`` while offboard is the abort path: zero velocity, then Hold (MAVSDK's ``Offboard.stop``).
+- MAVSDK's ``ActionError`` / ``OffboardError`` become :class:`VehicleError` with a readable reason
+  and are logged; the vehicle is left safe (offboard refused → zero setpoint and Hold; offboard
+  stop refused → it keeps streaming zero velocity).
+- ``close()`` brings an offboard vehicle to Hold (best effort) before tearing the loop down.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed
+from mavsdk.asyncio.plugins.telemetry import StatusTextType, TelemetryAsync, TelemetryError
+
+from groundstation.vehicles.base import (
+    Message,
+    MessageLog,
+    VehicleError,
+    VehicleState,
+    failed_future,
+)
+
+__all__ = ["MavsdkVehicle"]
+
+_ZERO = (0.0, 0.0, 0.0, 0.0)
+
+# ActionResult / OffboardResult names, said for an operator.
+_REASONS = {
+    "NO_SYSTEM": "no vehicle connected",
+    "CONNECTION_ERROR": "connection error",
+    "BUSY": "the vehicle is busy with another command",
+    "COMMAND_DENIED": "denied by the autopilot (its status text says why)",
+    "COMMAND_DENIED_LANDED_STATE_UNKNOWN": "denied: the landed state is unknown",
+    "COMMAND_DENIED_NOT_LANDED": "denied: the vehicle is not landed",
+    "TIMEOUT": "no answer from the vehicle (timeout)",
+    "UNSUPPORTED": "not supported by the autopilot",
+    "PARAMETER_ERROR": "a parameter could not be set",
+    "NO_SETPOINT_SET": "no setpoint was set before starting offboard",
+    "FAILED": "failed",
+}
+
+# MAVSDK FlightMode names are used as they are (HOLD, OFFBOARD, TAKEOFF, LAND, POSCTL, ...), except
+# where the simulated vehicle already names the same mode otherwise.
+_MODE_NAMES = {"RETURN_TO_LAUNCH": "RTL"}
+
+_SEVERITY = {
+    StatusTextType.DEBUG: "info",
+    StatusTextType.INFO: "info",
+    StatusTextType.NOTICE: "info",
+    StatusTextType.WARNING: "warning",
+}
+
+
+def _reason(error: ActionError | OffboardError) -> str:
+    name = error.result.name
+    return f"{name}: {_REASONS.get(name, name.lower().replace('_', ' '))}"
+
+
+class MavsdkVehicle:
+    """A PX4 vehicle (SITL or hardware) through MAVSDK; implements :class:`Vehicle`.
+
+    ``url`` is a MAVSDK connection URL: ``udpin://0.0.0.0:14540`` for PX4 SITL,
+    ``serial:///dev/ttyACM0:57600`` for a flight controller on USB or a telemetry radio.
+    Construction returns at once; :attr:`connected` is a future that resolves when the autopilot
+    has been found and telemetry subscribed, or raises :class:`VehicleError` after
+    ``connect_timeout_s``. Actions before that fail with a :class:`VehicleError`.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        setpoint_rate_hz: float = 50.0,
+        telemetry_rate_hz: float = 20.0,
+        connect_timeout_s: float = 30.0,
+        link_timeout_s: float = 1.0,
+    ) -> None:
+        for key, value in (
+            ("setpoint_rate_hz", setpoint_rate_hz),
+            ("telemetry_rate_hz", telemetry_rate_hz),
+            ("connect_timeout_s", connect_timeout_s),
+            ("link_timeout_s", link_timeout_s),
+        ):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"MavsdkVehicle: {key} must be a positive number, got {value!r}")
+        self.name = f"mavsdk {url}"
+        self.url = url
+        self._setpoint_period_s = 1.0 / setpoint_rate_hz
+        self._telemetry_rate_hz = telemetry_rate_hz
+        self._connect_timeout_s = connect_timeout_s
+        self._link_timeout_s = link_timeout_s
+        self._log = MessageLog()
+        self._lock = threading.Lock()
+        self._command = _ZERO
+        self._samples: dict[str, Any] = {}
+        self._last_rx_s: float | None = None
+        self._offboard_active = False
+        self._offboard_seen = False  # telemetry has shown OFFBOARD since offboard started
+        self._closed = False
+        # Owned by the loop thread:
+        self._mavsdk: Mavsdk | None = None
+        self._telemetry: TelemetryAsync | None = None
+        self._action: ActionAsync | None = None
+        self._offboard: OffboardAsync | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._streamer: asyncio.Task | None = None
+        self._link_up = False
+
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._run_loop, name="mavsdk-link", daemon=True)
+        self._thread.start()
+        self.connected: Future = asyncio.run_coroutine_threadsafe(self._connect(), self._loop)
+
+    # ---- the Vehicle interface (any thread, never blocks) ------------------------------------
+
+    def state(self) -> VehicleState:
+        now = time.monotonic()
+        with self._lock:
+            s, last, offboard = dict(self._samples), self._last_rx_s, self._offboard_active
+        age = now - last if last is not None else math.inf
+        pv, euler, rates = s.get("position_velocity_ned"), s.get("attitude_euler"), s.get("rates")
+        position = (
+            np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+            if pv
+            else np.full(3, np.nan)
+        )
+        velocity = (
+            np.array([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
+            if pv
+            else np.full(3, np.nan)
+        )
+        height = math.nan
+        if (altitude := s.get("altitude")) is not None and math.isfinite(
+            altitude.bottom_clearance_m
+        ):
+            height = altitude.bottom_clearance_m
+        elif (gps := s.get("position")) is not None:
+            height = gps.relative_altitude_m
+        battery = s.get("battery")
+        mode = s.get("flight_mode")
+        return VehicleState(
+            t_s=last if last is not None else 0.0,
+            position_ned_m=position,
+            velocity_ned_m_s=velocity,
+            roll=math.radians(euler.roll_deg) if euler else math.nan,
+            pitch=math.radians(euler.pitch_deg) if euler else math.nan,
+            yaw=math.radians(euler.yaw_deg) if euler else math.nan,
+            angular_velocity_body=(
+                np.array([rates.roll_rad_s, rates.pitch_rad_s, rates.yaw_rad_s])
+                if rates
+                else np.full(3, np.nan)
+            ),
+            height_above_ground_m=height,
+            armed=bool(s.get("armed", False)),
+            in_air=bool(s.get("in_air", False)),
+            flight_mode=_MODE_NAMES.get(mode.name, mode.name) if mode is not None else "UNKNOWN",
+            battery_percent=battery.remaining_percent if battery else math.nan,
+            health_ok=bool(s.get("health_all_ok", False)),
+            link_ok=age <= self._link_timeout_s,
+            offboard=offboard,
+            telemetry_age_s=age,
+        )
+
+    def set_velocity_body(
+        self, forward_m_s: float, right_m_s: float, down_m_s: float, yawspeed_deg_s: float
+    ) -> None:
+        """Store the newest command (yaw-aligned body frame, yaw rate in deg/s); never blocks.
+
+        A non-finite component makes the command zero and is reported: stop, never drift.
+        """
+        command = (float(forward_m_s), float(right_m_s), float(down_m_s), float(yawspeed_deg_s))
+        if not all(math.isfinite(c) for c in command):
+            self._log.add("error", f"non-finite velocity command {command} replaced by zero")
+            command = _ZERO
+        with self._lock:
+            self._command = command
+
+    def start_offboard(self) -> Future:
+        return self._submit(self._start_offboard())
+
+    def stop_offboard(self) -> Future:
+        return self._submit(self._stop_offboard())
+
+    def arm(self) -> Future:
+        return self._submit(self._act("arm", lambda a: a.arm()))
+
+    def disarm(self) -> Future:
+        return self._submit(self._act("disarm", lambda a: a.disarm()))
+
+    def takeoff(self, altitude_m: float) -> Future:
+        if not (math.isfinite(altitude_m) and altitude_m > 0):
+            raise ValueError(f"takeoff altitude must be > 0 m, got {altitude_m!r}")
+
+        async def takeoff(action: ActionAsync) -> None:
+            await action.set_takeoff_altitude(float(altitude_m))
+            await action.takeoff()
+
+        return self._submit(self._act(f"takeoff to {altitude_m:g} m", takeoff))
+
+    def hold(self) -> Future:
+        """Hold position; while offboard this is the abort: zero velocity, then Hold."""
+        return self._submit(self._hold())
+
+    def land(self) -> Future:
+        return self._submit(self._act("land", lambda a: a.land(), leaves_offboard=True))
+
+    def return_to_launch(self) -> Future:
+        return self._submit(
+            self._act("return to launch", lambda a: a.return_to_launch(), leaves_offboard=True)
+        )
+
+    def kill(self) -> Future:
+        """Stop the motors now, in the air too (the vehicle falls)."""
+        return self._submit(self._act("kill", lambda a: a.kill(), leaves_offboard=True))
+
+    def messages(self) -> list[Message]:
+        return self._log.drain()
+
+    def close(self) -> None:
+        """Hold if offboard (best effort), stop every task, destroy MAVSDK and end the loop."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            asyncio.run_coroutine_threadsafe(self._shutdown(), self._loop).result(timeout=10.0)
+        finally:
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(timeout=10.0)
+
+    def __enter__(self) -> MavsdkVehicle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- loop thread -------------------------------------------------------------------------
+
+    def _run_loop(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        # MAVSDK's asyncio wrapper runs each (blocking) C call in the default executor; a pool of
+        # our own keeps a slow action (waiting for its ack) from starving the setpoint stream.
+        self._loop.set_default_executor(ThreadPoolExecutor(8, thread_name_prefix="mavsdk-call"))
+        try:
+            self._loop.run_forever()
+        finally:
+            self._loop.run_until_complete(self._loop.shutdown_default_executor())
+            self._loop.close()
+
+    def _submit(self, coro) -> Future:
+        if self._closed:
+            coro.close()
+            return failed_future(VehicleError(f"{self.name}: the link is closed"))
+        return asyncio.run_coroutine_threadsafe(coro, self._loop)
+
+    def _fail(self, text: str) -> VehicleError:
+        self._log.add("error", text)
+        return VehicleError(text)
+
+    async def _connect(self) -> None:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._mavsdk = Mavsdk(config)
+        try:
+            await self._mavsdk.add_any_connection(self.url)
+        except MavsdkConnectionError as e:
+            raise self._fail(f"cannot open {self.url}: {e}") from e
+        system = await self._mavsdk.first_autopilot(timeout_s=self._connect_timeout_s)
+        if system is None:
+            raise self._fail(
+                f"no autopilot heard on {self.url} within {self._connect_timeout_s:g} s"
+            )
+        self._telemetry = telemetry = TelemetryAsync(system)
+        self._action = ActionAsync(system)
+        self._offboard = OffboardAsync(system)
+        rate = self._telemetry_rate_hz
+        for name, set_rate in (
+            ("position/velocity NED", telemetry.set_rate_position_velocity_ned),
+            ("attitude", telemetry.set_rate_attitude_euler),
+            ("global position", telemetry.set_rate_position),
+            ("altitude", telemetry.set_rate_altitude),
+        ):
+            try:
+                await set_rate(rate)
+            except TelemetryError as e:
+                self._log.add("warning", f"telemetry rate {rate:g} Hz for {name} refused: {e}")
+        streams = {
+            "position_velocity_ned": telemetry.subscribe_position_velocity_ned,
+            "attitude_euler": telemetry.subscribe_attitude_euler,
+            "rates": telemetry.subscribe_attitude_angular_velocity_body,
+            "position": telemetry.subscribe_position,
+            "altitude": telemetry.subscribe_altitude,
+            "armed": telemetry.subscribe_armed,
+            "in_air": telemetry.subscribe_in_air,
+            "flight_mode": telemetry.subscribe_flight_mode,
+            "health_all_ok": telemetry.subscribe_health_all_ok,
+            "battery": telemetry.subscribe_battery,
+        }
+        for key, subscribe in streams.items():
+            self._tasks.append(self._loop.create_task(self._keep_newest(key, subscribe())))
+        self._tasks.append(self._loop.create_task(self._status_texts(telemetry)))
+        self._tasks.append(self._loop.create_task(self._monitor()))
+        self._log.add("info", f"connected to the autopilot on {self.url}")
+
+    async def _keep_newest(self, key: str, stream) -> None:
+        async for sample in stream:
+            with self._lock:
+                self._samples[key] = sample
+                self._last_rx_s = time.monotonic()
+
+    async def _status_texts(self, telemetry: TelemetryAsync) -> None:
+        async for status in telemetry.subscribe_status_text():
+            self._log.add(_SEVERITY.get(status.type, "error"), f"vehicle: {status.text}")
+
+    async def _monitor(self) -> None:
+        """Link loss from telemetry age; offboard ended by the vehicle (failsafe, RC, mode)."""
+        while True:
+            with self._lock:
+                last = self._last_rx_s
+                mode = self._samples.get("flight_mode")
+            age = time.monotonic() - last if last is not None else math.inf
+            up = age <= self._link_timeout_s
+            if self._link_up and not up:
+                with self._lock:
+                    self._command = _ZERO
+                self._log.add(
+                    "error",
+                    f"vehicle link lost: no telemetry for {age:.1f} s; velocity command set to zero",
+                )
+            elif up and not self._link_up:
+                self._log.add("info", "vehicle link up")
+            self._link_up = up
+            if self._offboard_active and mode is not None:
+                if mode.name == "OFFBOARD":
+                    self._offboard_seen = True
+                elif self._offboard_seen:
+                    self._end_offboard()
+                    now_in = _MODE_NAMES.get(mode.name, mode.name)
+                    self._log.add("warning", f"vehicle left offboard (now {now_in})")
+            await asyncio.sleep(min(0.05, self._link_timeout_s / 4))
+
+    async def _stream_setpoints(self) -> None:
+        """Send the newest command at a fixed rate.
+
+        Ticks run on an absolute schedule, so the mean rate is the configured one; a lag of more
+        than 0.1 s (a stalled machine) restarts the schedule instead of sending a burst.
+        """
+        assert self._offboard is not None
+        next_t = self._loop.time()
+        while True:
+            with self._lock:
+                command = self._command
+            try:
+                await self._offboard.set_velocity_body(VelocityBodyYawspeed(*command))
+            except OffboardError as e:
+                self._log.add("warning", f"setpoint not sent: {_reason(e)}")
+            next_t += self._setpoint_period_s
+            now = self._loop.time()
+            if next_t < now - 0.1:
+                next_t = now
+            await asyncio.sleep(max(0.0, next_t - now))
+
+    def _end_offboard(self) -> None:
+        with self._lock:
+            self._command = _ZERO
+            self._offboard_active = False
+        self._offboard_seen = False
+        if self._streamer is not None:
+            self._streamer.cancel()
+            self._streamer = None
+
+    def _require(self, what: str) -> None:
+        if self._action is None:
+            raise self._fail(f"{what} failed: not connected to {self.url} yet")
+
+    async def _act(self, what: str, call, *, leaves_offboard: bool = False) -> None:
+        self._require(what)
+        try:
+            await call(self._action)
+        except ActionError as e:
+            raise self._fail(f"{what} refused: {_reason(e)}") from e
+        if leaves_offboard:
+            self._end_offboard()
+        self._log.add("info", f"{what}: accepted")
+
+    async def _start_offboard(self) -> None:
+        self._require("offboard start")
+        assert self._offboard is not None
+        with self._lock:
+            self._command = _ZERO
+        try:
+            await self._offboard.set_velocity_body(VelocityBodyYawspeed(*_ZERO))
+            if self._streamer is None:
+                self._streamer = self._loop.create_task(self._stream_setpoints())
+            await self._offboard.start()
+        except OffboardError as e:
+            self._end_offboard()
+            try:
+                await self._action.hold()
+                safe = "vehicle told to hold"
+            except ActionError as hold_error:
+                safe = f"hold refused too: {_reason(hold_error)}"
+            raise self._fail(f"offboard start refused: {_reason(e)}; {safe}") from e
+        with self._lock:
+            self._offboard_active = True
+        self._log.add("info", "offboard started (velocity, body frame)")
+
+    async def _stop_offboard(self) -> None:
+        self._require("offboard stop")
+        assert self._offboard is not None
+        with self._lock:
+            self._command = _ZERO
+        try:
+            await self._offboard.set_velocity_body(VelocityBodyYawspeed(*_ZERO))
+            await self._offboard.stop()  # MAVSDK switches to Hold, then stops sending setpoints
+        except OffboardError as e:
+            raise self._fail(
+                f"offboard stop refused: {_reason(e)}; still offboard, streaming zero velocity"
+            ) from e
+        self._end_offboard()
+        self._log.add("info", "offboard stopped: zero velocity, then hold")
+
+    async def _hold(self) -> None:
+        if self._offboard_active:
+            await self._stop_offboard()
+        else:
+            await self._act("hold", lambda a: a.hold())
+
+    async def _shutdown(self) -> None:
+        if self._offboard_active and self._link_up:
+            try:
+                await asyncio.wait_for(self._stop_offboard(), timeout=3.0)
+            except (VehicleError, TimeoutError):
+                pass  # already reported; PX4's offboard-loss failsafe takes over
+        self._end_offboard()
+        tasks = [*self._tasks, asyncio.current_task()]
+        for task in asyncio.all_tasks(self._loop):
+            if task not in tasks:
+                task.cancel()  # e.g. a connect or an action still waiting
+        for task in self._tasks:
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
