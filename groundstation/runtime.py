@@ -111,7 +111,7 @@ class Runtime:
         vehicle: Vehicle,
         *,
         paced: bool = True,
-        packet_s: float = 1e-3,
+        packet_s: float = 2e-3,
         snapshot_hz: float = 30.0,
         recent_events: int = 30_000,
     ) -> None:
@@ -247,15 +247,15 @@ class Runtime:
             self._finish(t, state)
         if len(self._trail) == 0 or t - self._trail[-1][3] > 0.05:
             self._trail.append(np.array([*state.position_ned_m, t]))
+        self._meter.add("sim_s", self.packet_s)
         if self._meter.tick():
             r = self._meter.rates
-            wall = max(time.monotonic() - self._wall0, 1e-9)
             self._rates = Rates(
                 events_hz=r.get("events", 0.0),
                 estimates_hz=r.get("estimates", 0.0),
                 commands_hz=r.get("commands", 0.0),
                 loop_hz=r.get("loop", 0.0),
-                realtime_factor=(t - self._t0) / wall,
+                realtime_factor=r.get("sim_s", 0.0),
                 latency_p99_ms=_percentile(self._latency_ms, 99),
             )
         now = time.monotonic()

@@ -238,8 +238,15 @@ class Simulation:
         """Simulate ``dt_s`` more seconds."""
         return self.step_until(self.t_s + dt_s)
 
-    def step_until(self, t_s: float) -> SimPacket:
-        """Simulate up to ``t_s`` (µs resolution); returns everything produced on the way."""
+    def step_until(self, t_s: float, *, render_at_end: bool = True) -> SimPacket:
+        """Simulate up to ``t_s`` (µs resolution); returns everything produced on the way.
+
+        Renders happen when the image has moved ``max_motion_px`` since the last one, when
+        ``max_render_interval_s`` has passed, when an APS frame is due and, with
+        ``render_at_end``, at ``t_s``. A control loop stepping in 1–2 ms packets passes
+        ``render_at_end=False`` so small steps cost no extra renders: the events between the last
+        render and ``t_s`` then arrive with the next render (timestamps stay in order).
+        """
         target = int(round(t_s * 1e6))
         t_start = self.t_us
         chunks: list[np.ndarray] = []
@@ -264,7 +271,7 @@ class Simulation:
             if (
                 D >= self._max_motion
                 or self.t_us - t_last >= self._max_interval_us
-                or self.t_us == target
+                or (render_at_end and self.t_us == target)
                 or frame_due
             ):
                 self._render_interval(T_last, t_last, T_now, self.t_us, D, chunks, frames)

@@ -64,7 +64,7 @@ class SimWorld:
         """Simulate up to ``t_until_s`` and return the events produced on the way."""
         with self._lock:
             self._apply_mode()
-            packet = self.sim.step_until(t_until_s)
+            packet = self.sim.step_until(t_until_s, render_at_end=False)
         self._last_packet = packet
         return packet.events
 
