@@ -12,6 +12,12 @@ __all__ = ["main"]
 _COMMANDS = {
     ("bench", "sim"): ("evtau.sim.bench", "simulator speed, simulated s per wall s"),
     ("bench", "tracker"): ("evtau.tracking.bench", "line tracker events/s, estimate rate vs Hough"),
+    # no fixed target: the rest of the line (`sim` or a FILE) goes to the command
+    ("track", ""): ("evtau.tracking.cli", "track lines: sim (with metrics) or an event FILE"),
+    ("bench", "io"): ("evtau.events.bench", "event file read M ev/s per format, peak memory"),
+    # "module:function" runs a function other than main
+    ("info", ""): ("evtau.events.cli:info_main", "FILE: count, duration, resolution, rate, polarity"),
+    ("convert", ""): ("evtau.events.cli:convert_main", "IN OUT: rewrite a recording as .npz/.h5/.npy"),
 }
 
 
@@ -32,9 +38,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     rest = argv[1:]
     key: tuple[str, ...] = (ns.command,)
-    if (ns.command, rest[0] if rest else "") in _COMMANDS:
+    if rest and (ns.command, rest[0]) in _COMMANDS:
         key = (ns.command, rest[0])
         rest = rest[1:]
+    elif (ns.command, "") in _COMMANDS:  # a command without targets takes every argument
+        key = (ns.command, "")
     elif ns.command in groups and (ns.command, "") not in _COMMANDS:
         names = ", ".join(n for n, _ in groups[ns.command])
         print(f"error: evtau {ns.command} needs a target: {names}", file=sys.stderr)
@@ -42,8 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     if key not in _COMMANDS:
         print(f"error: unknown command {' '.join(key)!r}; see evtau --help", file=sys.stderr)
         return 2
-    module = importlib.import_module(_COMMANDS[key][0])
-    return int(module.main(rest) or 0)
+    module_name, _, function = _COMMANDS[key][0].partition(":")
+    module = importlib.import_module(module_name)
+    return int(getattr(module, function or "main")(rest) or 0)
 
 
 if __name__ == "__main__":

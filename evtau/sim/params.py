@@ -128,8 +128,8 @@ class WindConfig(Section):
     """Mean wind plus Ornstein–Uhlenbeck gusts (off by default)."""
 
     mean_ned_m_s: Vec3 = param((0.0, 0.0, 0.0), "Mean wind velocity, NED", unit="m/s")
-    gust_sigma_m_s: float = param(0.0, "Gust standard deviation per axis", unit="m/s", ge=0.0)
-    gust_tau_s: float = param(2.0, "Gust correlation time", unit="s", gt=0.0)
+    gust_sigma_m_s: float = param(0.1, "Gust standard deviation per axis", unit="m/s", ge=0.0)
+    gust_tau_s: float = param(1.0, "Gust correlation time", unit="s", gt=0.0)
 
 
 @dataclass(frozen=True)

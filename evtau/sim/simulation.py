@@ -290,6 +290,48 @@ class Simulation:
             renders=self.renders - renders0,
         )
 
+    def camera_events_to(self, T_world_cam: np.ndarray, t_s: float) -> SimPacket:
+        """Move the camera to an externally given pose at ``t_s`` and return its events.
+
+        For a camera riding another vehicle (PX4 SITL through MAVSDK): the pose comes from that
+        vehicle's telemetry instead of the built-in quadrotor, whose dynamics are not stepped. The
+        motion from the previous pose is interpolated and rendered as densely as
+        ``max_motion_px`` requires.
+        """
+        T = np.asarray(T_world_cam, dtype=float)
+        if T.shape != (4, 4):
+            raise ValueError(f"T_world_cam: expected shape (4, 4), got {T.shape}")
+        tb = int(round(t_s * 1e6))
+        ta, Ta = self._last
+        if tb <= ta:
+            return SimPacket(
+                self.t_us,
+                self.t_us,
+                np.empty(0, EVENT_DTYPE),
+                (),
+                np.empty(0, IMU_DTYPE),
+                self.vehicle.state(),
+                0,
+            )
+        chunks: list[np.ndarray] = []
+        frames: list[ApsFrame] = []
+        renders0 = self.renders
+        D = self._motion_px(Ta, ta, T, tb)
+        self._render_interval(Ta, ta, T, tb, D, chunks, frames)
+        t0, self.t_us = self.t_us, tb
+        self._history.append((tb, T))
+        ev = np.concatenate(chunks) if chunks else np.empty(0, EVENT_DTYPE)
+        ev = ev[np.argsort(ev["t"], kind="stable")]
+        return SimPacket(
+            t0,
+            tb,
+            ev,
+            tuple(frames),
+            np.empty(0, IMU_DTYPE),
+            self.vehicle.state(),
+            self.renders - renders0,
+        )
+
     # --- internals ---------------------------------------------------------------------------
     def _imu_sample(self, rec: np.void) -> None:
         v = self.vehicle

@@ -4,9 +4,10 @@ State of line l (arrays indexed by l, allocated by :class:`EventTrackerState`):
 
 - prototypes P_l: ``proto_u/proto_v`` (pixel) and ``proto_t`` (µs; −1 marks an empty slot);
 - buffer B_l: ``buf_u/buf_v/buf_t`` grouped by the prototype each entry came from (FIFOs);
-- the event Hough space of B_l, kept as the moment sums ``sums`` = (n, Σu, Σv, Σu², Σuv, Σv²)
-  in int64 over integer pixels, so adding and removing an entry is exact (no drift after
-  millions of updates);
+- the event Hough space of B_l, kept as the moment sums ``sums[l, :6]`` = (n, Σu, Σv, Σu², Σuv,
+  Σv²) in int64 over integer pixels, so adding and removing an entry is exact (no drift after
+  millions of updates), and the same sums over the OFF events (p = 0) of B_l in ``sums[l, 6:]``;
+- the polarity of each entry ``buf_p``;
 - the event-by-event line ``line`` (θ, ρ) and whether it is defined, ``valid``.
 
 The line as the centroid of the event Hough space of B_l
@@ -20,6 +21,15 @@ weighted by the squared baseline |e_i − e_j|² (Lagrange's identity turns the 
 moments of B_l, in doubled angle because θ is defined modulo π). It is the total-least-squares line
 of B_l, computed in O(1) from the sums: adding the new entry and removing the deleted one is the
 paper's incremental update of the Hough space (Section III-A, "This computation is efficient").
+
+Strokes: a line of some width (tape, paint, a cable) moving across the sensor gives ON events on
+one edge and OFF events on the other, 2w apart. Pooled, the two edges bias the centroid towards
+the polarity with more events (ON outnumbers OFF 1.5 : 1 on the simulated pad) and, since
+B_l is small (20 events over 6 prototypes), the random mix of edges per prototype tilts θ by up to
+atan(2w / half length) (±5° measured). When B_l holds both polarities, the fit therefore takes θ
+from the within-polarity scatter (each edge about its own mean) and ρ as the midpoint of the two
+edges' means: the stroke's centre line. With one polarity only (a step edge, or a thin line whose
+edges coincide) it is the pooled fit above.
 
 Distances follow Algorithm 1 ("For efficiency, it uses the Manhattan distance"): |Δu| + |Δv|
 between an event and a prototype; the consistency test compares (θl, ρl) with (θl, ρe),
@@ -58,9 +68,10 @@ class EventTrackerState:
         self.buf_u = np.zeros(shape, dtype=np.int64)
         self.buf_v = np.zeros(shape, dtype=np.int64)
         self.buf_t = np.zeros(shape, dtype=np.int64)
+        self.buf_p = np.zeros(shape, dtype=np.int64)
         self.head = np.zeros((n_lines, n_prototypes), dtype=np.int64)
         self.count = np.zeros((n_lines, n_prototypes), dtype=np.int64)
-        self.sums = np.zeros((n_lines, 6), dtype=np.int64)
+        self.sums = np.zeros((n_lines, 12), dtype=np.int64)
         self.line = np.zeros((n_lines, 2), dtype=np.float64)
         self.valid = np.zeros(n_lines, dtype=np.int8)
         self.buffer_size = buffer_size
@@ -95,6 +106,7 @@ class EventTrackerState:
             self.buf_u,
             self.buf_v,
             self.buf_t,
+            self.buf_p,
             self.head,
             self.count,
             self.sums,
@@ -104,52 +116,80 @@ class EventTrackerState:
 
 
 @njit(cache=True, nogil=True, inline="always")
-def consistent_line(x, y, cos_t, sin_t, rho, gate):
+def consistent_line(x, y, cos_t, sin_t, rho, gates, margin):
     """belongToLine over all lines: the only consistent line, NO_LINE or SEVERAL_LINES.
 
     ``x, y`` are centred pixel coordinates; line k is consistent when |x cos θk + y sin θk − ρk|
-    is below ``gate`` (the distance of (θk, ρe) from (θk, ρk) in the Hough space).
+    is below ``gates[k]`` (the distance of (θk, ρe) from (θk, ρk) in the Hough space; a line's
+    gate covers the half width of its stroke, see :mod:`evtau.tracking.packet`).
+
+    An event consistent with one line but within ``gates[k] + margin`` of another line k is
+    discarded as SEVERAL_LINES too: near the corner where two strokes meet, the crossing stroke's
+    events that fall just outside its own gate (a line is never exactly on its stroke) would
+    otherwise be taken by this line and rotate it about the corner.
     """
     found = NO_LINE
+    near = 0
     for k in range(cos_t.shape[0]):
-        d = x * cos_t[k] + y * sin_t[k] - rho[k]
-        if -gate < d < gate:
+        d = abs(x * cos_t[k] + y * sin_t[k] - rho[k])
+        g = gates[k]
+        if d < g:
             if found != NO_LINE:
                 return SEVERAL_LINES
             found = k
+        elif d < g + margin:
+            near += 1
+    if found != NO_LINE and near > 0:
+        return SEVERAL_LINES
     return found
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _pop_oldest(l, k, buf_u, buf_v, head, count, sums):
+def _add_sums(l, u, v, sign, off, sums):
+    """Add (sign = 1) or remove (sign = −1) the pixel (u, v) to the sums of B_l (and its OFF sums)."""
+    sums[l, 0] += sign
+    sums[l, 1] += sign * u
+    sums[l, 2] += sign * v
+    sums[l, 3] += sign * u * u
+    sums[l, 4] += sign * u * v
+    sums[l, 5] += sign * v * v
+    if off:
+        sums[l, 6] += sign
+        sums[l, 7] += sign * u
+        sums[l, 8] += sign * v
+        sums[l, 9] += sign * u * u
+        sums[l, 10] += sign * u * v
+        sums[l, 11] += sign * v * v
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pop_oldest(l, k, buf_u, buf_v, buf_p, head, count, sums):
     """Remove the oldest entry of prototype k from B_l and from the Hough-space sums."""
     i = head[l, k]
-    u = buf_u[l, k, i]
-    v = buf_v[l, k, i]
-    sums[l, 0] -= 1
-    sums[l, 1] -= u
-    sums[l, 2] -= v
-    sums[l, 3] -= u * u
-    sums[l, 4] -= u * v
-    sums[l, 5] -= v * v
+    _add_sums(l, buf_u[l, k, i], buf_v[l, k, i], -1, buf_p[l, k, i] == 0, sums)
     head[l, k] = i + 1 if i + 1 < buf_u.shape[2] else 0
     count[l, k] -= 1
 
 
 @njit(cache=True, nogil=True)
-def age_line(l, t_old, proto_t, buf_u, buf_v, buf_t, head, count, sums):
+def age_line(l, t_old, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums):
     """Delete prototypes and buffer entries of line l with timestamps before ``t_old``."""
     for k in range(proto_t.shape[1]):
         if 0 <= proto_t[l, k] < t_old:
             proto_t[l, k] = -1
         while count[l, k] > 0 and buf_t[l, k, head[l, k]] < t_old:
-            _pop_oldest(l, k, buf_u, buf_v, head, count, sums)
+            _pop_oldest(l, k, buf_u, buf_v, buf_p, head, count, sums)
+
+
+_MIN_PER_POLARITY = 3
 
 
 @njit(cache=True, nogil=True, inline="always")
 def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2):
     """Centroid of the event Hough space of B_l (module docstring): (θ, ρ, defined).
 
+    ``sums_l``: the 6 pooled sums, optionally followed by the 6 sums of the OFF events; with
+    both polarities (at least 3 events each) the fit is the stroke's (module docstring).
     θ is given in the representation closest to ``theta_ref``; ρ in centred pixels. The line is
     defined when B_l holds at least ``min_events`` events spreading along it with variance at
     least ``min_spread2``.
@@ -159,11 +199,30 @@ def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2):
         return theta_ref, 0.0, False
     su = sums_l[1]
     sv = sums_l[2]
-    # n² × central second moments, exact in int64
-    cuu = float(n * sums_l[3] - su * su)
-    cuv = float(n * sums_l[4] - su * sv)
-    cvv = float(n * sums_l[5] - sv * sv)
-    nn = float(n) * float(n)
+    n0 = sums_l[6] if sums_l.shape[0] >= 12 else 0
+    n1 = n - n0
+    if n0 >= _MIN_PER_POLARITY and n1 >= _MIN_PER_POLARITY:
+        # within-polarity scatter (each edge about its own mean) and the edges' midpoint
+        su0 = sums_l[7]
+        sv0 = sums_l[8]
+        su1 = su - su0
+        sv1 = sv - sv0
+        f0 = float(n0)
+        f1 = float(n1)
+        cuu = (f0 * sums_l[9] - su0 * su0) / f0 + (f1 * (sums_l[3] - sums_l[9]) - su1 * su1) / f1
+        cuv = (f0 * sums_l[10] - su0 * sv0) / f0 + (f1 * (sums_l[4] - sums_l[10]) - su1 * sv1) / f1
+        cvv = (f0 * sums_l[11] - sv0 * sv0) / f0 + (f1 * (sums_l[5] - sums_l[11]) - sv1 * sv1) / f1
+        nn = float(n)  # the scatters are sums, not n² moments
+        mu = 0.5 * (su0 / f0 + su1 / f1) - cx
+        mv = 0.5 * (sv0 / f0 + sv1 / f1) - cy
+    else:
+        # n² × central second moments, exact in int64
+        cuu = float(n * sums_l[3] - su * su)
+        cuv = float(n * sums_l[4] - su * sv)
+        cvv = float(n * sums_l[5] - sv * sv)
+        nn = float(n) * float(n)
+        mu = su / n - cx
+        mv = sv / n - cy
     half_diff = 0.5 * (cuu - cvv)
     lam1 = (0.5 * (cuu + cvv) + math.sqrt(half_diff * half_diff + cuv * cuv)) / nn
     if lam1 < min_spread2:
@@ -171,8 +230,6 @@ def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2):
     # direction of largest spread φ; the normal is φ + π/2
     theta = 0.5 * math.atan2(2.0 * cuv, cuu - cvv) + 0.5 * math.pi
     theta += math.pi * math.floor((theta_ref - theta) / math.pi + 0.5)
-    mu = su / n - cx
-    mv = sv / n - cy
     return theta, mu * math.cos(theta) + mv * math.sin(theta), True
 
 
@@ -182,8 +239,10 @@ def assign_event(
     u,
     v,
     t,
+    p,
     near,
     spacing,
+    reach,
     buffer_size,
     t_old,
     proto_u,
@@ -192,6 +251,7 @@ def assign_event(
     buf_u,
     buf_v,
     buf_t,
+    buf_p,
     head,
     count,
     sums,
@@ -199,6 +259,13 @@ def assign_event(
     """Algorithm 1 after belongToLine chose line l: prototypes P_l, then buffer B_l.
 
     Returns ACCEPTED (P_l and B_l updated, the Hough space of B_l changed) or SPURIOUS.
+
+    A new prototype (fitsIn) must also lie within ``reach`` (Manhattan) of the nearest live
+    prototype: the support of a segment grows along it contiguously. Without this bound, texture
+    or noise events on the line's infinite extension, far beyond the segment's end, become
+    prototypes and, with a lever arm of a hundred pixels, rotate the line (observed on the
+    simulated landing pad: the first step of a run-away).
+
     Entries older than ``t_old`` are aged out on the way (Section III-A, "old elements of P_l and
     B_l are deleted by using their timestamp").
     """
@@ -210,7 +277,7 @@ def assign_event(
     n_p = 0
     for k in range(n_proto):
         while count[l, k] > 0 and buf_t[l, k, head[l, k]] < t_old:  # aging of B_l
-            _pop_oldest(l, k, buf_u, buf_v, head, count, sums)
+            _pop_oldest(l, k, buf_u, buf_v, buf_p, head, count, sums)
         tk = proto_t[l, k]
         if tk < 0 or tk < t_old:  # empty (−1) or aged prototype
             proto_t[l, k] = -1
@@ -224,7 +291,7 @@ def assign_event(
             best = k
     if best >= 0 and best_d <= near:  # nearToAnyPrototype → replacePrototype
         k = best
-    elif n_p < n_proto and (best < 0 or best_d > spacing):  # ¬isFull ∧ fitsIn → addPrototype
+    elif n_p < n_proto and (best < 0 or spacing < best_d <= reach):  # ¬isFull ∧ fitsIn → add
         k = free
     else:  # far from every prototype: spurious
         return SPURIOUS
@@ -234,7 +301,7 @@ def assign_event(
     # B_l: at most max_per entries per prototype (its oldest makes room), at most buffer_size
     # entries in all (the oldest of B_l makes room)
     if count[l, k] >= max_per:
-        _pop_oldest(l, k, buf_u, buf_v, head, count, sums)
+        _pop_oldest(l, k, buf_u, buf_v, buf_p, head, count, sums)
     elif sums[l, 0] >= buffer_size:
         oldest = -1
         t_min = 1 << 62
@@ -244,18 +311,14 @@ def assign_event(
                 if tj < t_min:
                     t_min = tj
                     oldest = j
-        _pop_oldest(l, oldest, buf_u, buf_v, head, count, sums)
+        _pop_oldest(l, oldest, buf_u, buf_v, buf_p, head, count, sums)
     i = head[l, k] + count[l, k]
     if i >= max_per:
         i -= max_per
     buf_u[l, k, i] = u
     buf_v[l, k, i] = v
     buf_t[l, k, i] = t
+    buf_p[l, k, i] = p
     count[l, k] += 1
-    sums[l, 0] += 1
-    sums[l, 1] += u
-    sums[l, 2] += v
-    sums[l, 3] += u * u
-    sums[l, 4] += u * v
-    sums[l, 5] += v * v
+    _add_sums(l, u, v, 1, p == 0, sums)
     return ACCEPTED

@@ -26,13 +26,14 @@ class FrameTrackerState:
     def __init__(self, n_lines: int, frame_events: int, width: int, height: int, acc_shape) -> None:
         self.ring_u = np.zeros(frame_events, dtype=np.int64)
         self.ring_v = np.zeros(frame_events, dtype=np.int64)
-        # [write position, fill, events since the last frame, frames made]
-        self.counters = np.zeros(4, dtype=np.int64)
+        self.ring_t = np.zeros(frame_events, dtype=np.int64)
+        # [write position, fill, events since the last frame, frames made, time of the last frame]
+        self.counters = np.zeros(5, dtype=np.int64)
         self.image = np.zeros((height, width), dtype=np.uint8)
         self.pix_x = np.zeros(frame_events, dtype=np.float64)
         self.pix_y = np.zeros(frame_events, dtype=np.float64)
         self.acc = np.zeros(acc_shape, dtype=np.int32)
-        self.cand = np.zeros((n_lines, 4), dtype=np.float64)  # θ, ρ, votes, distance
+        self.cand = np.zeros((n_lines, 5), dtype=np.float64)  # θ, ρ, votes, distance, half width
 
     def clear(self) -> None:
         self.counters[:] = 0
@@ -41,6 +42,7 @@ class FrameTrackerState:
         return (
             self.ring_u,
             self.ring_v,
+            self.ring_t,
             self.counters,
             self.image,
             self.pix_x,
@@ -51,11 +53,16 @@ class FrameTrackerState:
 
 
 @njit(cache=True, nogil=True)
-def frame_pixels(ring_u, ring_v, fill, image, cx, cy, pix_x, pix_y):
-    """Binary event image of the ring: the distinct pixels, centred; returns their count."""
+def frame_pixels(ring_u, ring_v, ring_t, fill, t_min, image, cx, cy, pix_x, pix_y):
+    """Binary event image of the ring's events from ``t_min`` on: the distinct pixels, centred.
+
+    Returns their count.
+    """
     n = 0
     h, w = image.shape
     for i in range(fill):
+        if ring_t[i] < t_min:
+            continue
         u = ring_u[i]
         v = ring_v[i]
         if 0 <= u < w and 0 <= v < h and image[v, u] == 0:
@@ -66,6 +73,9 @@ def frame_pixels(ring_u, ring_v, fill, image, cx, cy, pix_x, pix_y):
     for i in range(n):  # clear the scratch image for the next frame
         image[int(pix_y[i] + cy + 0.5), int(pix_x[i] + cx + 0.5)] = 0
     return n
+
+
+_MAX_PEAKS = 64
 
 
 @njit(cache=True, nogil=True)
@@ -82,21 +92,42 @@ def frame_candidates(
     d_rho,
     scale,
     min_votes,
+    pair_max,
+    hw_lines,
     acc,
     cand,
 ):
     """Windowed Hough of the frame around each tracked line; the associated candidate per line.
 
-    ``cand[l]`` = (θ, ρ, votes, distance); votes = 0 when no candidate passed the gate. θ is in
-    the representation of ``lines[l]``.
+    ``cand[l]`` = (θ, ρ, votes, distance, half width); votes = 0 when no candidate passed the
+    gate, −1 when the window holds no cluster of ``min_votes`` at all (no evidence). θ is in the representation of ``lines[l]``.
+
+    Strokes: a painted or taped line of some width gives two parallel edges, ON events on one
+    and OFF on the other, hence two Hough peaks |Δρ| = 2w apart. Two strong maxima with the same
+    θ (within 3 bins) and 2 bins ≤ |Δρ| ≤ ``pair_max`` are paired into one stroke candidate at
+    their midpoint, with half width w (0 for an unpaired peak). Associating single edges instead
+    would lock each line onto the edge nearest to it (a bias of w that grows as the image scale
+    grows during a descent). The window extends ``pair_max`` beyond the ρ gate so that the far
+    edge of a stroke is seen; the gate applies to the stroke candidate.
+
+    Once a line is known to be a stroke (its running half width ``hw_lines[l]`` ≥ 1 px), only
+    paired candidates of a similar half width (within max(1 px, 35 %)) are associated with it: a
+    lone edge is ambiguous by 2w, and the edges of clutter crossing the line (a ball flying
+    through the view, a texture edge) are not pairs of this width. This is what lets a line that
+    has been pulled off its stroke miss its frames and be reported lost.
     """
     n_lines = lines.shape[0]
+    pk_t = np.empty(_MAX_PEAKS)
+    pk_r = np.empty(_MAX_PEAKS)
+    pk_v = np.empty(_MAX_PEAKS)
+    pair_th = 3.0 * d_theta + 1e-12
+    pair_min = 1.5 * d_rho
     for l in range(n_lines):
         cand[l, 2] = 0.0
         g_t = gate_theta * (widen if lost[l] else 1.0)
         g_r = gate_rho * (widen if lost[l] else 1.0)
         ht = int(math.ceil(g_t / d_theta))
-        hr = int(math.ceil(g_r / d_rho))
+        hr = int(math.ceil((g_r + pair_max) / d_rho))
         nt = 2 * ht + 1
         nr = 2 * hr + 1
         th_l = lines[l, 0]
@@ -113,7 +144,7 @@ def frame_candidates(
             a = th_l + (j - ht) * d_theta
             cos_j[j] = math.cos(a)
             sin_j[j] = math.sin(a)
-        reach = g_r + d_rho
+        reach = hr * d_rho + d_rho
         for i in range(n_pix):
             x = pix_x[i]
             y = pix_y[i]
@@ -131,8 +162,11 @@ def frame_candidates(
             for k in range(nr):
                 if acc[j, k] > peak:
                     peak = acc[j, k]
+        if peak < min_votes:
+            cand[l, 2] = -1.0
+            continue
         floor_votes = max(min_votes, (peak + 1) // 2)
-        best_d = 1e300
+        n_pk = 0
         for j in range(nt):
             for k in range(nr):
                 a = acc[j, k]
@@ -149,7 +183,7 @@ def frame_candidates(
                         b = acc[jj, kk]
                         if b > a or (b == a and (dj > 0 or (dj == 0 and dk > 0))):
                             is_max = False
-                if not is_max:
+                if not is_max or n_pk >= _MAX_PEAKS:
                     continue
                 w = 0.0
                 sj = 0.0
@@ -163,17 +197,43 @@ def frame_candidates(
                             w += b
                             sj += b * jj
                             sk += b * kk
-                th = th_l + (sj / w - ht) * d_theta
-                rh = rh_l + (sk / w - hr) * d_rho
-                if abs(th - th_l) > g_t or abs(rh - rh_l) > g_r:
+                pk_t[n_pk] = th_l + (sj / w - ht) * d_theta
+                pk_r[n_pk] = rh_l + (sk / w - hr) * d_rho
+                pk_v[n_pk] = a
+                n_pk += 1
+        best_d = 1e300
+        for m in range(n_pk):
+            # the strongest partner edge of peak m
+            partner = -1
+            for q in range(n_pk):
+                if q == m:
                     continue
-                dist = abs(th - th_l) * scale + abs(rh - rh_l)  # Manhattan Hough distance
-                if dist < best_d:
-                    best_d = dist
-                    cand[l, 0] = th
-                    cand[l, 1] = rh
-                    cand[l, 2] = a
-                    cand[l, 3] = dist
+                dr = abs(pk_r[q] - pk_r[m])
+                if abs(pk_t[q] - pk_t[m]) <= pair_th and pair_min <= dr <= pair_max:
+                    if partner < 0 or pk_v[q] > pk_v[partner]:
+                        partner = q
+            if partner >= 0:
+                th = 0.5 * (pk_t[m] + pk_t[partner])
+                rh = 0.5 * (pk_r[m] + pk_r[partner])
+                hw = 0.5 * abs(pk_r[m] - pk_r[partner])
+                votes = pk_v[m] + pk_v[partner]
+            else:
+                th = pk_t[m]
+                rh = pk_r[m]
+                hw = 0.0
+                votes = pk_v[m]
+            if abs(th - th_l) > g_t or abs(rh - rh_l) > g_r:
+                continue
+            if hw_lines[l] >= 1.0 and abs(hw - hw_lines[l]) > max(1.0, 0.35 * hw_lines[l]):
+                continue
+            dist = abs(th - th_l) * scale + abs(rh - rh_l)  # Manhattan Hough distance
+            if dist < best_d:
+                best_d = dist
+                cand[l, 0] = th
+                cand[l, 1] = rh
+                cand[l, 2] = votes
+                cand[l, 3] = dist
+                cand[l, 4] = hw
 
 
 @njit(cache=True, nogil=True)

@@ -46,7 +46,9 @@ P_SCALE, P_MINVOTES, P_WIDEN, P_QTH, P_QRH, P_REL, P_RMINTH, P_RMINRH = (
     21,
 )
 P_LOSTAGE, P_LOSTVAR, P_MINFIT = 22, 23, 24
-N_PARAMS = 25
+P_MARGIN, P_REACH, P_PAIRMAX, P_LOSTMISS, P_HWGAIN = 25, 26, 27, 28, 29
+P_FINTERVAL, P_FMAXAGE, P_FMINNEW, P_MAXSTEPRH = 30, 31, 32, 33
+N_PARAMS = 34
 
 # counters (per packet)
 C_PRED, C_UPD, C_MULTI, C_NONE, C_SPUR, C_FRAMES, C_REACQ, C_EVENT, C_FRAME_EV = range(9)
@@ -54,7 +56,8 @@ N_COUNTERS = 9
 
 # per-line integer health columns
 H_LAST_T, H_ACCEPTED, H_LAST_UPDATE_T, H_UPDATES, H_PACKET_ACCEPTED, H_LOST_COUNT = range(6)
-N_HEALTH = 6
+H_MISSES = 6  # consecutive event frames without an association
+N_HEALTH = 7
 # per-line float health columns: support rate (Hz), tracked time (µs), age of newest event (µs)
 F_SUPPORT, F_TRACKED_US, F_AGE_US = range(3)
 N_FHEALTH = 3
@@ -77,6 +80,7 @@ def process_packet(
     t,
     u,
     v,
+    pol,
     labels,
     prm,
     x,
@@ -86,12 +90,14 @@ def process_packet(
     sin_t,
     lost,
     health,
+    hw,
     proto_u,
     proto_v,
     proto_t,
     buf_u,
     buf_v,
     buf_t,
+    buf_p,
     head,
     count,
     sums,
@@ -99,6 +105,7 @@ def process_packet(
     evalid,
     ring_u,
     ring_v,
+    ring_t,
     fcount,
     image,
     pix_x,
@@ -111,6 +118,11 @@ def process_packet(
     fhealth,
 ):
     """Process one packet in place; returns the timestamp of the last event (−1 if none).
+
+    ``hw`` (N,) is each line's stroke half width (px), estimated from the paired edges of the
+    event frames (:func:`frame_candidates`); the consistency gate of line l is
+    ``consistency_px + hw[l]`` so that Algorithm 1 takes the events of both edges of a stroke
+    and its line sits on the stroke's centre, not on one edge.
 
     ``t_prev`` is the stream time before the packet (for the health bookkeeping of
     ``fhealth``), ``tau_us`` the time constant of the support-rate average.
@@ -126,10 +138,21 @@ def process_packet(
     spread2 = prm[P_SPREAD2]
     min_fit = int(prm[P_MINFIT])
     max_step = prm[P_MAXSTEP]
+    max_step_rh = prm[P_MAXSTEPRH]
     stride = int(prm[P_STRIDE])
     n_frame = ring_u.shape[0]
     q_th = prm[P_QTH]
     q_rh = prm[P_QRH]
+    margin = prm[P_MARGIN]
+    reach = prm[P_REACH]
+    hw_gain = prm[P_HWGAIN]
+    lost_miss = int(prm[P_LOSTMISS])
+    f_interval = prm[P_FINTERVAL]
+    f_max_age = prm[P_FMAXAGE]
+    f_min_new = int(prm[P_FMINNEW])
+    gates = np.empty(n_lines)
+    for l in range(n_lines):
+        gates[l] = gate + hw[l]
     theta_t = np.empty(n_lines)
     rho_t = np.empty(n_lines)
     for l in range(n_lines):
@@ -150,7 +173,7 @@ def process_packet(
             counters[C_EVENT] += 1
             xe = ui - cx
             ye = vi - cy
-            l = consistent_line(xe, ye, cos_t, sin_t, rho_t, gate)
+            l = consistent_line(xe, ye, cos_t, sin_t, rho_t, gates, margin)
             if l == NO_LINE:
                 counters[C_NONE] += 1
                 continue
@@ -162,8 +185,10 @@ def process_packet(
                 ui,
                 vi,
                 ti,
+                pol[i],
                 near,
                 spacing,
+                reach,
                 buffer_size,
                 ti - aging,
                 proto_u,
@@ -172,6 +197,7 @@ def process_packet(
                 buf_u,
                 buf_v,
                 buf_t,
+                buf_p,
                 head,
                 count,
                 sums,
@@ -186,13 +212,24 @@ def process_packet(
             th, rh, ok = fit_buffer(sums[l], cx, cy, x[l, 0], spread2, min_fit)
             dth = 0.0
             drh = 0.0
-            if ok and evalid[l] and abs(th - eline[l, 0]) <= max_step:
+            # a jump of the centroid is a re-anchoring (B_l's composition changed: a prototype
+            # replaced, an edge's polarity class filled up), not a motion of the line
+            if (
+                ok
+                and evalid[l]
+                and abs(th - eline[l, 0]) <= max_step
+                and abs(rh - eline[l, 1]) <= max_step_rh
+            ):
                 dth = th - eline[l, 0]
                 drh = rh - eline[l, 1]
             if ok:
                 eline[l, 0] = th
                 eline[l, 1] = rh
             evalid[l] = 1 if ok else 0
+            if lost[l]:
+                # a lost line holds its last estimate until an event frame re-acquires it there
+                # (the events that made it lost must not carry it away)
+                continue
             # ekfPrediction(l) (ekf.ekf_predict, inlined on the hot path)
             x[l, 0] += dth
             x[l, 1] += drh
@@ -210,15 +247,24 @@ def process_packet(
             pos = fcount[0]
             ring_u[pos] = ui
             ring_v[pos] = vi
+            ring_t[pos] = ti
             fcount[0] = pos + 1 if pos + 1 < n_frame else 0
             if fcount[1] < n_frame:
                 fcount[1] += 1
             fcount[2] += 1
-            if fcount[1] == n_frame and fcount[2] >= stride:
+            # a frame every `stride` events once the ring is full (the paper's count window), or,
+            # when events are sparse, every `interval` µs of stream time: then the frame holds the
+            # ring's events of the last `max_age` µs only, so it is not smeared by the motion
+            full = fcount[1] == n_frame and fcount[2] >= stride
+            timed = ti - fcount[4] >= f_interval and fcount[2] >= f_min_new
+            if full or timed:
                 fcount[2] = 0
                 fcount[3] += 1
+                fcount[4] = ti
                 counters[C_FRAMES] += 1
-                n_pix = frame_pixels(ring_u, ring_v, n_frame, image, cx, cy, pix_x, pix_y)
+                n_pix = frame_pixels(
+                    ring_u, ring_v, ring_t, fcount[1], ti - f_max_age, image, cx, cy, pix_x, pix_y
+                )
                 frame_candidates(
                     pix_x,
                     pix_y,
@@ -232,13 +278,26 @@ def process_packet(
                     prm[P_DRH],
                     prm[P_SCALE],
                     int(prm[P_MINVOTES]),
+                    prm[P_PAIRMAX],
+                    hw,
                     acc,
                     cand,
                 )
                 resolve_shared(cand, prm[P_DTH], prm[P_DRH])
                 for l in range(n_lines):
-                    if cand[l, 2] <= 0.0:
+                    if cand[l, 2] < 0.0:  # no structure near the line: no evidence either way
                         continue
+                    if cand[l, 2] == 0.0:
+                        # structure but no association: a line that misses several frames in a row
+                        # is lost (a line the events still feed can run away unnoticed)
+                        health[l, H_MISSES] += 1
+                        if not lost[l] and health[l, H_MISSES] >= lost_miss:
+                            lost[l] = 1
+                            health[l, H_LOST_COUNT] += 1
+                        continue
+                    health[l, H_MISSES] = 0
+                    hw[l] += hw_gain * (cand[l, 4] - hw[l])
+                    gates[l] = gate + hw[l]
                     if lost[l]:
                         # re-acquisition: restart the line at the observation
                         x[l, 0] = cand[l, 0]
@@ -254,7 +313,7 @@ def process_packet(
                         for k in range(count.shape[1]):
                             count[l, k] = 0
                             head[l, k] = 0
-                        for k in range(6):
+                        for k in range(sums.shape[1]):
                             sums[l, k] = 0
                         evalid[l] = 0
                         lost[l] = 0
@@ -278,7 +337,7 @@ def process_packet(
     # end of packet: age every line (also those that got no event) and check loss
     if t_last >= 0:
         for l in range(n_lines):
-            age_line(l, t_last - aging, proto_t, buf_u, buf_v, buf_t, head, count, sums)
+            age_line(l, t_last - aging, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums)
             if sums[l, 0] < 2:
                 evalid[l] = 0
             if not lost[l]:

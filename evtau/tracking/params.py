@@ -47,6 +47,20 @@ class TrackerConfig(Section):
         unit="px",
         gt=0.0,
     )
+    prototype_reach_px: float = param(
+        40.0,
+        "fitsIn: a new prototype must also lie within this (Manhattan) of the nearest prototype "
+        "(the support grows along the segment, not onto its infinite extension)",
+        unit="px",
+        gt=0.0,
+    )
+    crossing_margin_px: float = param(
+        2.0,
+        "An event consistent with one line but within this beyond another line's gate is "
+        "discarded (where strokes cross)",
+        unit="px",
+        ge=0.0,
+    )
     max_per_prototype: int = param(
         4, "Bound on the entries of B_l coming from the same prototype", ge=1, le=1024
     )
@@ -71,10 +85,32 @@ class TrackerConfig(Section):
         unit="deg",
         gt=0.0,
     )
+    max_step_px: float = param(
+        1.0,
+        "A centroid ρ jump larger than this is a re-anchoring, not a motion",
+        unit="px",
+        gt=0.0,
+    )
 
     # --- event-frame tracker (Section III-B) ---------------------------------------------------
     frame_stride: int = param(
         0, "New events between two event frames (0: frame_events, i.e. disjoint frames)", ge=0
+    )
+    frame_interval_ms: float = param(
+        5.0,
+        "When events are sparse, an event frame is also made after this much stream time "
+        "(the ring not yet full or the stride not yet reached)",
+        unit="ms",
+        gt=0.0,
+    )
+    frame_max_age_ms: float = param(
+        20.0,
+        "A timed frame holds the ring's events of this last stream time only (no motion smear)",
+        unit="ms",
+        gt=0.0,
+    )
+    frame_min_new_events: int = param(
+        50, "New frame-stream events a timed frame needs since the previous frame", ge=1
     )
     hough_theta_deg: float = param(0.5, "Hough θ resolution", unit="deg", gt=0.0, le=10.0)
     hough_rho_px: float = param(1.0, "Hough ρ resolution", unit="px", gt=0.0, le=20.0)
@@ -91,6 +127,19 @@ class TrackerConfig(Section):
         100.0, "Weight of θ in the Manhattan Hough distance |Δθ|·s + |Δρ|", unit="px/rad", gt=0.0
     )
     frame_min_votes: int = param(12, "Votes a Hough cluster needs to be a candidate", ge=2)
+    stroke_max_width_px: float = param(
+        12.0,
+        "Two parallel Hough peaks at most this far apart in ρ are the two edges of one stroke "
+        "(observed at their midpoint)",
+        unit="px",
+        ge=0.0,
+    )
+    stroke_width_gain: float = param(
+        0.3,
+        "Gain of the running estimate of a stroke's half width (it widens the consistency gate)",
+        gt=0.0,
+        le=1.0,
+    )
 
     # --- health, loss and re-acquisition -------------------------------------------------------
     lost_age_ms: float = param(
@@ -98,6 +147,9 @@ class TrackerConfig(Section):
     )
     lost_std_px: float = param(
         5.0, "A line whose ρ standard deviation exceeds this is lost", unit="px", gt=0.0
+    )
+    lost_missed_frames: int = param(
+        3, "A line no event frame confirmed this many frames in a row is lost", ge=1
     )
     reacquire_gate_factor: float = param(
         2.0, "Association gates of a lost line are widened by this factor", ge=1.0, le=10.0
@@ -130,6 +182,11 @@ class TrackerConfig(Section):
             raise ConfigError(
                 f"min_fit_events = {self.min_fit_events} is out of range; allowed ≤ buffer_size "
                 f"({self.buffer_size})"
+            )
+        if self.prototype_reach_px <= self.prototype_spacing_px:
+            raise ConfigError(
+                f"prototype_reach_px = {self.prototype_reach_px:g} is out of range; allowed > "
+                f"prototype_spacing_px ({self.prototype_spacing_px:g})"
             )
         if self.frame_stride > self.frame_events:
             raise ConfigError(

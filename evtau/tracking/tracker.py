@@ -50,17 +50,26 @@ from evtau.tracking.packet import (
     P_CY,
     P_DRH,
     P_DTH,
+    P_FINTERVAL,
+    P_FMAXAGE,
+    P_FMINNEW,
     P_GATE,
     P_GRH,
     P_GTH,
+    P_HWGAIN,
     P_LOSTAGE,
+    P_LOSTMISS,
     P_LOSTVAR,
+    P_MARGIN,
     P_MAXSTEP,
+    P_MAXSTEPRH,
     P_MINFIT,
     P_MINVOTES,
     P_NEAR,
+    P_PAIRMAX,
     P_QRH,
     P_QTH,
+    P_REACH,
     P_REL,
     P_RMINRH,
     P_RMINTH,
@@ -195,6 +204,7 @@ class LineTracker:
         p[P_SPREAD2] = c.min_fit_spread_px**2
         p[P_MINFIT] = c.min_fit_events
         p[P_MAXSTEP] = math.radians(c.max_step_deg)
+        p[P_MAXSTEPRH] = c.max_step_px
         p[P_STRIDE] = c.frame_stride or c.frame_events
         p[P_DTH] = math.radians(c.hough_theta_deg)
         p[P_DRH] = c.hough_rho_px
@@ -210,6 +220,14 @@ class LineTracker:
         p[P_RMINRH] = e.min_observation_std_rho_px**2
         p[P_LOSTAGE] = c.lost_age_ms * 1000.0
         p[P_LOSTVAR] = c.lost_std_px**2
+        p[P_MARGIN] = c.crossing_margin_px
+        p[P_REACH] = c.prototype_reach_px
+        p[P_PAIRMAX] = c.stroke_max_width_px
+        p[P_LOSTMISS] = c.lost_missed_frames
+        p[P_HWGAIN] = c.stroke_width_gain
+        p[P_FINTERVAL] = c.frame_interval_ms * 1000.0
+        p[P_FMAXAGE] = c.frame_max_age_ms * 1000.0
+        p[P_FMINNEW] = c.frame_min_new_events
         return p
 
     def _init_state(self, lines: np.ndarray) -> None:
@@ -223,6 +241,7 @@ class LineTracker:
         self._cos = np.cos(self._x[:, 0])
         self._sin = np.sin(self._x[:, 0])
         self._lost = np.zeros(n, dtype=np.int8)
+        self._hw = np.zeros(n)
         self._hl = np.zeros((n, N_HEALTH), dtype=np.int64)
         self._hl[:, H_LAST_T] = -1
         self._hl[:, H_LAST_UPDATE_T] = -1
@@ -230,7 +249,7 @@ class LineTracker:
         self._ev.line[:] = self._x
         widen = c.reacquire_gate_factor
         ht = math.ceil(widen * c.assoc_gate_theta_deg / c.hough_theta_deg)
-        hr = math.ceil(widen * c.assoc_gate_rho_px / c.hough_rho_px)
+        hr = math.ceil((widen * c.assoc_gate_rho_px + c.stroke_max_width_px) / c.hough_rho_px)
         self._fr = FrameTrackerState(
             n, c.frame_events, cam.width, cam.height, (2 * ht + 3, 2 * hr + 3)
         )
@@ -279,6 +298,7 @@ class LineTracker:
             t,
             np.ascontiguousarray(events["x"]),
             np.ascontiguousarray(events["y"]),
+            np.ascontiguousarray(events["p"]),
             labels,
             self._prm,
             self._x,
@@ -288,9 +308,11 @@ class LineTracker:
             self._sin,
             self._lost,
             self._hl,
+            self._hw,
             *ev.arrays(),
             fr.ring_u,
             fr.ring_v,
+            fr.ring_t,
             fr.counters,
             fr.image,
             fr.pix_x,

@@ -70,9 +70,12 @@ def test_refractory_period_is_respected_by_signal_events():
     assert len(gaps) > 1000 and gaps.min() >= 500 - 1  # 0.5 ms, µs rounding
 
 
+STILL = ["sim.wind.gust_sigma_m_s=0"]  # no gusts: a camera that does not move at all
+
+
 @pytest.mark.parametrize("lighting", ["good", "dark"])
 def test_static_camera_produces_only_noise_at_the_configured_rate(lighting):
-    sim = Simulation(load_config(overrides=[f"sim.lighting={lighting}"]))
+    sim = Simulation(load_config(overrides=[f"sim.lighting={lighting}", *STILL]))
     sim.advance(0.1)
     seconds = 1.0 if lighting == "good" else 0.3
     ev = np.concatenate([sim.advance(0.05).events for _ in range(int(seconds / 0.05))])
@@ -89,8 +92,8 @@ def test_static_camera_produces_only_noise_at_the_configured_rate(lighting):
 
 
 def test_dark_raises_noise_as_configured():
-    good = Simulation(load_config())
-    dark = Simulation(load_config(overrides=["sim.lighting=dark"]))
+    good = Simulation(load_config(overrides=STILL))
+    dark = Simulation(load_config(overrides=["sim.lighting=dark", *STILL]))
     n_good = len(good.advance(0.3).events)
     n_dark = len(dark.advance(0.3).events)
     c = load_config().sim.presets

@@ -12,6 +12,7 @@ from evtau.sim.vehicle import Quadrotor, VelocityBodyYawspeed, quaternion_from_m
 
 def fly(cmd, seconds, cfg=None, yaw_rad=0.0, wind=None):
     cfg = cfg or VehicleConfig()
+    wind = wind or WindConfig(gust_sigma_m_s=0.0)  # still air unless a test asks for wind
     q = Quadrotor(cfg, wind, np.random.default_rng(0), position_ned_m=(0, 0, -50), yaw_rad=yaw_rad)
     q.set_command(cmd)
     rows = []
@@ -62,7 +63,7 @@ def test_speed_and_tilt_limits_hold():
 
 def test_setpoint_slew_bounds_the_acceleration():
     cfg = VehicleConfig()
-    q = Quadrotor(cfg, position_ned_m=(0, 0, -50))
+    q = Quadrotor(cfg, WindConfig(gust_sigma_m_s=0.0), position_ned_m=(0, 0, -50))
     q.set_command(VelocityBodyYawspeed(forward_m_s=3.0))
     refs = []
     for _ in range(500):

@@ -1,0 +1,58 @@
+"""Metrics of `evtau track`: segment distance, Canny edges, lifetime; a short simulated descent."""
+
+import math
+
+import numpy as np
+import pytest
+
+from evtau.geometry.camera import Camera
+from evtau.tracking.metrics import canny_errors_px, lifetime, segment_distance_px
+
+CAM = Camera(346, 260, 220.0, 220.0, 172.5, 129.5)
+
+
+def test_segment_distance_of_a_shifted_and_a_tilted_line():
+    seg = np.array([[[100.0, 129.5], [240.0, 129.5]]])  # horizontal through the centre row
+    assert segment_distance_px([[math.pi / 2, 2.0]], seg, CAM)[0] == pytest.approx(2.0)
+    # tilted about the segment's middle (x = −2.5 centred): mean |x·sin| over the segment
+    d = segment_distance_px([[math.pi / 2 + 0.01, -2.5 * math.cos(math.pi / 2 + 0.01)]], seg, CAM)
+    xs = np.linspace(100, 240, 64) - 172.5
+    expect = np.mean(np.abs(xs * math.cos(math.pi / 2 + 0.01) - (-2.5) * math.cos(math.pi / 2 + 0.01)))
+    assert d[0] == pytest.approx(expect, rel=1e-6)
+    # outside the sensor: NaN
+    off = np.array([[[400.0, 10.0], [500.0, 10.0]]])
+    assert np.isnan(segment_distance_px([[math.pi / 2, 0.0]], off, CAM)[0])
+
+
+def test_canny_edges_of_a_stroke_are_its_half_width_from_its_centre_line():
+    img = np.full((260, 346), 60, np.uint8)
+    img[126:134, 60:290] = 200  # a bright stroke, rows 126..133: edges at 125.5 and 133.5
+    truth = np.array([[math.pi / 2, 130.0 - 0.5 - 129.5 + 0.0]])  # centre row 129.5 → ρ = 0
+    truth[0, 1] = 0.0
+    seg = np.array([[[60.0, 129.5], [289.0, 129.5]]])
+    ce = canny_errors_px(img, truth, truth, seg, np.array([4.0]), CAM)
+    assert ce.n_pixels[0] > 100
+    assert 3.0 < ce.edge_px[0] < 5.0  # both edges, ≈ w from the centre line
+    assert ce.line_px[0] < 0.6  # the centre line, to the half pixel Canny places edges at
+    shifted = truth + [0.0, 2.0]
+    ce2 = canny_errors_px(img, shifted, truth, seg, np.array([4.0]), CAM)
+    assert ce2.line_px[0] == pytest.approx(2.0, abs=0.6)
+
+
+def test_lifetime_counts_wrong_lines_as_lost_and_reports_them():
+    tracked = np.array([[1, 1], [1, 0], [1, 1], [1, 1]], bool)
+    err = np.array([[0.5, 0.5], [0.5, 9.0], [9.0, 0.5], [0.5, np.nan]])
+    visible = np.ones((4, 2), bool)
+    life, false = lifetime(tracked, err, visible, gate_px=3.0)
+    assert life.tolist() == [0.75, 2 / 3]
+    assert false.tolist() == [0.25, 0.0]
+    with pytest.raises(ValueError, match="expected equal shapes"):
+        lifetime(tracked[:2], err, visible)
+
+
+def test_short_simulated_descent_is_tracked_within_one_pixel():
+    from evtau.tracking.cli import run_sim
+
+    r = run_sim("landing_pad", "good", 0.8, canny=False, record=False)
+    assert r["tracking_error_px"] < 1.0, r["tracking_error_by_line_px"]
+    assert r["lifetime"]["min"] > 0.9
