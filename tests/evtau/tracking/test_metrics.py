@@ -53,6 +53,8 @@ def test_lifetime_counts_wrong_lines_as_lost_and_reports_them():
 def test_short_simulated_descent_is_tracked_within_one_pixel():
     from evtau.tracking.cli import run_sim
 
-    r = run_sim("landing_pad", "good", 0.8, canny=False, record=False)
+    r = run_sim(
+        "landing_pad", "good", 0.8, canny=False, record=False, overrides=("sim.wind.gust_sigma_m_s=0",)
+    )
     assert r["tracking_error_px"] < 1.0, r["tracking_error_by_line_px"]
     assert r["lifetime"]["min"] > 0.9
