@@ -31,7 +31,13 @@ from evtau.config import Config, ConfigError, GuidanceConfig
 from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.camera import Camera
 from evtau.geometry.frames import rot_z, transform_from, virtual_from_camera_rotation
-from evtau.geometry.lines import hough_from_normalized, line_through_rotation, normalized_from_hough
+from evtau.geometry.lines import (
+    canonical,
+    closest_representation,
+    hough_from_normalized,
+    line_through_rotation,
+    normalized_from_hough,
+)
 from evtau.guidance.compensation import VelocityCompensator
 from evtau.guidance.goal import lines_from_segments, planes_in_camera
 from evtau.guidance.ibvs import ServoError, saturate
@@ -73,6 +79,36 @@ class Goal:
     yaw: float
     """The vehicle yaw at the goal, rad."""
     description: str = ""
+
+
+def merge_stroke_edges(
+    lines_px: np.ndarray, max_gap_px: float = 12.0, max_dtheta_deg: float = 3.0
+) -> np.ndarray:
+    """Merge detected lines that are the two edges of one painted stroke into its centre line.
+
+    A stroke of width w gives ON events on one edge and OFF events on the other: the detector sees
+    two parallel lines a few pixels apart, and the operator means the stroke between them.
+    """
+    L = np.atleast_2d(np.asarray(lines_px, dtype=float))
+    used = np.zeros(len(L), dtype=bool)
+    out = []
+    for i in range(len(L)):
+        if used[i]:
+            continue
+        used[i] = True
+        near = closest_representation(L[i + 1 :], L[i]) if i + 1 < len(L) else np.zeros((0, 2))
+        close = (
+            ~used[i + 1 :]
+            & (np.abs(near[:, 0] - L[i, 0]) < np.radians(max_dtheta_deg))
+            & (np.abs(near[:, 1] - L[i, 1]) < max_gap_px)
+        )
+        if np.any(close):
+            j = int(np.argmax(close))
+            used[i + 1 + j] = True
+            out.append(canonical((L[i] + near[j]) / 2.0))
+        else:
+            out.append(L[i])
+    return np.array(out).reshape(-1, 2)
 
 
 def _percentile(values: collections.deque, q: float) -> float:
@@ -503,36 +539,111 @@ class Runtime:
         def apply() -> int:
             self._require_not_flying()
             state = self.vehicle.state()
-            R_vc = virtual_from_camera_rotation(state.roll, state.pitch, self.R_body_cam)
             lines_v = lines_from_segments(segments_world, self.T_world_virtual(state))
-            lines_px = hough_from_normalized(
-                line_through_rotation(lines_v, R_vc.T), self.camera.fx, self.camera.fy
+            return self._set_reference_now(
+                segments_world, planes_world, self.pixel_lines_from_virtual(lines_v, state)
             )
-            self.reference_segments = np.asarray(segments_world, dtype=float)
-            self.reference_planes = np.asarray(planes_world, dtype=float)
-            self.tracker = LineTracker.from_config(self.config, lines_px)
-            self.output = None
-            self.goal = None
-            self.goal_lines = None
-            return len(lines_px)
 
         return self.call(apply)
 
+    def _set_reference_now(self, segments_world, planes_world, lines_px) -> int:
+        self.reference_segments = np.asarray(segments_world, dtype=float)
+        self.reference_planes = np.asarray(planes_world, dtype=float)
+        self.tracker = LineTracker.from_config(self.config, lines_px)
+        self.output = None
+        self.goal = None
+        self.goal_lines = None
+        self.servo = None
+        self.maneuver.reset()
+        return len(lines_px)
+
     def set_goal(self, position_ned_m: np.ndarray, yaw: float, description: str = "") -> Future:
         """Set the goal pose; the goal lines are the reference lines seen from there."""
+        pos = np.asarray(position_ned_m, dtype=float)
+        return self.call(lambda: self._set_goal_now(pos, float(yaw), description))
+
+    def _set_goal_now(self, pos: np.ndarray, yaw: float, description: str) -> np.ndarray:
+        self._require_not_flying()
+        if self.reference_segments is None:
+            raise ValueError("no reference lines: choose a pattern or pick lines first")
+        T = transform_from(rot_z(yaw) @ self.R_body_cam, pos)
+        self.goal_lines = lines_from_segments(self.reference_segments, T)
+        self.goal = Goal(self.reference_segments, self.reference_planes, pos, yaw, description)
+        self.maneuver.reset()
+        self.log.add(
+            "info",
+            f"goal set ({description}): NED {np.round(pos, 2)} m, yaw {np.degrees(yaw):.1f}°",
+        )
+        return self.goal_lines
+
+    def detect_candidates(self, n_events: int | None = None) -> np.ndarray:
+        """Lines the detector proposes on the newest event frame (pixel-centred Hough, (M, 2)).
+
+        Safe to call from any thread: it reads a copy of the newest events.
+        """
+        from evtau.tracking.detector import detect_lines
+
+        n = n_events or max(self.config.tracker.frame_events, 4000)
+        _, snap = self.latest.get()
+        ev = snap.recent_events[-n:] if snap is not None else self.recent_events()[-n:]
+        if len(ev) < 50:
+            return np.zeros((0, 2))
+        lines, _votes = detect_lines(ev, self.camera, max_lines=16)
+        lines = merge_stroke_edges(lines)
+        self.candidates_px = lines
+        return lines
+
+    def set_reference_from_picked(self, lines_px: list[np.ndarray]) -> Future:
+        """Track lines picked on the image: back-projected onto the ground at the current pose."""
+        from groundstation.dashboard.picking import ground_segment_from_line
+
+        picked = np.array(lines_px, dtype=float).reshape(-1, 2)
+        if len(picked) < 3:
+            raise ValueError(f"pick at least 3 lines, got {len(picked)}")
+
+        def apply() -> int:
+            self._require_not_flying()
+            state = self.vehicle.state()
+            T = self.T_world_virtual(state)
+            virtual = self.virtual_lines(picked, state)
+            seg = np.array([ground_segment_from_line(v, T) for v in virtual])
+            return self._set_reference_now(seg, np.tile(GROUND_PLANE_NED, (len(seg), 1)), picked)
+
+        return self.call(apply)
+
+    def set_goal_spec(self, mode: str, offset_m: np.ndarray, yaw: float) -> Future:
+        """Goal from the dashboard: ``above pattern`` (F/R offsets from the pattern centre in the
+        current heading, D the height offset, negative up; ``yaw`` absolute, rad) or
+        ``relative to now`` (F/R/D from the current pose, ``yaw`` added to the current yaw)."""
+        offset = np.asarray(offset_m, dtype=float)
+        if offset.shape != (3,) or not np.all(np.isfinite(offset)) or not np.isfinite(yaw):
+            raise ValueError(f"goal offset: expected 3 finite numbers, got {offset_m}")
+
+        def compute() -> tuple[np.ndarray, float]:
+            state = self.vehicle.state()
+            R = rot_z(state.yaw)
+            if mode == "above pattern":
+                if self.reference_segments is None:
+                    raise ValueError("no reference lines: choose a pattern or pick lines first")
+                if offset[2] >= 0:
+                    raise ValueError(
+                        f"goal height: D must be negative (above the pattern), got {offset[2]:g} m"
+                    )
+                center = self.reference_segments.reshape(-1, 3).mean(axis=0)
+                return center + R @ offset, float(yaw)
+            if mode == "relative to now":
+                return state.position_ned_m + R @ offset, float(state.yaw + yaw)
+            raise ValueError(
+                f"goal mode must be 'above pattern' or 'relative to now', got {mode!r}"
+            )
 
         def apply() -> np.ndarray:
-            self._require_not_flying()
-            if self.reference_segments is None:
-                raise ValueError("no reference lines: choose a pattern or pick lines first")
-            pos = np.asarray(position_ned_m, dtype=float)
-            T = transform_from(rot_z(yaw) @ self.R_body_cam, pos)
-            self.goal_lines = lines_from_segments(self.reference_segments, T)
-            self.goal = Goal(
-                self.reference_segments, self.reference_planes, pos, float(yaw), description
-            )
-            self.maneuver.reset()
-            return self.goal_lines
+            pos, goal_yaw = compute()
+            if pos[2] > -0.2:
+                raise ValueError(
+                    f"goal is {-pos[2]:.2f} m above the ground; it must be at least 0.2 m"
+                )
+            return self._set_goal_now(pos, goal_yaw, mode)
 
         return self.call(apply)
 

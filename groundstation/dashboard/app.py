@@ -454,6 +454,7 @@ class Dashboard:
             return
         _, snap = self.runtime.latest.get()
         cands = self.runtime.detect_candidates()
+        self.last_pick["candidates"] = cands
         cam = self.runtime.camera
         i = nearest_line(cands, uv, cam.cx, cam.cy, max_px=8.0)
         if i is None:

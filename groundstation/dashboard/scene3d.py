@@ -63,7 +63,7 @@ class Scene3D:
         seg = np.asarray(segments, dtype=np.float32)
         cols = np.full((len(seg), 2, 3), 30, dtype=np.uint8) if colors is None else colors
         self.pattern_node = self.server.scene.add_line_segments(
-            "/pattern", seg, cols, line_width=4.0
+            "/pattern", seg, cols, thickness=4.0, thickness_units="screen"
         )
 
     def update(self, snap: Snapshot, event_rgb: np.ndarray) -> None:
@@ -86,4 +86,6 @@ class Scene3D:
             pts = snap.trail[-600:].astype(np.float32)
             seg = np.stack([pts[:-1], pts[1:]], axis=1)
             cols = np.full((len(seg), 2, 3), (230, 120, 0), dtype=np.uint8)
-            self.trail = self.server.scene.add_line_segments("/trail", seg, cols, line_width=2.0)
+            self.trail = self.server.scene.add_line_segments(
+                "/trail", seg, cols, thickness=2.0, thickness_units="screen"
+            )

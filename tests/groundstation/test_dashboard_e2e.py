@@ -1,0 +1,349 @@
+"""End-to-end: the dashboard in a real browser (Debian chromium driven by Playwright).
+
+The station runs in this process (simulated vehicle, paced to the wall clock); the browser talks
+to it over viser's websocket like any operator's. Screenshots of the main states go to
+``artifacts/screenshots/``.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
+CHROMIUM = "/usr/bin/chromium"
+if not Path(CHROMIUM).exists():
+    pytest.skip(
+        "Debian's chromium is not installed (apt-get install chromium)", allow_module_level=True
+    )
+
+from evtau.config import load_config  # noqa: E402
+from groundstation.app import make_dashboard  # noqa: E402
+
+SHOTS = Path(__file__).resolve().parents[2] / "artifacts" / "screenshots"
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+# WebGL on software rendering prints performance warnings; they are not errors of ours
+BENIGN = ("GPU stall", "WebGL", "THREE.", "KHR_parallel", "favicon", "DevTools")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(pred, timeout=20.0, what="condition", explain=None):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        value = pred()
+        if value is not None and value is not False:
+            return value
+        time.sleep(0.05)
+    extra = f" ({explain()})" if explain else ""
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}{extra}")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with playwright.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+def start_station(host="127.0.0.1", token=None):
+    cfg = load_config(overrides=["guidance.Tg_s=2.0"])
+    dash = make_dashboard(cfg, host=host, port=free_port(), token=token)
+    dash.runtime.start()
+    dash.start()
+    return dash
+
+
+@pytest.fixture(scope="module")
+def station():
+    dash = start_station()
+    yield dash
+    dash.stop()
+    dash.runtime.stop()
+
+
+class Page:
+    """One browser tab on the dashboard, with its console errors collected."""
+
+    def __init__(self, browser, dash, url=None):
+        self.dash = dash
+        self.page = browser.new_page(viewport={"width": 1400, "height": 900})
+        self.errors: list[str] = []
+        self.page.on(
+            "console",
+            lambda m: (
+                self.errors.append(m.text)
+                if m.type == "error" and not any(b in m.text for b in BENIGN)
+                else None
+            ),
+        )
+        self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        n = len(dash._clients)
+        self.page.goto(url or f"http://127.0.0.1:{dash.server.get_port()}")
+        wait_for(lambda: len(dash._clients) > n, what="the browser to connect")
+        self.client = max(dash._clients.values(), key=lambda c: c.client.client_id)
+        self.page.get_by_role("button", name="Launch").wait_for(timeout=20000)
+
+    def field(self, label):
+        """The input of a labelled text field (viser's label ``for`` does not point at it)."""
+        return self.page.locator("label", has_text=label).locator(
+            "xpath=ancestor::div[.//input][1]//input"
+        )
+
+    def shot(self, name):
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        self.page.screenshot(path=str(SHOTS / f"{name}.png"))
+
+    def click(self, name):
+        self.page.get_by_role("button", name=name).first.click()
+
+    def close(self):
+        self.page.close()
+
+
+@pytest.fixture
+def page(browser, station):
+    p = Page(browser, station)
+    yield p
+    p.close()
+
+
+def state(dash):
+    _, snap = dash.runtime.latest.get()
+    return snap.maneuver_state if snap else None
+
+
+def why(dash):
+    _, snap = dash.runtime.latest.get()
+    return f"state {snap.maneuver_state}: {snap.maneuver_reason}; log {dash._log[-4:]}"
+
+
+def reset(dash):
+    dash.runtime.abort("test reset").result(5)
+    dash.runtime.maneuver.reset()
+
+
+def test_page_loads_without_console_errors_and_the_event_image_updates(page, station):
+    n0 = station.frames_sent
+    time.sleep(1.5)
+    assert station.frames_sent - n0 >= 20, "the event view should refresh at ~30 fps"
+    canvas = page.page.locator("canvas").nth(1)
+    a = canvas.screenshot()
+    time.sleep(0.7)
+    b = canvas.screenshot()
+    assert a != b, "the rendered event image did not change in the browser"
+    page.shot("01_loaded")
+    assert page.errors == []
+
+
+def project(client, X):
+    """World point → CSS pixel of the browser's viewport (three.js perspective, vertical fov)."""
+    cam = client.camera
+    pos, look, up = (
+        np.asarray(v, dtype=float) for v in (cam.position, cam.look_at, cam.up_direction)
+    )
+    f = look - pos
+    f /= np.linalg.norm(f)
+    r = np.cross(f, up)
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = np.asarray(X) - pos
+    x, y, z = d @ r, d @ u, d @ f
+    t = np.tan(cam.fov / 2)
+    ndc = np.array([x / (z * t * cam.aspect), y / (z * t)])
+    return (ndc[0] + 1) / 2 * 1400, (1 - ndc[1]) / 2 * 900
+
+
+def test_clicking_a_line_picks_the_line_under_the_click(page, station):
+    rt = station.runtime
+    cands = wait_for(
+        lambda: c if len(c := rt.detect_candidates()) >= 3 else None, what="detected lines"
+    )
+    cam = rt.camera
+    line = cands[0]
+    from groundstation.dashboard.overlay import clip_line
+
+    a, b = clip_line(line, cam.cx, cam.cy, cam.width, cam.height)
+    # a pixel on the line, as far as possible from every other detected line
+    pts = a + np.linspace(0.1, 0.9, 41)[:, None] * (b - a)
+    others = cands[1:]
+    dist = np.abs(
+        (pts[:, None, 0] - cam.cx) * np.cos(others[:, 0])
+        + (pts[:, None, 1] - cam.cy) * np.sin(others[:, 0])
+        - others[:, 1]
+    ).min(axis=1)
+    target = pts[int(np.argmax(dist))]
+    page.page.get_by_label("Pick lines on the image").check()
+    wait_for(lambda: page.client.handles["pick"].value, what="pick mode on the server")
+    sx, sy = project(page.client.client, station.screen.world_from_pixel(target))
+    station.picked_px.clear()
+    page.page.mouse.click(sx, sy)
+    pick = wait_for(
+        lambda: station.last_pick if station.last_pick.get("uv") is not None else None,
+        what="the click",
+    )
+    # the pixel mapping: the server saw the click where the test aimed, within 2 px
+    assert np.linalg.norm(pick["uv"] - target) < 2.0, (pick["uv"], target)
+    # and picked the line under it: the server's nearest candidate to the click, which is the
+    # pattern's stroke there (the simulator's analytic line)
+    got = wait_for(lambda: pick.get("line"), what="a picked line")
+
+    def dist(lines, uv):
+        L = np.atleast_2d(lines)
+        return np.abs(
+            (uv[0] - cam.cx) * np.cos(L[:, 0]) + (uv[1] - cam.cy) * np.sin(L[:, 0]) - L[:, 1]
+        )
+
+    assert dist(got, pick["uv"])[0] == pytest.approx(dist(pick["candidates"], pick["uv"]).min())
+    # the hovering vehicle drifts between the test's detection and the click: a few px
+    assert dist(got, pick["uv"])[0] < 6.0
+    truth = rt.source.sim.ground_truth()
+    assert dist(truth.hough_px[truth.tracked], pick["uv"]).min() < 6.0, "not on a pattern line"
+    page.shot("02_picked")
+    page.page.get_by_label("Pick lines on the image").uncheck()
+    station.picked_px.clear()
+
+
+def test_invalid_tg_is_refused_with_its_reason(page, station):
+    before = station.runtime.guidance.Tg_s
+    field = page.field("Tg [s]")
+    field.fill("-1")
+    field.press("Enter")
+    msg = page.page.get_by_text("refused — Tg [s]")
+    msg.wait_for(timeout=5000)
+    assert "out of range" in msg.inner_text() and "(0.0" in msg.inner_text()
+    assert page.page.get_by_role("button", name="Apply parameters").is_disabled()
+    page.shot("03_invalid_tg")
+    assert station.runtime.guidance.Tg_s == before
+    field.fill("abc")
+    field.press("Enter")
+    page.page.get_by_text("is not a number").wait_for(timeout=5000)
+    field.fill(f"{before:g}")
+    field.press("Enter")
+    wait_for(
+        lambda: not page.page.get_by_role("button", name="Apply parameters").is_disabled(),
+        what="valid again",
+    )
+
+
+def set_goal_and_wait_ready(page, station):
+    reset(station)
+    rt = station.runtime
+    rt.goal = None
+    page.click("Track pattern lines")
+    wait_for(
+        lambda: rt.tracker is not None and rt.goal is None and rt.output is not None or None,
+        what="tracking",
+    )
+    page.click("Set goal")
+    wait_for(lambda: rt.goal, what="the goal")
+    try:
+        wait_for(lambda: state(station) == "ready", timeout=20, what="ready")
+    except AssertionError:
+        _, snap = station.runtime.latest.get()
+        raise AssertionError(f"preflight did not pass: {snap.maneuver_reason}") from None
+    wait_for(
+        lambda: not page.page.get_by_role("button", name="Launch").is_disabled(),
+        what="Launch enabled",
+    )
+
+
+def test_launch_flies_to_done_while_the_gap_plots_fill(page, station):
+    set_goal_and_wait_ready(page, station)
+    page.shot("04_ready")
+    page.click("Launch")
+    wait_for(
+        lambda: state(station) == "running",
+        timeout=10,
+        what="running",
+        explain=lambda: why(station),
+    )
+    time.sleep(1.2)
+    page.shot("05_running")
+    wait_for(lambda: state(station) in ("done", "aborted"), timeout=40, what="the maneuver to end")
+    _, snap = station.runtime.latest.get()
+    assert snap.maneuver_state == "done", snap.maneuver_reason
+    assert len(snap.gap_history) > 100 and snap.gap_history[-1].t > station.runtime.guidance.Tg_s
+    page.page.get_by_text("Gap error at Tg").wait_for(timeout=5000)
+    page.shot("06_done")
+    # the main gap closed by far most of its initial value
+    g0 = np.abs(snap.gap_history[0].gaps[snap.main_gap])
+    assert np.abs(snap.gap_history[-1].gaps[snap.main_gap]) < 0.2 * g0
+
+
+def test_abort_stops_the_vehicle(page, station):
+    set_goal_and_wait_ready(page, station)
+    page.click("Launch")
+    wait_for(
+        lambda: state(station) == "running",
+        timeout=10,
+        what="running",
+        explain=lambda: why(station),
+    )
+    time.sleep(0.6)
+    moving = np.linalg.norm(station.runtime.vehicle.state().velocity_ned_m_s)
+    page.click("Abort (space)")
+    wait_for(lambda: state(station) == "aborted", timeout=5, what="aborted")
+    assert np.all(station.runtime.command == 0.0)
+    time.sleep(2.0)
+    v = np.linalg.norm(station.runtime.vehicle.state().velocity_ned_m_s)
+    assert moving > 0.2 and v < 0.3 * moving, (moving, v)
+    assert station.runtime.vehicle.state().flight_mode == "HOLD"
+    page.shot("07_aborted")
+
+
+def test_viewer_without_the_token_cannot_command(browser):
+    dash = start_station(host="0.0.0.0", token="s3cret-token")
+    try:
+        viewer = Page(browser, dash, url=f"http://127.0.0.1:{dash.server.get_port()}")
+        assert dash.require_token and not viewer.client.operator
+        assert viewer.page.get_by_role("button", name="Launch").is_disabled()
+        # even a forged click on the server side is refused: the server checks the client
+        assert not dash._guard(viewer.client)
+        viewer.page.get_by_role("button", name="Take off").click(force=True)
+        time.sleep(0.5)
+        assert dash.runtime.vehicle.state().flight_mode == "HOLD"
+        viewer.field("Operator token").fill("wrong")
+        viewer.field("Operator token").press("Enter")
+        time.sleep(0.3)
+        assert not viewer.client.operator
+        viewer.field("Operator token").fill("s3cret-token")
+        viewer.field("Operator token").press("Enter")
+        wait_for(lambda: viewer.client.operator, what="operator rights with the token")
+        viewer.page.get_by_role("button", name="Take off").click()
+        wait_for(
+            lambda: dash.runtime.vehicle.state().flight_mode == "TAKEOFF", timeout=5, what="takeoff"
+        )
+        viewer.close()
+    finally:
+        dash.stop()
+        dash.runtime.stop()
+
+
+@pytest.mark.skipif(
+    not os.environ.get("EVTAU_README_SHOT"), reason="set EVTAU_README_SHOT=1 to refresh"
+)
+def test_readme_screenshot(page, station):
+    set_goal_and_wait_ready(page, station)
+    page.click("Launch")
+    time.sleep(2.5)
+    out = Path(__file__).resolve().parents[2] / "static" / "img" / "dashboard.png"
+    page.page.screenshot(path=str(out))
