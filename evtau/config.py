@@ -108,7 +108,7 @@ class GuidanceConfig(Section):
         2.0, "IBVS hold after Tg to remove the residual (0 disables settling)", unit="s", ge=0.0
     )
     settle_K: float = param(
-        2.0,
+        4.0,
         "IBVS gain while settling after Tg (the reference is then the goal)",
         unit="1/s",
         gt=0.0,

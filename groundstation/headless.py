@@ -43,9 +43,17 @@ def _pose_error(state, goal) -> tuple[float, float]:
 
 
 def fly(
-    config: Config, spec: ManeuverSpec, *, world=None, wall_timeout_s: float = 600.0
+    config: Config,
+    spec: ManeuverSpec,
+    *,
+    world=None,
+    oracle: bool = False,
+    wall_timeout_s: float = 600.0,
 ) -> dict[str, Any]:
-    """Fly one maneuver lockstep on the simulated vehicle; returns the summary dict."""
+    """Fly one maneuver lockstep on the simulated vehicle; returns the summary dict.
+
+    With ``oracle`` the analytic image lines replace the tracker (guidance and vehicle only).
+    """
     from groundstation.vehicles.sim import SimWorld
 
     world = world if world is not None else SimWorld(config)
@@ -53,6 +61,14 @@ def fly(
     pattern = world.pattern
     seg = pattern.tracked_segments_m
     rt.set_reference(seg, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))).result()
+    if oracle:
+        from groundstation.oracle import OracleTracker
+
+        rt.tracker = OracleTracker(world)
+    if oracle:
+        from groundstation.oracle import OracleTracker
+
+        rt.tracker = OracleTracker(world)
     t = world.now()
     dt = rt.packet_s
     wall0 = time.perf_counter()
@@ -168,6 +184,7 @@ def main(argv: list[str]) -> int:
         help="goal offset from the pattern centre, m",
     )
     p.add_argument("--yaw-offset", type=float, default=20.0, help="goal yaw − start yaw, deg")
+    p.add_argument("--oracle", action="store_true", help="analytic lines instead of the tracker")
     p.add_argument(
         "--sweep", action="store_true", help="Fig. 6: Tg = 2, 4, 6, 8, 10 s × --runs seeds"
     )
@@ -196,7 +213,7 @@ def main(argv: list[str]) -> int:
     cfg = load_from_args(args)
     spec = ManeuverSpec(args.goal_height, tuple(args.goal_offset), args.yaw_offset)
     if not args.sweep:
-        out = fly(cfg, spec)
+        out = fly(cfg, spec, oracle=args.oracle)
         emit(out, args.json)
         return 0 if out["state"] == "done" else 1
     from evtau.config import load_config
@@ -209,7 +226,7 @@ def main(argv: list[str]) -> int:
                 args.config,
                 [*args.overrides, f"guidance.Tg_s={Tg}", f"sim.seed={cfg.sim.seed + i}"],
             )
-            runs.append(fly(c, spec))
+            runs.append(fly(c, spec, oracle=args.oracle))
         ok = [r for r in runs if r["state"] == "done"]
         key = (
             "pose_error_tg_m",

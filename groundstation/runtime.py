@@ -255,8 +255,8 @@ class Runtime:
     # ---------------------------------------------------------------- one step
     def step(self, t: float) -> None:
         """Process the events up to ``t`` and act on them (public for lockstep use)."""
-        wall_in = time.perf_counter()
         events = self.source.read(t)
+        wall_in = time.perf_counter()  # latency: events in hand → command sent
         self._meter.add("loop")
         if len(events):
             self._meter.add("events", len(events))

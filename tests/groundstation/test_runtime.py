@@ -1,0 +1,144 @@
+"""The runtime's closed loop and its safety: stalls, tracker loss, refused launches, errors."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from evtau.config import load_config
+from groundstation.headless import ManeuverSpec, fly
+from groundstation.oracle import OracleTracker
+from groundstation.runtime import Runtime
+from groundstation.vehicles.sim import SimWorld
+
+
+def station(*overrides, oracle=True):
+    cfg = load_config(overrides=list(overrides))
+    world = SimWorld(cfg)
+    rt = Runtime(cfg, world, world, paced=False)
+    seg = world.pattern.tracked_segments_m
+    rt.set_reference(seg, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))).result()
+    if oracle:
+        rt.tracker = OracleTracker(world)
+    return rt, world
+
+
+def run(rt, seconds, t):
+    for _ in range(int(round(seconds / rt.packet_s))):
+        t += rt.packet_s
+        rt.step(t)
+    return t
+
+
+def ready(rt, world, t):
+    t = run(rt, 0.2, t)
+    rt.set_goal(np.array([0.0, 0.0, -1.0]), world.state().yaw + np.radians(15)).result()
+    rt._evaluate(world.state())
+    assert rt.maneuver.state.value == "ready", rt.maneuver.reason
+    rt.launch().result()
+    return run(rt, 0.01, t)
+
+
+def test_launch_without_a_goal_is_refused_naming_the_checks():
+    rt, world = station()
+    run(rt, 0.1, 0.0)
+    with pytest.raises(ValueError, match=r"failing checks: .*goal \(no goal set"):
+        rt.launch().result()
+    assert rt.maneuver.state.value == "idle"
+
+
+def test_oracle_maneuver_closes_the_gaps_and_reaches_the_goal():
+    """Guidance + PX4-like vehicle on perfect lines: the vehicle ends at the goal."""
+    cfg = load_config(overrides=["guidance.Tg_s=3.0", "sim.wind.gust_sigma_m_s=0"])
+    out = fly(cfg, ManeuverSpec(goal_height_m=1.0, yaw_offset_deg=20.0), oracle=True)
+    assert out["state"] == "done", out
+    assert out["pose_error_tg_m"] < 0.06 and out["yaw_error_tg_deg"] < 0.5
+    assert out["pose_error_settled_m"] < 0.03
+    assert out["peak_speed_m_s"] <= cfg.limits.max_speed_m_s + 1e-9
+    assert out["command_rate_hz"] >= 300
+
+
+def test_event_stall_mid_maneuver_stops_the_vehicle():
+    rt, world = station()
+    t = ready(rt, world, 0.0)
+    t = run(rt, 0.5, t)
+    assert rt.maneuver.state.value == "running"
+    moving = np.linalg.norm(rt.command[:3])
+    assert moving > 0.1
+    real_read = world.read
+    world.read = lambda t_until: real_read(t_until)[:0]  # the camera goes silent
+    t0 = t
+    while rt.maneuver.state.value == "running" and t - t0 < 1.0:
+        t = run(rt, rt.packet_s, t)
+    assert rt.maneuver.state.value == "aborted" and "stalled" in rt.maneuver.reason
+    assert t - t0 <= rt.config.limits.watchdog_s + 2 * rt.packet_s
+    assert np.all(rt.command == 0.0)
+    assert world.state().flight_mode == "HOLD"
+
+
+def test_tracker_loss_mid_maneuver_stops_the_vehicle():
+    rt, world = station()
+    t = ready(rt, world, 0.0)
+    t = run(rt, 0.3, t)
+    oracle = rt.tracker
+    real = oracle.process
+
+    def two_lost(events):
+        out = real(events)
+        out.tracked[:2] = False
+        return out
+
+    oracle.process = two_lost
+    t = run(rt, 0.01, t)
+    assert rt.maneuver.state.value == "aborted" and "tracker lost" in rt.maneuver.reason
+    assert np.all(rt.command == 0.0) and world.state().flight_mode == "HOLD"
+
+
+def test_abort_zeroes_the_command_then_holds():
+    rt, world = station()
+    t = ready(rt, world, 0.0)
+    t = run(rt, 0.6, t)
+    v0 = np.linalg.norm(world.state().velocity_ned_m_s)
+    rt.abort("test").result()
+    assert np.all(rt.command == 0.0) and rt.maneuver.state.value == "aborted"
+    t = run(rt, 2.5, t)
+    assert world.state().flight_mode == "HOLD"
+    assert np.linalg.norm(world.state().velocity_ned_m_s) < 0.25 * v0
+
+
+def test_a_failing_step_is_reported_and_the_loop_goes_on():
+    rt, world = station()
+    rt.paced = True
+    calls = {"n": 0}
+    real = world.read
+
+    def flaky(t_until):
+        calls["n"] += 1
+        if calls["n"] == 50:
+            raise RuntimeError("camera hiccup")
+        return real(t_until)
+
+    world.read = flaky
+    rt.start()
+    try:
+        time.sleep(0.6)
+        assert rt._thread.is_alive() and calls["n"] > 100
+        _, snap = rt.latest.get()
+        texts = [m for s in [snap] for m in s.messages] + [m.text for m in rt.log.drain()]
+        seen = any("camera hiccup" in m for m in texts) or rt.maneuver.reason
+        assert seen
+    finally:
+        rt.stop()
+
+
+def test_guidance_values_are_validated_before_they_reach_the_loop():
+    rt, _ = station()
+    from evtau.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"Tg_s = -1.0 is out of range"):
+        rt.set_guidance(Tg_s=-1.0)
+    with pytest.raises(ConfigError, match=r"k = 0.7 is out of range"):
+        rt.set_guidance(k=0.7)
+    assert rt.set_guidance(Tg_s=4.0).result().Tg_s == 4.0
