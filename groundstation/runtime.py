@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import queue
+import sys
 import threading
 import time
 import traceback
@@ -188,6 +189,8 @@ class Runtime:
         self._last_snapshot_wall = 0.0
         self._last_gap_t = -1.0
         self._seq = 0
+        self.steps = 0
+        """Loop iterations so far."""
         self._wall0 = 0.0
         self._t0 = 0.0
         self._pending_start: Future | None = None
@@ -196,6 +199,9 @@ class Runtime:
 
     # ---------------------------------------------------------------- thread
     def start(self) -> None:
+        # The loop shares the interpreter with the dashboard and viser's server: a short GIL
+        # switch interval bounds how long it can wait for the GIL behind them (default 5 ms).
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         self._thread = threading.Thread(target=self._run, name="evtau-runtime", daemon=True)
         self._thread.start()
 
@@ -256,6 +262,7 @@ class Runtime:
     def step(self, t: float) -> None:
         """Process the events up to ``t`` and act on them (public for lockstep use)."""
         events = self.source.read(t)
+        self.steps += 1
         wall_in = time.perf_counter()  # latency: events in hand → command sent
         self._meter.add("loop")
         if len(events):
@@ -346,7 +353,10 @@ class Runtime:
         goal = None
         planes = np.array([0.0, 0.0, 1.0, -1.0])
         if self.output is not None and self.goal_lines is not None:
-            mask = self.output.tracked
+            # healthy for launch: tracked and recently supported by events (not stale)
+            mask = self.output.tracked & ~getattr(
+                self.output, "stale", np.zeros_like(self.output.tracked)
+            )
             lines = self.virtual_lines(self.output.lines_px, state)
             healthy = lines[mask]
             goal = self.goal_lines[mask]

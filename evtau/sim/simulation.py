@@ -100,7 +100,7 @@ class Simulation:
     calls (as PX4 holds the last offboard setpoint).
     """
 
-    def __init__(self, config=None, *, pattern: Pattern | None = None) -> None:
+    def __init__(self, config=None, *, pattern: Pattern | None = None, aps: bool = True) -> None:
         if config is None:
             from evtau.config import load_config
 
@@ -138,7 +138,7 @@ class Simulation:
         self._max_motion = ec.max_motion_px
         self._max_interval_us = max(1, int(round(ec.max_render_interval_s * 1e6)))
         self._frame_us = int(round(1e6 / ec.aps_rate_hz)) if ec.aps_rate_hz > 0 else 0
-        self._next_frame_us = self._frame_us if self._frame_us else None
+        self._next_frame_us = self._frame_us if self._frame_us and aps else None
         self._aps_gain = ec.aps_exposure
         self._aps_noise = light.aps_noise
         self.t_us = 0

@@ -199,6 +199,8 @@ class Dashboard:
         )
         self.log_md = s.gui.add_markdown("", order=60)
         self._log: list[str] = []
+        self._last_text = 0.0
+        self._last_state_text = ""
         self._plot_keys: set[tuple[int, int, int]] = set()
 
     # ------------------------------------------------------------------ per-client controls
@@ -491,7 +493,7 @@ class Dashboard:
             delay = next_t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            else:
+            elif delay < -0.5:  # far behind (a stall): restart the schedule, do not burst
                 next_t = time.monotonic()
 
     def event_counts(self, snap: Snapshot) -> np.ndarray:
@@ -525,9 +527,13 @@ class Dashboard:
         self.event_node.image = img
         self.frames_sent += 1
         self.scene3d.update(snap, img)
+        now = time.monotonic()
+        state = snap.maneuver_state
+        if now - self._last_text < 0.25 and state == self._last_state_text:
+            return  # text panels at 4 Hz (and at once on a state change): they are for reading
+        self._last_text, self._last_state_text = now, state
         r = snap.rates
         v = snap.vehicle
-        state = snap.maneuver_state
         tm = f" t = {snap.t_maneuver:.2f} s" if np.isfinite(snap.t_maneuver) else ""
         self.status_md.content = (
             f"**{state.upper()}**{tm} — {snap.maneuver_reason[:160]}\n\n"

@@ -41,7 +41,9 @@ class SimWorld:
 
     def __init__(self, config: Config, *, pattern=None) -> None:
         self.config = config
-        self.sim = Simulation(config, pattern=pattern)
+        self.sim = Simulation(
+            config, pattern=pattern, aps=False
+        )  # no APS frames: nobody reads them
         self.camera = self.sim.camera
         self.pattern = self.sim.pattern
         self._lock = threading.Lock()

@@ -24,7 +24,7 @@ class SimCameraSource:
     """An event source (see :class:`groundstation.runtime.EventSource`) on a vehicle's telemetry."""
 
     def __init__(self, config: Config, vehicle: Vehicle, *, pattern=None) -> None:
-        self.sim = Simulation(config, pattern=pattern)
+        self.sim = Simulation(config, pattern=pattern, aps=False)
         self.camera = self.sim.camera
         self.pattern = self.sim.pattern
         self.vehicle = vehicle
