@@ -34,9 +34,9 @@ def _loop_rate(rt, seconds: float) -> float:
 
 
 def bench_ui(config, seconds: float = 5.0, clients: int = 3) -> dict:
-    from groundstation.app import make_dashboard
-
     import socket
+
+    from groundstation.app import make_dashboard
 
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
