@@ -19,11 +19,12 @@ class OracleTracker:
     """Duck-types :class:`evtau.tracking.tracker.LineTracker` from the simulator's ground truth."""
 
     def __init__(self, world) -> None:
+        """``world``: a source with ``ground_truth()`` (SimWorld, SimCameraSource)."""
         self.world = world
         self._tracked_us = 0
 
     def process(self, events: np.ndarray) -> TrackerOutput:
-        truth = self.world.sim.ground_truth()
+        truth = self.world.ground_truth()
         lines = truth.hough_px[truth.tracked]
         n = len(lines)
         values = {}

@@ -103,9 +103,7 @@ def run_sim(
         duration_s = _LEAD_S + _TG_S + 0.3 if motion == "descent" else 5.0
     if not duration_s > 0:
         raise ValueError(f"--duration: expected > 0 s, got {duration_s}")
-    cfg = load_config(
-        config_path, [f"sim.scene={scene}", f"sim.lighting={lighting}", *overrides]
-    )
+    cfg = load_config(config_path, [f"sim.scene={scene}", f"sim.lighting={lighting}", *overrides])
     sim = Simulation(cfg)
     cam = sim.camera
     gt0 = sim.ground_truth()
@@ -200,7 +198,9 @@ def _parse_lines(text: str) -> np.ndarray:
         rows = [[float(v) for v in part.split(",")] for part in text.split(";") if part.strip()]
         a = np.array(rows, dtype=float)
     except ValueError as e:
-        raise ValueError(f"--lines: expected 'θ,ρ;θ,ρ;…' (radians, centred px), got {text!r}") from e
+        raise ValueError(
+            f"--lines: expected 'θ,ρ;θ,ρ;…' (radians, centred px), got {text!r}"
+        ) from e
     if a.ndim != 2 or a.shape[1] != 2 or len(a) == 0 or not np.all(np.isfinite(a)):
         raise ValueError(f"--lines: expected 'θ,ρ;θ,ρ;…' of finite numbers, got {text!r}")
     return a
@@ -221,7 +221,9 @@ def _load_events(path: Path) -> np.ndarray:
         elif all(k in data.files for k in "txyp"):
             return make_events(data["t"], data["x"], data["y"], data["p"])
         else:
-            raise ValueError(f"{path}: expected an array 'events' or arrays t, x, y, p; got {data.files}")
+            raise ValueError(
+                f"{path}: expected an array 'events' or arrays t, x, y, p; got {data.files}"
+            )
     else:
         arr = data
     names = arr.dtype.names or ()
@@ -296,7 +298,13 @@ def _write_out(path: str, res: dict) -> None:
         w.writerow(head)
         for i in range(len(T)):
             for l in range(lines.shape[1]):
-                row = [f"{T[i]:.4f}", l, f"{lines[i, l, 0]:.6f}", f"{lines[i, l, 1]:.4f}", int(tracked[i, l])]
+                row = [
+                    f"{T[i]:.4f}",
+                    l,
+                    f"{lines[i, l, 0]:.6f}",
+                    f"{lines[i, l, 1]:.4f}",
+                    int(tracked[i, l]),
+                ]
                 if truth is not None:
                     row += [f"{truth[i, l, 0]:.6f}", f"{truth[i, l, 1]:.4f}", f"{err[i, l]:.4f}"]
                 w.writerow(row)
@@ -304,12 +312,15 @@ def _write_out(path: str, res: dict) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="evtau track", description=__doc__.split("\n")[0],
+        prog="evtau track",
+        description=__doc__.split("\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("source", help="'sim' or an event file (.npz/.npy)")
     parser.add_argument("--lines", help="file input: initial lines 'θ,ρ;θ,ρ;…' (rad, centred px)")
-    parser.add_argument("--scene", default="landing_pad", help="sim: pattern name (config/patterns)")
+    parser.add_argument(
+        "--scene", default="landing_pad", help="sim: pattern name (config/patterns)"
+    )
     parser.add_argument("--lighting", default="good", choices=("good", "dark"))
     parser.add_argument("--duration", type=float, default=None, help="sim: seconds of flight")
     parser.add_argument("--motion", choices=("descent", "hover"), default=None)
@@ -318,15 +329,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", default=None, help="TOML config file")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     parser.add_argument("--out", default=None, help="write tracked lines over time (.csv/.json)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object as the last line"
+    )
     ns = parser.parse_args(argv)
     try:
         if ns.out is not None and Path(ns.out).suffix not in (".csv", ".json"):
             raise ValueError(f"--out: expected a .csv or .json file, got {ns.out!r}")
         if ns.source == "sim":
             res = run_sim(
-                ns.scene, ns.lighting, ns.duration, motion=ns.motion, config_path=ns.config,
-                overrides=tuple(ns.set), gate_px=ns.gate, canny=not ns.no_canny,
+                ns.scene,
+                ns.lighting,
+                ns.duration,
+                motion=ns.motion,
+                config_path=ns.config,
+                overrides=tuple(ns.set),
+                gate_px=ns.gate,
+                canny=not ns.no_canny,
             )
         else:
             if not ns.lines:
@@ -339,19 +358,30 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = {k: v for k, v in res.items() if not k.startswith("_")}
     if ns.source == "sim":
-        print(f"scene {out['scene']} ({out['lighting']} light, {out['motion']}, {out['duration_s']:.1f} s, "
-              f"{out['n_events']} events)")
-        print(f"tracking error vs analytic lines: {out['tracking_error_px']:.3f} px mean "
-              f"(p95 {out['tracking_error_p95_px']:.2f}), by line "
-              + ", ".join(f"{x:.2f}" for x in out["tracking_error_by_line_px"]))
-        print(f"Canny edge pixels → tracked line: {out['canny_error_px']:.3f} px "
-              f"(stroke half width {out['stroke_half_width_px']:.2f} px); "
-              f"Canny line → tracked line: {out['canny_line_error_px']:.3f} px")
-        print("lifetime: " + ", ".join(f"{k} {v:.1%}" for k, v in out["lifetime"]["by_line"].items())
-              + f"; min {out['lifetime']['min']:.1%}; false tracked max {out['false_tracked']['max']:.1%}")
+        print(
+            f"scene {out['scene']} ({out['lighting']} light, {out['motion']}, {out['duration_s']:.1f} s, "
+            f"{out['n_events']} events)"
+        )
+        print(
+            f"tracking error vs analytic lines: {out['tracking_error_px']:.3f} px mean "
+            f"(p95 {out['tracking_error_p95_px']:.2f}), by line "
+            + ", ".join(f"{x:.2f}" for x in out["tracking_error_by_line_px"])
+        )
+        print(
+            f"Canny edge pixels → tracked line: {out['canny_error_px']:.3f} px "
+            f"(stroke half width {out['stroke_half_width_px']:.2f} px); "
+            f"Canny line → tracked line: {out['canny_line_error_px']:.3f} px"
+        )
+        print(
+            "lifetime: "
+            + ", ".join(f"{k} {v:.1%}" for k, v in out["lifetime"]["by_line"].items())
+            + f"; min {out['lifetime']['min']:.1%}; false tracked max {out['false_tracked']['max']:.1%}"
+        )
     else:
-        print(f"{out['source']}: {out['n_events']} events, {out['duration_s']:.2f} s, "
-              f"{out['events_per_s'] / 1e6:.2f} M events/s; lifetime min {out['lifetime']['min']:.1%}")
+        print(
+            f"{out['source']}: {out['n_events']} events, {out['duration_s']:.2f} s, "
+            f"{out['events_per_s'] / 1e6:.2f} M events/s; lifetime min {out['lifetime']['min']:.1%}"
+        )
     if ns.json:
         print(json.dumps(out))
     return 0

@@ -19,6 +19,15 @@ from numba import njit
 
 __all__ = ["FrameTrackerState", "frame_pixels", "frame_candidates", "resolve_shared"]
 
+# cand[l, 2] codes when no candidate is associated
+NO_STRUCTURE = -1.0  # the window holds no cluster of min_votes: no evidence either way
+AMBIGUOUS = -2.0  # only a lone edge the line's stroke explains (or may explain): support, no update
+# cand[l, 5]: how the candidate observes the line
+CAND_DIRECT = 0.0  # a paired stroke (its midpoint) or a thin line / step edge (the peak)
+CAND_EDGE = 1.0  # one edge of a stroke of known half width, shifted by it towards the line
+# width knowledge of a line (``width_known`` argument of frame_candidates)
+WIDTH_UNKNOWN, WIDTH_STROKE, WIDTH_THIN = 0, 1, 2
+
 
 class FrameTrackerState:
     """Ring of the last N event-frame events, scratch image and Hough window."""
@@ -33,7 +42,8 @@ class FrameTrackerState:
         self.pix_x = np.zeros(frame_events, dtype=np.float64)
         self.pix_y = np.zeros(frame_events, dtype=np.float64)
         self.acc = np.zeros(acc_shape, dtype=np.int32)
-        self.cand = np.zeros((n_lines, 5), dtype=np.float64)  # θ, ρ, votes, distance, half width
+        # θ, ρ, votes, distance, half width, kind (CAND_*), along-line extent (std, px)
+        self.cand = np.zeros((n_lines, 7), dtype=np.float64)
 
     def clear(self) -> None:
         self.counters[:] = 0
@@ -94,6 +104,8 @@ def frame_candidates(
     min_votes,
     pair_max,
     hw_lines,
+    width_known,
+    unknown_hw,
     acc,
     cand,
 ):
@@ -124,6 +136,10 @@ def frame_candidates(
     pair_min = 1.5 * d_rho
     for l in range(n_lines):
         cand[l, 2] = 0.0
+        cand[l, 5] = CAND_DIRECT
+        cand[l, 6] = 0.0
+        wk = width_known[l]
+        ambiguous = False
         g_t = gate_theta * (widen if lost[l] else 1.0)
         g_r = gate_rho * (widen if lost[l] else 1.0)
         ht = int(math.ceil(g_t / d_theta))
@@ -163,7 +179,7 @@ def frame_candidates(
                 if acc[j, k] > peak:
                     peak = acc[j, k]
         if peak < min_votes:
-            cand[l, 2] = -1.0
+            cand[l, 2] = NO_STRUCTURE
             continue
         floor_votes = max(min_votes, (peak + 1) // 2)
         n_pk = 0
@@ -212,6 +228,7 @@ def frame_candidates(
                 if abs(pk_t[q] - pk_t[m]) <= pair_th and pair_min <= dr <= pair_max:
                     if partner < 0 or pk_v[q] > pk_v[partner]:
                         partner = q
+            kind = CAND_DIRECT
             if partner >= 0:
                 th = 0.5 * (pk_t[m] + pk_t[partner])
                 rh = 0.5 * (pk_r[m] + pk_r[partner])
@@ -222,9 +239,33 @@ def frame_candidates(
                 rh = pk_r[m]
                 hw = 0.0
                 votes = pk_v[m]
+                if abs(th - th_l) > g_t or abs(rh - rh_l) > g_r + hw_lines[l]:
+                    continue
+                if wk == WIDTH_UNKNOWN and not lost[l]:
+                    # (a lost line's position is itself in doubt: re-acquired on the peak)
+                    # any centre within unknown_hw of the edge is possible: no observation
+                    # unless the line is farther than that (then the nearest such centre)
+                    off = rh - rh_l
+                    if abs(off) <= unknown_hw:
+                        ambiguous = True
+                        continue
+                    rh = rh - unknown_hw if off > 0.0 else rh + unknown_hw
+                    kind = CAND_EDGE
+                if wk == WIDTH_STROKE:
+                    off = rh - rh_l
+                    if abs(off) < 0.5 * hw_lines[l]:
+                        ambiguous = True
+                        continue
+                    rh = rh - hw_lines[l] if off > 0.0 else rh + hw_lines[l]
+                    hw = hw_lines[l]
+                    kind = CAND_EDGE
             if abs(th - th_l) > g_t or abs(rh - rh_l) > g_r:
                 continue
-            if hw_lines[l] >= 1.0 and abs(hw - hw_lines[l]) > max(1.0, 0.35 * hw_lines[l]):
+            if (
+                kind == CAND_DIRECT
+                and hw_lines[l] >= 1.0
+                and abs(hw - hw_lines[l]) > max(1.0, 0.35 * hw_lines[l])
+            ):
                 continue
             dist = abs(th - th_l) * scale + abs(rh - rh_l)  # Manhattan Hough distance
             if dist < best_d:
@@ -234,6 +275,29 @@ def frame_candidates(
                 cand[l, 2] = votes
                 cand[l, 3] = dist
                 cand[l, 4] = hw
+                cand[l, 5] = kind
+        if cand[l, 2] <= 0.0:
+            if ambiguous:
+                cand[l, 2] = AMBIGUOUS
+            continue
+        # extent along the line of the candidate's pixels (both edges of a stroke)
+        c_c = math.cos(cand[l, 0])
+        s_c = math.sin(cand[l, 0])
+        band = cand[l, 4] + 1.5 * d_rho
+        n_in = 0
+        s1 = 0.0
+        s2 = 0.0
+        for i in range(n_pix):
+            x = pix_x[i]
+            y = pix_y[i]
+            if abs(x * c_c + y * s_c - cand[l, 1]) <= band:
+                a = -x * s_c + y * c_c
+                n_in += 1
+                s1 += a
+                s2 += a * a
+        if n_in > 1:
+            mean = s1 / n_in
+            cand[l, 6] = math.sqrt(max(s2 / n_in - mean * mean, 0.0))
 
 
 @njit(cache=True, nogil=True)

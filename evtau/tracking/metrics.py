@@ -120,9 +120,10 @@ def canny_errors_px(
     a = seg[:, 0, :]
     b = seg[:, 1, :]
     ab = b - a
-    t = ((u[None, :] - a[:, None, 0]) * ab[:, None, 0] + (v[None, :] - a[:, None, 1]) * ab[:, None, 1]) / (
-        np.einsum("ij,ij->i", ab, ab)[:, None] + 1e-12
-    )
+    t = (
+        (u[None, :] - a[:, None, 0]) * ab[:, None, 0]
+        + (v[None, :] - a[:, None, 1]) * ab[:, None, 1]
+    ) / (np.einsum("ij,ij->i", ab, ab)[:, None] + 1e-12)
     member = (d_true <= band[:, None]) & (t >= 0.0) & (t <= 1.0)
     shared = member.sum(axis=0) > 1
     near_other = np.zeros_like(member)
@@ -150,8 +151,10 @@ def canny_errors_px(
         s = np.linspace(0.0, 1.0, 64)
         pts = seg[l, 0] + s[:, None] * (seg[l, 1] - seg[l, 0])
         pts = pts[
-            (pts[:, 0] >= 0) & (pts[:, 0] <= camera.width - 1)
-            & (pts[:, 1] >= 0) & (pts[:, 1] <= camera.height - 1)
+            (pts[:, 0] >= 0)
+            & (pts[:, 0] <= camera.width - 1)
+            & (pts[:, 1] >= 0)
+            & (pts[:, 1] <= camera.height - 1)
         ]
         if len(pts) == 0:
             continue

@@ -18,8 +18,13 @@ import math
 import numpy as np
 from numba import njit
 
+from evtau.tracking import ekf as _ekf
+from evtau.tracking import event_tracker as _event_tracker
+from evtau.tracking import frame_tracker as _frame_tracker
+from evtau.tracking._numba_cache import drop_stale_cache
 from evtau.tracking.ekf import ekf_update
 from evtau.tracking.event_tracker import (
+    _MIN_PER_POLARITY,
     ACCEPTED,
     NO_LINE,
     SEVERAL_LINES,
@@ -28,7 +33,19 @@ from evtau.tracking.event_tracker import (
     consistent_line,
     fit_buffer,
 )
-from evtau.tracking.frame_tracker import frame_candidates, frame_pixels, resolve_shared
+from evtau.tracking.frame_tracker import (
+    AMBIGUOUS,
+    CAND_DIRECT,
+    WIDTH_STROKE,
+    WIDTH_THIN,
+    WIDTH_UNKNOWN,
+    frame_candidates,
+    frame_pixels,
+    resolve_shared,
+)
+
+# process_packet inlines the kernels of these modules: drop its cache when they change
+drop_stale_cache(__file__, _ekf.__file__, _event_tracker.__file__, _frame_tracker.__file__)
 
 __all__ = ["N_COUNTERS", "N_PARAMS", "process_packet"]
 
@@ -48,7 +65,10 @@ P_SCALE, P_MINVOTES, P_WIDEN, P_QTH, P_QRH, P_REL, P_RMINTH, P_RMINRH = (
 P_LOSTAGE, P_LOSTVAR, P_MINFIT = 22, 23, 24
 P_MARGIN, P_REACH, P_PAIRMAX, P_LOSTMISS, P_HWGAIN = 25, 26, 27, 28, 29
 P_FINTERVAL, P_FMAXAGE, P_FMINNEW, P_MAXSTEPRH = 30, 31, 32, 33
-N_PARAMS = 34
+P_STALEAGE, P_THINFRAMES, P_EDGEVAR, P_MINEXTENT, P_EXTGAIN = 34, 35, 36, 37, 38
+P_UNKHW, P_RATETH, P_RATERH, P_SLACKTH, P_SLACKRH, P_EXCESS = 39, 40, 41, 42, 43, 44
+P_THINSEP, P_THINEVID = 45, 46
+N_PARAMS = 47
 
 # counters (per packet)
 C_PRED, C_UPD, C_MULTI, C_NONE, C_SPUR, C_FRAMES, C_REACQ, C_EVENT, C_FRAME_EV = range(9)
@@ -57,10 +77,23 @@ N_COUNTERS = 9
 # per-line integer health columns
 H_LAST_T, H_ACCEPTED, H_LAST_UPDATE_T, H_UPDATES, H_PACKET_ACCEPTED, H_LOST_COUNT = range(6)
 H_MISSES = 6  # consecutive event frames without an association
-N_HEALTH = 7
-# per-line float health columns: support rate (Hz), tracked time (µs), age of newest event (µs)
-F_SUPPORT, F_TRACKED_US, F_AGE_US = range(3)
-N_FHEALTH = 3
+H_PAIRS = 7  # paired-stroke observations (the stroke's width is known from them)
+H_SINGLES = 8  # frames with lone-edge support only while the width was unknown
+H_LOST_WHY = 9  # why the line was last lost (LOST_*)
+H_THIN = 10  # renewed buffers B_l in a row whose ON and OFF edges coincided (a thin line)
+H_THIN_READ = 11  # H_ACCEPTED when B_l was last read for that
+N_HEALTH = 12
+# per-line float health columns: support rate (Hz), tracked time (µs), age of newest event (µs),
+# silence while the scene moves (µs), running extent of its frame candidates (px), the last
+# confirmed line (θ, ρ) (the anchor a lost line returns to)
+F_SUPPORT, F_TRACKED_US, F_AGE_US, F_SILENT_US, F_EXTENT, F_GOOD_TH, F_GOOD_RH = range(7)
+# rate-limited reference of the event-by-event increments (θ rad, ρ px), the time it last moved
+# (µs), the motion requested beyond it (Hough px, decaying) and the time of that value (µs)
+F_BUD_TH, F_BUD_RH, F_BUD_T, F_EXCESS, F_EXCESS_T = 7, 8, 9, 10, 11
+N_FHEALTH = 12
+
+# reasons of a loss (H_LOST_WHY)
+LOST_NONE, LOST_MISSES, LOST_SILENT, LOST_COVARIANCE, LOST_MOTION = 0, 1, 2, 3, 4
 
 
 # cos/sin of the gate are refreshed when θ moved more than this (0.02 px at 200 px)
@@ -73,6 +106,66 @@ def _cache_line(l, x, theta_t, cos_t, sin_t, rho_t):
     cos_t[l] = math.cos(x[l, 0])
     sin_t[l] = math.sin(x[l, 0])
     rho_t[l] = x[l, 1]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _width_known(l, health, hw, thin_frames, thin_evidence):
+    if health[l, H_PAIRS] > 0:
+        return WIDTH_STROKE if hw[l] >= 1.0 else WIDTH_THIN
+    if health[l, H_THIN] >= thin_evidence or health[l, H_SINGLES] >= thin_frames:
+        return WIDTH_THIN
+    return WIDTH_UNKNOWN
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _edge_separation(sums_l, cos_l, sin_l):
+    """(ρ_ON − ρ_OFF, pooled within-polarity ρ std) of B_l across the line, or (NaN, NaN).
+
+    A painted stroke puts its ON and OFF events on its two edges, 2w apart; a thin line (or a
+    step edge moving both ways) puts them on the same edge. Defined when B_l holds at least
+    ``_MIN_PER_POLARITY`` events of each polarity.
+    """
+    n = sums_l[0]
+    n0 = sums_l[6]
+    n1 = n - n0
+    if n0 < _MIN_PER_POLARITY or n1 < _MIN_PER_POLARITY:
+        return math.nan, math.nan
+    c2 = cos_l * cos_l
+    cs2 = 2.0 * cos_l * sin_l
+    s2 = sin_l * sin_l
+    # Σρ and Σρ² per polarity (ρ = u cos θ + v sin θ in sensor pixels: only differences count)
+    r0 = cos_l * sums_l[7] + sin_l * sums_l[8]
+    q0 = c2 * sums_l[9] + cs2 * sums_l[10] + s2 * sums_l[11]
+    r1 = cos_l * (sums_l[1] - sums_l[7]) + sin_l * (sums_l[2] - sums_l[8])
+    q1 = (
+        c2 * (sums_l[3] - sums_l[9])
+        + cs2 * (sums_l[4] - sums_l[10])
+        + s2 * (sums_l[5] - sums_l[11])
+    )
+    f0 = float(n0)
+    f1 = float(n1)
+    scatter = (q0 - r0 * r0 / f0) + (q1 - r1 * r1 / f1)
+    return r1 / f1 - r0 / f0, math.sqrt(max(scatter, 0.0) / float(n))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _declare_lost(l, why, x, P, lost, health, fhealth, rmin_th, rmin_rh):
+    """Mark line l lost and return it to its last confirmed position (the anchor).
+
+    The events or frames that made a line lost (a ball's rim it followed, a texture it slid onto)
+    must not keep carrying it: it waits at the anchor for an event frame to re-acquire it.
+    """
+    lost[l] = 1
+    health[l, H_LOST_COUNT] += 1
+    health[l, H_LOST_WHY] = why
+    d = fhealth[l, F_GOOD_TH] - x[l, 0]
+    n = math.floor((d + 0.5 * math.pi) / math.pi)
+    x[l, 0] = fhealth[l, F_GOOD_TH] - n * math.pi
+    x[l, 1] = fhealth[l, F_GOOD_RH] if (int(n) % 2) == 0 else -fhealth[l, F_GOOD_RH]
+    P[l, 0, 0] = max(P[l, 0, 0], 4.0 * rmin_th)
+    P[l, 1, 1] = max(P[l, 1, 1], 4.0 * rmin_rh)
+    fhealth[l, F_BUD_TH] = x[l, 0]
+    fhealth[l, F_BUD_RH] = x[l, 1]
 
 
 @njit(cache=True, nogil=True)
@@ -150,6 +243,19 @@ def process_packet(
     f_interval = prm[P_FINTERVAL]
     f_max_age = prm[P_FMAXAGE]
     f_min_new = int(prm[P_FMINNEW])
+    thin_frames = int(prm[P_THINFRAMES])
+    edge_var = prm[P_EDGEVAR]
+    min_extent = prm[P_MINEXTENT]
+    ext_gain = prm[P_EXTGAIN]
+    rate_th = prm[P_RATETH]
+    rate_rh = prm[P_RATERH]
+    slack_th = prm[P_SLACKTH]
+    slack_rh = prm[P_SLACKRH]
+    excess_max = prm[P_EXCESS]
+    scale = prm[P_SCALE]
+    thin_sep = prm[P_THINSEP]
+    thin_evidence = int(prm[P_THINEVID])
+    wknown = np.empty(n_lines, dtype=np.int64)
     gates = np.empty(n_lines)
     for l in range(n_lines):
         gates[l] = gate + hw[l]
@@ -230,6 +336,46 @@ def process_packet(
                 # a lost line holds its last estimate until an event frame re-acquires it there
                 # (the events that made it lost must not carry it away)
                 continue
+            # rate limit: the fused line follows Algorithm 1's increments only as far as a
+            # reference that moves at most rate × time allows (± slack). A pattern line seen
+            # from a vehicle turns and shifts at bounded rates; B_l swamped by clutter (a ball's
+            # rim, a texture) turns and slides faster. Zero-mean jitter of the fit stays inside
+            # the slack; the clamped line keeps the consistency gate where the line plausibly
+            # is, and motion requested beyond the limit (decaying over aging_ms) is evidence
+            # against the line: past `excess_max` it is lost.
+            el = float(ti) - fhealth[l, F_BUD_T] if fhealth[l, F_BUD_T] >= 0.0 else 0.0
+            fhealth[l, F_BUD_T] = float(ti)
+            over = 0.0
+            nth = x[l, 0] + dth
+            nrh = x[l, 1] + drh
+            r_th = fhealth[l, F_BUD_TH]
+            r_rh = fhealth[l, F_BUD_RH]
+            r_th += max(-rate_th * el * 1e-6, min(rate_th * el * 1e-6, nth - r_th))
+            r_rh += max(-rate_rh * el * 1e-6, min(rate_rh * el * 1e-6, nrh - r_rh))
+            fhealth[l, F_BUD_TH] = r_th
+            fhealth[l, F_BUD_RH] = r_rh
+            if abs(nth - r_th) > slack_th:
+                c_th = r_th + math.copysign(slack_th, nth - r_th)
+                over += abs(nth - c_th) * scale
+                dth = c_th - x[l, 0]
+            if abs(nrh - r_rh) > slack_rh:
+                c_rh = r_rh + math.copysign(slack_rh, nrh - r_rh)
+                over += abs(nrh - c_rh)
+                drh = c_rh - x[l, 1]
+            if over > 0.0:
+                # the excess decays with stream time: brought up to date only when it grows
+                # (rare on a tracked line), not once per accepted event
+                decay = math.exp((fhealth[l, F_EXCESS_T] - ti) / aging) if aging > 0 else 0.0
+                fhealth[l, F_EXCESS] = fhealth[l, F_EXCESS] * decay + over
+                fhealth[l, F_EXCESS_T] = float(ti)
+                if fhealth[l, F_EXCESS] > excess_max:
+                    _declare_lost(
+                        l, LOST_MOTION, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH]
+                    )
+                    fhealth[l, F_BUD_TH] = x[l, 0]
+                    fhealth[l, F_BUD_RH] = x[l, 1]
+                    _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
+                    continue
             # ekfPrediction(l) (ekf.ekf_predict, inlined on the hot path)
             x[l, 0] += dth
             x[l, 1] += drh
@@ -262,6 +408,24 @@ def process_packet(
                 fcount[3] += 1
                 fcount[4] = ti
                 counters[C_FRAMES] += 1
+                for l in range(n_lines):
+                    if (
+                        health[l, H_PAIRS] == 0
+                        and not lost[l]
+                        and health[l, H_ACCEPTED] - health[l, H_THIN_READ] >= sums[l, 0]
+                    ):
+                        # thin line or stroke, from B_l's own edges: ON and OFF coincide on a
+                        # thin line (its lone Hough peak is the line), 2w apart on a stroke.
+                        # Each reading is of a renewed B_l (independent evidence); a stroke
+                        # seen by one edge in both polarities (a reversal) is rare, not steady.
+                        sep, spread = _edge_separation(sums[l], cos_t[l], sin_t[l])
+                        if sep == sep:  # defined (both polarities in B_l)
+                            health[l, H_THIN_READ] = health[l, H_ACCEPTED]
+                            if abs(sep) <= thin_sep and spread <= thin_sep:
+                                health[l, H_THIN] += 1
+                            else:
+                                health[l, H_THIN] = 0
+                    wknown[l] = _width_known(l, health, hw, thin_frames, thin_evidence)
                 n_pix = frame_pixels(
                     ring_u, ring_v, ring_t, fcount[1], ti - f_max_age, image, cx, cy, pix_x, pix_y
                 )
@@ -280,24 +444,61 @@ def process_packet(
                     int(prm[P_MINVOTES]),
                     prm[P_PAIRMAX],
                     hw,
+                    wknown,
+                    prm[P_UNKHW],
                     acc,
                     cand,
                 )
                 resolve_shared(cand, prm[P_DTH], prm[P_DRH])
                 for l in range(n_lines):
-                    if cand[l, 2] < 0.0:  # no structure near the line: no evidence either way
+                    votes = cand[l, 2]
+                    if votes == AMBIGUOUS:
+                        # a lone edge the stroke explains: support, but no observation
+                        if wknown[l] == WIDTH_UNKNOWN:
+                            health[l, H_SINGLES] += 1
                         continue
-                    if cand[l, 2] == 0.0:
+                    if votes < 0.0:  # no structure near the line: no evidence either way
+                        continue
+                    if votes > 0.0 and fhealth[l, F_EXTENT] > 0.0:
+                        # a short structure where a long line was (the tangent of a curved
+                        # contour, a blob) is not this line
+                        if cand[l, 6] < min_extent * fhealth[l, F_EXTENT]:
+                            votes = 0.0
+                    if votes > 0.0 and lost[l] and wknown[l] == WIDTH_STROKE:
+                        # re-acquire a stroke only on a pair of its width (a lone edge is
+                        # ambiguous by the width; clutter edges are not pairs of this width)
+                        if cand[l, 5] != CAND_DIRECT or cand[l, 4] < 1.0:
+                            votes = 0.0
+                    if votes == 0.0:
                         # structure but no association: a line that misses several frames in a row
                         # is lost (a line the events still feed can run away unnoticed)
                         health[l, H_MISSES] += 1
                         if not lost[l] and health[l, H_MISSES] >= lost_miss:
-                            lost[l] = 1
-                            health[l, H_LOST_COUNT] += 1
+                            _declare_lost(
+                                l,
+                                LOST_MISSES,
+                                x,
+                                P,
+                                lost,
+                                health,
+                                fhealth,
+                                prm[P_RMINTH],
+                                prm[P_RMINRH],
+                            )
+                            _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
                         continue
                     health[l, H_MISSES] = 0
-                    hw[l] += hw_gain * (cand[l, 4] - hw[l])
+                    if cand[l, 5] == CAND_DIRECT:
+                        if cand[l, 4] > 0.0:  # a pair: the stroke's width
+                            hw[l] += hw_gain * (cand[l, 4] - hw[l])
+                            health[l, H_PAIRS] += 1
+                        elif wknown[l] == WIDTH_UNKNOWN:
+                            health[l, H_SINGLES] += 1
                     gates[l] = gate + hw[l]
+                    if fhealth[l, F_EXTENT] > 0.0:
+                        fhealth[l, F_EXTENT] += ext_gain * (cand[l, 6] - fhealth[l, F_EXTENT])
+                    else:
+                        fhealth[l, F_EXTENT] = cand[l, 6]
                     if lost[l]:
                         # re-acquisition: restart the line at the observation
                         x[l, 0] = cand[l, 0]
@@ -318,8 +519,12 @@ def process_packet(
                         evalid[l] = 0
                         lost[l] = 0
                         health[l, H_LAST_T] = ti
+                        fhealth[l, F_SILENT_US] = 0.0
+                        fhealth[l, F_EXCESS] = 0.0
                         counters[C_REACQ] += 1
                     else:
+                        # a lone edge shifted by the width observes the centre less precisely
+                        extra = edge_var if cand[l, 5] != CAND_DIRECT else 0.0
                         ekf_update(
                             x[l],
                             P[l],
@@ -328,8 +533,12 @@ def process_packet(
                             cand[l, 1],
                             prm[P_REL],
                             prm[P_RMINTH],
-                            prm[P_RMINRH],
+                            prm[P_RMINRH] + extra,
                         )
+                    fhealth[l, F_GOOD_TH] = x[l, 0]
+                    fhealth[l, F_GOOD_RH] = x[l, 1]
+                    fhealth[l, F_BUD_TH] = x[l, 0]  # the rate reference follows the frames
+                    fhealth[l, F_BUD_RH] = x[l, 1]
                     _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
                     health[l, H_LAST_UPDATE_T] = ti
                     health[l, H_UPDATES] += 1
@@ -340,10 +549,36 @@ def process_packet(
             age_line(l, t_last - aging, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums)
             if sums[l, 0] < 2:
                 evalid[l] = 0
+        # silence is normal for an event camera that barely moves: it makes a line stale, not
+        # lost. Silence while another tracked line accepts events (the camera moves, this line
+        # does not show: occluded, out of view) counts towards a loss.
+        dt_s = float(max(t_last - t_prev, 0))
+        active = 0
+        for l in range(n_lines):
+            if not lost[l] and health[l, H_PACKET_ACCEPTED] > 0:
+                active += 1
+        for l in range(n_lines):
+            if health[l, H_PACKET_ACCEPTED] > 0:
+                fhealth[l, F_SILENT_US] = 0.0
+            elif active > 0:
+                fhealth[l, F_SILENT_US] += dt_s
             if not lost[l]:
-                if t_last - health[l, H_LAST_T] > prm[P_LOSTAGE] or P[l, 1, 1] > prm[P_LOSTVAR]:
-                    lost[l] = 1
-                    health[l, H_LOST_COUNT] += 1
+                if fhealth[l, F_SILENT_US] > prm[P_LOSTAGE]:
+                    _declare_lost(
+                        l, LOST_SILENT, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH]
+                    )
+                elif P[l, 1, 1] > prm[P_LOSTVAR]:
+                    _declare_lost(
+                        l,
+                        LOST_COVARIANCE,
+                        x,
+                        P,
+                        lost,
+                        health,
+                        fhealth,
+                        prm[P_RMINTH],
+                        prm[P_RMINRH],
+                    )
         # health bookkeeping at packet granularity
         dt = max(t_last - t_prev, 0)
         a = math.exp(-dt / tau_us)

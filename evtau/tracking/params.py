@@ -85,6 +85,25 @@ class TrackerConfig(Section):
         unit="deg",
         gt=0.0,
     )
+    max_rate_deg_s: float = param(
+        90.0,
+        "The fused line turns at most this fast by event-by-event increments (a vehicle's yaw "
+        "rate is bounded; a line B_l slides along a curved contour turns faster)",
+        unit="deg/s",
+        gt=0.0,
+    )
+    max_rate_px_s: float = param(250.0, "… and shifts at most this fast (ρ)", unit="px/s", gt=0.0)
+    rate_slack_deg: float = param(
+        2.0, "How far the fused line may lead its rate-limited reference, θ", unit="deg", gt=0.0
+    )
+    rate_slack_px: float = param(2.0, "… and ρ", unit="px", gt=0.0)
+    max_excess_px: float = param(
+        10.0,
+        "Motion requested beyond the budget (Hough distance |Δθ|·theta_scale_px + |Δρ|, decaying "
+        "over aging_ms) past which the line is lost",
+        unit="px",
+        gt=0.0,
+    )
     max_step_px: float = param(
         1.0,
         "A centroid ρ jump larger than this is a re-anchoring, not a motion",
@@ -142,14 +161,65 @@ class TrackerConfig(Section):
     )
 
     # --- health, loss and re-acquisition -------------------------------------------------------
+    stale_age_ms: float = param(
+        100.0,
+        "A line whose newest accepted event is older than this is stale (still tracked: a still "
+        "camera makes no events)",
+        unit="ms",
+        gt=0.0,
+    )
     lost_age_ms: float = param(
-        100.0, "A line whose newest accepted event is older than this is lost", unit="ms", gt=0.0
+        300.0,
+        "A line silent this long while other lines accept events (the camera moves, the line "
+        "does not show) is lost",
+        unit="ms",
+        gt=0.0,
     )
     lost_std_px: float = param(
         5.0, "A line whose ρ standard deviation exceeds this is lost", unit="px", gt=0.0
     )
     lost_missed_frames: int = param(
         3, "A line no event frame confirmed this many frames in a row is lost", ge=1
+    )
+    thin_max_separation_px: float = param(
+        1.0,
+        "A line whose buffer B_l holds both polarities with their mean ρ closer than this, each "
+        "polarity spreading less than this across the line, is thin (a stroke's edges are 2w "
+        "apart): its lone Hough peaks observe it",
+        unit="px",
+        gt=0.0,
+    )
+    thin_evidence_frames: int = param(
+        3, "… at this many event frames in a row (B_l read at each frame)", ge=1
+    )
+    thin_line_frames: int = param(
+        40,
+        "Fallback for a line whose B_l never holds both polarities: after this many event frames "
+        "of lone edges and never a pair it is a thin line or a step edge",
+        ge=1,
+    )
+    unknown_half_width_px: float = param(
+        4.0,
+        "Before a line's stroke width is known, a lone edge within this of the line is support only; "
+        "farther, it observes the nearest centre a stroke of this half width allows",
+        unit="px",
+        ge=0.0,
+    )
+    edge_observation_std_px: float = param(
+        0.5,
+        "Extra ρ noise of a stroke's centre observed from one edge shifted by the half width",
+        unit="px",
+        ge=0.0,
+    )
+    min_extent_ratio: float = param(
+        0.4,
+        "A frame candidate whose pixels extend along the line less than this share of the line's "
+        "running extent is not the line (a curved contour's tangent, a blob)",
+        ge=0.0,
+        le=1.0,
+    )
+    extent_gain: float = param(
+        0.1, "Gain of the running extent of a line's frame candidates", gt=0.0, le=1.0
     )
     reacquire_gate_factor: float = param(
         2.0, "Association gates of a lost line are widened by this factor", ge=1.0, le=10.0

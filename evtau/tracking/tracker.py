@@ -33,12 +33,19 @@ from evtau.tracking.packet import (
     C_SPUR,
     C_UPD,
     F_AGE_US,
+    F_BUD_RH,
+    F_BUD_T,
+    F_BUD_TH,
+    F_GOOD_RH,
+    F_GOOD_TH,
     F_SUPPORT,
     F_TRACKED_US,
     H_ACCEPTED,
     H_LAST_T,
     H_LAST_UPDATE_T,
     H_LOST_COUNT,
+    H_LOST_WHY,
+    H_PAIRS,
     H_UPDATES,
     N_COUNTERS,
     N_FHEALTH,
@@ -50,6 +57,9 @@ from evtau.tracking.packet import (
     P_CY,
     P_DRH,
     P_DTH,
+    P_EDGEVAR,
+    P_EXCESS,
+    P_EXTGAIN,
     P_FINTERVAL,
     P_FMAXAGE,
     P_FMINNEW,
@@ -63,20 +73,30 @@ from evtau.tracking.packet import (
     P_MARGIN,
     P_MAXSTEP,
     P_MAXSTEPRH,
+    P_MINEXTENT,
     P_MINFIT,
     P_MINVOTES,
     P_NEAR,
     P_PAIRMAX,
     P_QRH,
     P_QTH,
+    P_RATERH,
+    P_RATETH,
     P_REACH,
     P_REL,
     P_RMINRH,
     P_RMINTH,
     P_SCALE,
+    P_SLACKRH,
+    P_SLACKTH,
     P_SPACING,
     P_SPREAD2,
+    P_STALEAGE,
     P_STRIDE,
+    P_THINEVID,
+    P_THINFRAMES,
+    P_THINSEP,
+    P_UNKHW,
     P_WIDEN,
     check_packet,
     process_packet,
@@ -85,6 +105,15 @@ from evtau.tracking.params import EkfConfig, TrackerConfig
 from evtau.tracking.split import EventSplitter
 
 __all__ = ["LineTracker", "TrackerOutput", "check_events"]
+
+# packet.LOST_* → LineHealth.lost_reason
+_LOST_REASONS = (
+    "",
+    "contradicted by event frames",
+    "silent while the scene moves",
+    "covariance",
+    "implausibly fast motion",
+)
 
 
 @dataclass(frozen=True)
@@ -97,6 +126,10 @@ class TrackerOutput:
     """EKF covariances, shape (N, 2, 2), in the canonical representation."""
     tracked: np.ndarray
     """Boolean mask (N,) of lines currently tracked (not lost); details: LineTracker.health()."""
+    stale: np.ndarray
+    """Boolean mask (N,): no accepted event for ``tracker.stale_age_ms``. A still camera makes
+    no events, so a stale line is not lost (its last estimate stands), but its estimate is old:
+    a consumer that needs fresh lines (a launch check) should require ``tracked & ~stale``."""
     support_rate_hz: np.ndarray
     """Events accepted per second of stream time, per line (N,)."""
     age_us: np.ndarray
@@ -228,6 +261,19 @@ class LineTracker:
         p[P_FINTERVAL] = c.frame_interval_ms * 1000.0
         p[P_FMAXAGE] = c.frame_max_age_ms * 1000.0
         p[P_FMINNEW] = c.frame_min_new_events
+        p[P_STALEAGE] = c.stale_age_ms * 1000.0
+        p[P_THINFRAMES] = c.thin_line_frames
+        p[P_THINSEP] = c.thin_max_separation_px
+        p[P_THINEVID] = c.thin_evidence_frames
+        p[P_EDGEVAR] = c.edge_observation_std_px**2
+        p[P_MINEXTENT] = c.min_extent_ratio
+        p[P_EXTGAIN] = c.extent_gain
+        p[P_UNKHW] = c.unknown_half_width_px
+        p[P_RATETH] = math.radians(c.max_rate_deg_s)
+        p[P_RATERH] = c.max_rate_px_s
+        p[P_SLACKTH] = math.radians(c.rate_slack_deg)
+        p[P_SLACKRH] = c.rate_slack_px
+        p[P_EXCESS] = c.max_excess_px
         return p
 
     def _init_state(self, lines: np.ndarray) -> None:
@@ -258,6 +304,11 @@ class LineTracker:
         self._t_us = -1
         self._t_start = -1
         self._fh = np.zeros((n, N_FHEALTH))
+        self._fh[:, F_GOOD_TH] = self._x[:, 0]
+        self._fh[:, F_GOOD_RH] = self._x[:, 1]
+        self._fh[:, F_BUD_T] = -1.0  # no event yet
+        self._fh[:, F_BUD_TH] = self._x[:, 0]  # the rate-limited reference starts on the line
+        self._fh[:, F_BUD_RH] = self._x[:, 1]
         self._tau_us = self.config.support_window_ms * 1000.0
 
     def reset(self, lines_px: np.ndarray) -> None:
@@ -335,6 +386,7 @@ class LineTracker:
             lines_px=lines,
             covariances=cov,
             tracked=self._lost == 0,
+            stale=self._fh[:, F_AGE_US] > self.config.stale_age_ms * 1000.0,
             support_rate_hz=self._fh[:, F_SUPPORT].copy(),
             age_us=self._fh[:, F_AGE_US].astype(np.int64),
             t_us=self._t_us,
@@ -385,6 +437,11 @@ class LineTracker:
                 LineHealth(
                     index=l,
                     tracked=not bool(self._lost[l]),
+                    stale=bool(self._fh[l, F_AGE_US] > self.config.stale_age_ms * 1000.0),
+                    lost_reason=_LOST_REASONS[int(self._hl[l, H_LOST_WHY])]
+                    if self._lost[l]
+                    else "",
+                    half_width_px=float(self._hw[l]) if self._hl[l, H_PAIRS] > 0 else float("nan"),
                     support_rate_hz=float(self._fh[l, F_SUPPORT]),
                     age_us=max(t - last, 0) if last >= 0 and t >= 0 else 0,
                     frame_age_us=(t - upd) if upd >= 0 else -1,

@@ -97,6 +97,10 @@ class SimWorld:
             cmd = (0.0, 0.0, 0.0, 0.0)
         self.sim.set_velocity_body(*cmd)
 
+    def ground_truth(self):
+        """The analytic image lines now (:class:`evtau.sim.simulation.LineTruth`)."""
+        return self.sim.ground_truth()
+
     # ------------------------------------------------------------------ vehicle
     def state(self) -> VehicleState:
         s = self.sim.state()

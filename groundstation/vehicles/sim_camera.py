@@ -37,6 +37,11 @@ class SimCameraSource:
     def now(self) -> float:
         return time.monotonic() - self._t0
 
+    def ground_truth(self):
+        """The analytic image lines at the newest rendered pose."""
+        _, T = self.sim._last
+        return self.sim.lines_from_pose(T, self.sim.t_s)
+
     def read(self, t_until_s: float) -> np.ndarray:
         s = self.vehicle.state()
         if not s.link_ok:  # no pose, no image: the runtime's stall watchdog takes over

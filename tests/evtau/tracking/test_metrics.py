@@ -17,7 +17,9 @@ def test_segment_distance_of_a_shifted_and_a_tilted_line():
     # tilted about the segment's middle (x = −2.5 centred): mean |x·sin| over the segment
     d = segment_distance_px([[math.pi / 2 + 0.01, -2.5 * math.cos(math.pi / 2 + 0.01)]], seg, CAM)
     xs = np.linspace(100, 240, 64) - 172.5
-    expect = np.mean(np.abs(xs * math.cos(math.pi / 2 + 0.01) - (-2.5) * math.cos(math.pi / 2 + 0.01)))
+    expect = np.mean(
+        np.abs(xs * math.cos(math.pi / 2 + 0.01) - (-2.5) * math.cos(math.pi / 2 + 0.01))
+    )
     assert d[0] == pytest.approx(expect, rel=1e-6)
     # outside the sensor: NaN
     off = np.array([[[400.0, 10.0], [500.0, 10.0]]])
@@ -50,11 +52,15 @@ def test_lifetime_counts_wrong_lines_as_lost_and_reports_them():
         lifetime(tracked[:2], err, visible)
 
 
-def test_short_simulated_descent_is_tracked_within_one_pixel():
+def test_short_simulated_descent_in_gusts_is_tracked_within_one_pixel():
+    """The default light gusts: the vehicle hovers, drifts slowly and changes direction first.
+
+    Few events, mostly one polarity, one edge of each stroke at a time: a line must neither
+    snap onto an edge (2 px) nor be declared lost because the camera barely moves.
+    """
     from evtau.tracking.cli import run_sim
 
-    r = run_sim(
-        "landing_pad", "good", 0.8, canny=False, record=False, overrides=("sim.wind.gust_sigma_m_s=0",)
-    )
+    r = run_sim("landing_pad", "good", 0.8, canny=False, record=False)
     assert r["tracking_error_px"] < 1.0, r["tracking_error_by_line_px"]
-    assert r["lifetime"]["min"] > 0.9
+    assert r["lifetime"]["min"] > 0.9, r["lifetime"]
+    assert r["false_tracked"]["max"] < 0.02, r["false_tracked"]

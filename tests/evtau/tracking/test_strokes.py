@@ -94,7 +94,10 @@ def _frames_run(tr, rng, camera, make, n_packets, t0=0):
     return out
 
 
-@pytest.mark.xfail(reason="open: the running half width settles near 1.5 px, not 3, on this synthetic stroke (see the report)", strict=False)
+@pytest.mark.xfail(
+    reason="open: the running half width settles near 1.5 px, not 3, on this synthetic stroke (see the report)",
+    strict=False,
+)
 def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
     cfg = TrackerConfig(frame_events=400)
     tr = LineTracker(cfg, camera, [[math.pi / 2, 12.0]])  # starts 1.5 px off, near one edge
@@ -107,7 +110,10 @@ def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
     assert abs(tr._hw[0] - 3.0) < 0.6  # the running half width (it widens the gate)
 
 
-@pytest.mark.xfail(reason="open: the running half width settles near 1.5 px, not 3, on this synthetic stroke (see the report)", strict=False)
+@pytest.mark.xfail(
+    reason="open: the running half width settles near 1.5 px, not 3, on this synthetic stroke (see the report)",
+    strict=False,
+)
 def test_line_pulled_off_its_stroke_is_reported_lost(rng, camera):
     cfg = TrackerConfig(frame_events=400, lost_missed_frames=3)
     tr = LineTracker(cfg, camera, [[math.pi / 2, 10.5]])
@@ -121,7 +127,9 @@ def test_line_pulled_off_its_stroke_is_reported_lost(rng, camera):
     # clutter: a single edge 4 px away (a ball's rim sweeping along the line) replaces the stroke
     def clutter(t):
         s = rng.uniform(-60, 60, 200)
-        return make_events(t + 5 * np.arange(200), np.rint(s + camera.cx), round(14.0 + camera.cy), 1)
+        return make_events(
+            t + 5 * np.arange(200), np.rint(s + camera.cx), round(14.0 + camera.cy), 1
+        )
 
     out = _frames_run(tr, rng, camera, clutter, 40, t0=40_000)
     assert not out.tracked[0]  # the events still feed it, but no frame confirms it: lost
