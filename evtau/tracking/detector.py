@@ -17,7 +17,7 @@ from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.camera import Camera
 from evtau.geometry.lines import canonical
 
-__all__ = ["detect_lines"]
+__all__ = ["detect_lines", "refine_line"]
 
 
 @njit(cache=True, nogil=True)
@@ -122,3 +122,42 @@ def detect_lines(
     if len(peaks) == 0:
         return np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
     return canonical(peaks[:, :2]), peaks[:, 2].astype(np.int64)
+
+
+def refine_line(
+    events: np.ndarray,
+    line_px: np.ndarray,
+    camera: Camera,
+    *,
+    band_px: float = 5.0,
+    iterations: int = 3,
+    min_events: int = 20,
+) -> np.ndarray:
+    """Snap a rough line (pixel-centred Hough [θ, ρ]) onto the events along it.
+
+    Total-least-squares fit of the distinct event pixels within ``band_px`` of the line, repeated
+    ``iterations`` times as the band follows the fit. Both edges of a painted stroke fall in the
+    band, so the fit lands on the stroke's centre. Returns the line unchanged when fewer than
+    ``min_events`` pixels support it.
+    """
+    if events.dtype != EVENT_DTYPE:
+        raise TypeError(f"events: expected EVENT_DTYPE, got {events.dtype}")
+    line = canonical(np.asarray(line_px, dtype=float))
+    if len(events) == 0:
+        return line
+    pix = np.unique(events["y"].astype(np.int64) * camera.width + events["x"])
+    pts = np.column_stack([pix % camera.width - camera.cx, pix // camera.width - camera.cy]).astype(
+        float
+    )
+    for _ in range(iterations):
+        n = np.array([np.cos(line[0]), np.sin(line[0])])
+        near = pts[np.abs(pts @ n - line[1]) <= band_px]
+        if len(near) < min_events:
+            break
+        mean = near.mean(axis=0)
+        # the normal is the direction of least spread
+        _, _, vt = np.linalg.svd(near - mean, full_matrices=False)
+        normal = vt[-1]
+        fit = canonical(np.array([np.arctan2(normal[1], normal[0]), float(mean @ normal)]))
+        line = fit
+    return line

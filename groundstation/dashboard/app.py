@@ -454,7 +454,6 @@ class Dashboard:
             return
         if not self._guard(c):
             return
-        _, snap = self.runtime.latest.get()
         cands = self.runtime.detect_candidates()
         self.last_pick["candidates"] = cands
         cam = self.runtime.camera
@@ -466,7 +465,12 @@ class Dashboard:
                 auto_close_seconds=3.0,
             )
             return
-        line = cands[i]
+        from evtau.tracking.detector import refine_line
+
+        _, snap = self.runtime.latest.get()
+        recent = snap.recent_events if snap is not None else self.runtime.recent_events()
+        n = max(3000, self.runtime.config.tracker.frame_events)
+        line = refine_line(recent[-n:], cands[i], cam, band_px=6.0, iterations=4)  # snap onto it
         if any(np.allclose(line, p) for p in self.picked_px):
             return
         self.picked_px.append(line.copy())

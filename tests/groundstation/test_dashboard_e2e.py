@@ -145,11 +145,16 @@ def test_page_loads_without_console_errors_and_the_event_image_updates(page, sta
     n0 = station.frames_sent
     time.sleep(1.5)
     assert station.frames_sent - n0 >= 20, "the event view should refresh at ~30 fps"
-    canvas = page.page.locator("canvas").nth(1)
-    a = canvas.screenshot()
-    time.sleep(0.7)
-    b = canvas.screenshot()
-    assert a != b, "the rendered event image did not change in the browser"
+    # the event view fills the middle of the viewport: its pixels change as events arrive
+    clip = {"x": 350, "y": 220, "width": 600, "height": 420}
+    first = page.page.screenshot(clip=clip)
+    changed = False
+    for _ in range(8):
+        time.sleep(0.4)
+        if page.page.screenshot(clip=clip) != first:
+            changed = True
+            break
+    assert changed, "the rendered event image did not change in the browser"
     page.shot("01_loaded")
     assert page.errors == []
 
@@ -174,27 +179,18 @@ def project(client, X):
 
 def test_clicking_a_line_picks_the_line_under_the_click(page, station):
     rt = station.runtime
-    cands = wait_for(
-        lambda: c if len(c := rt.detect_candidates()) >= 3 else None, what="detected lines"
-    )
     cam = rt.camera
-    line = cands[0]
-    from groundstation.dashboard.overlay import clip_line
-
-    a, b = clip_line(line, cam.cx, cam.cy, cam.width, cam.height)
-    # a pixel on the line, as far as possible from every other detected line
-    pts = a + np.linspace(0.1, 0.9, 41)[:, None] * (b - a)
-    others = cands[1:]
-    dist = np.abs(
-        (pts[:, None, 0] - cam.cx) * np.cos(others[:, 0])
-        + (pts[:, None, 1] - cam.cy) * np.sin(others[:, 0])
-        - others[:, 1]
-    ).min(axis=1)
-    target = pts[int(np.argmax(dist))]
+    wait_for(lambda: c if len(c := rt.detect_candidates()) >= 3 else None, what="detected lines")
+    # aim at the middle of a pattern stroke (the simulator's analytic segment), on screen
+    truth = rt.source.sim.ground_truth()
+    i = int(np.flatnonzero(truth.tracked & truth.visible)[0])
+    a, b = truth.endpoints_px[i]
+    target = np.clip((a + b) / 2.0, [5, 5], [cam.width - 6, cam.height - 6])
     page.page.get_by_label("Pick lines on the image").check()
-    wait_for(lambda: page.client.handles["pick"].value, what="pick mode on the server")
+    wait_for(lambda: page.client.handles["pick"].value or None, what="pick mode on the server")
     sx, sy = project(page.client.client, station.screen.world_from_pixel(target))
     station.picked_px.clear()
+    station.last_pick = {}
     page.page.mouse.click(sx, sy)
     pick = wait_for(
         lambda: station.last_pick if station.last_pick.get("uv") is not None else None,
@@ -202,9 +198,6 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
     )
     # the pixel mapping: the server saw the click where the test aimed, within 2 px
     assert np.linalg.norm(pick["uv"] - target) < 2.0, (pick["uv"], target)
-    # and picked the line under it: the server's nearest candidate to the click, which is the
-    # pattern's stroke there (the simulator's analytic line)
-    got = wait_for(lambda: pick.get("line"), what="a picked line")
 
     def dist(lines, uv):
         L = np.atleast_2d(lines)
@@ -212,11 +205,16 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
             (uv[0] - cam.cx) * np.cos(L[:, 0]) + (uv[1] - cam.cy) * np.sin(L[:, 0]) - L[:, 1]
         )
 
-    assert dist(got, pick["uv"])[0] == pytest.approx(dist(pick["candidates"], pick["uv"]).min())
-    # the hovering vehicle drifts between the test's detection and the click: a few px
-    assert dist(got, pick["uv"])[0] < 6.0
-    truth = rt.source.sim.ground_truth()
-    assert dist(truth.hough_px[truth.tracked], pick["uv"]).min() < 6.0, "not on a pattern line"
+    # and picked the line under it: the detected line nearest to the click, snapped onto the
+    # events along it, which is that stroke
+    got = wait_for(lambda: pick.get("line"), what="a picked line", explain=lambda: str(pick))
+    assert dist(pick["candidates"], pick["uv"]).min() < 8.0
+    assert dist(got, pick["uv"])[0] < 4.0
+    from evtau.geometry.lines import closest_representation
+
+    stroke = truth.hough_px[i]
+    c = closest_representation(got, stroke)
+    assert abs(c[0] - stroke[0]) < np.radians(4) and abs(c[1] - stroke[1]) < 5.0, (got, stroke)
     page.shot("02_picked")
     page.page.get_by_label("Pick lines on the image").uncheck()
     station.picked_px.clear()
@@ -247,6 +245,9 @@ def test_invalid_tg_is_refused_with_its_reason(page, station):
 def set_goal_and_wait_ready(page, station):
     reset(station)
     rt = station.runtime
+    if rt.vehicle.state().height_above_ground_m < 2.3:  # a previous test flew down: climb back
+        rt.vehicle_action("takeoff", 2.5).result(5)
+        wait_for(lambda: rt.vehicle.state().flight_mode == "HOLD" or None, timeout=20, what="climb")
     rt.goal = None
     page.click("Track pattern lines")
     wait_for(
