@@ -28,7 +28,7 @@ def build_station(config: Config, connect: str | None = None):
     from groundstation.vehicles.mavsdk_link import MavsdkVehicle
     from groundstation.vehicles.sim_camera import SimCameraSource
 
-    vehicle = MavsdkVehicle(connect)
+    vehicle = MavsdkVehicle(connect, telemetry_rate_hz=50.0)  # the sim camera rides its poses
     source = SimCameraSource(config, vehicle)
     return Runtime(config, source, vehicle, paced=True), source
 

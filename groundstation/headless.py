@@ -149,6 +149,94 @@ def fly(
     return out
 
 
+def fly_mavsdk(
+    config: Config,
+    spec: ManeuverSpec,
+    url: str,
+    *,
+    takeoff_m: float | None = None,
+    oracle: bool = False,
+) -> dict[str, Any]:
+    """Fly one maneuver on a MAVSDK vehicle (PX4 SITL or hardware), paced to the wall clock.
+
+    The simulated camera rides the vehicle (poses from telemetry; the pattern at the local origin).
+    """
+    from groundstation.app import build_station
+
+    rt, source = build_station(config, url)
+    vehicle = rt.vehicle
+    try:
+        vehicle.connected.result(timeout=60)
+        if takeoff_m is not None and not vehicle.state().in_air:
+            vehicle.arm().result(timeout=20)
+            vehicle.takeoff(takeoff_m).result(timeout=20)
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 60 and not (
+                vehicle.state().in_air
+                and abs(vehicle.state().height_above_ground_m - takeoff_m) < 0.3
+            ):
+                time.sleep(0.2)
+        s = vehicle.state()
+        if not (s.armed and s.in_air):
+            return {
+                "state": "idle",
+                "error": "the vehicle is not armed and in air (pass --takeoff ALT)",
+            }
+        seg = source.pattern.tracked_segments_m
+        rt.start()
+        rt.set_reference(seg, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))).result(10)
+        if oracle:
+            from groundstation.oracle import OracleTracker
+
+            rt.call(lambda: setattr(rt, "tracker", OracleTracker(source))).result(10)
+        time.sleep(spec.warmup_s + 0.5)
+        center = seg.reshape(-1, 3).mean(axis=0)
+        goal = np.array(
+            [
+                center[0] + spec.goal_offset_m[0],
+                center[1] + spec.goal_offset_m[1],
+                center[2] - spec.goal_height_m,
+            ]
+        )
+        rt.set_goal(goal, vehicle.state().yaw + np.radians(spec.yaw_offset_deg), "headless").result(
+            10
+        )
+        t0 = time.monotonic()
+        while rt.maneuver.state != ManeuverState.READY and time.monotonic() - t0 < 10:
+            time.sleep(0.05)
+        try:
+            rt.launch().result(10)
+        except ValueError as exc:
+            return {"state": rt.maneuver.state.value, "error": str(exc)}
+        Tg = rt.guidance.Tg_s
+        at_tg = None
+        t0 = time.monotonic()
+        while rt.maneuver.state not in (ManeuverState.DONE, ManeuverState.ABORTED):
+            if at_tg is None and rt.maneuver.elapsed(rt.source.now()) >= Tg:
+                at_tg = vehicle.state()
+            if time.monotonic() - t0 > Tg + rt.guidance.settle_s + 30:
+                rt.abort("headless timeout").result(5)
+            time.sleep(0.01)
+        out: dict[str, Any] = {"state": rt.maneuver.state.value, "reason": rt.maneuver.reason}
+        gaps = rt.summary.get("gaps_at_tg")
+        if gaps is not None:
+            out["gap_error_rho_px"] = float(np.mean(np.abs(gaps[1::2])) * rt.camera.fx)
+            out["gap_error_theta_deg"] = float(np.degrees(np.mean(np.abs(gaps[0::2]))))
+        if at_tg is not None:
+            out["pose_error_tg_m"], out["yaw_error_tg_deg"] = _pose_error(at_tg, rt.goal)
+        out["pose_error_settled_m"], out["yaw_error_settled_deg"] = _pose_error(
+            vehicle.state(), rt.goal
+        )
+        out["peak_speed_m_s"] = float(rt.summary.get("peak_speed", 0.0))
+        out["command_rate_hz"] = rt._rates.commands_hz
+        out["latency_p99_ms"] = rt._rates.latency_p99_ms
+        out["Tg_s"] = Tg
+        return out
+    finally:
+        rt.stop()
+        vehicle.close()
+
+
 def _table(rows: dict[float, dict[str, float]]) -> str:
     head = f"{'Tg [s]':>7} {'runs':>5} {'pose err Tg [cm]':>17} {'± std':>7} {'settled [cm]':>13} {'ρ gap [px]':>11} {'θ gap [°]':>10} {'peak [m/s]':>11}"
     lines = [head, "-" * len(head)]
@@ -189,14 +277,24 @@ def main(argv: list[str]) -> int:
         "--sweep", action="store_true", help="Fig. 6: Tg = 2, 4, 6, 8, 10 s × --runs seeds"
     )
     p.add_argument("--runs", type=int, default=20, help="seeded runs per Tg in a sweep")
-    p.add_argument("--connect", help="fly a MAVSDK vehicle instead (not yet in headless mode)")
+    p.add_argument(
+        "--connect",
+        metavar="URL",
+        help="fly a MAVSDK vehicle (e.g. udpin://0.0.0.0:14540) carrying the simulated camera",
+    )
+    p.add_argument(
+        "--takeoff",
+        type=float,
+        metavar="ALT",
+        help="with --connect: arm and take off to ALT m first",
+    )
     args = p.parse_args(argv)
     if not args.headless:
         fail(
             "maneuver: only --headless is available from the command line; run `groundstation` for the dashboard"
         )
-    if args.connect:
-        fail("maneuver --headless --connect: flying a MAVSDK vehicle headless is not available yet")
+    if args.connect and args.sweep:
+        fail("maneuver --sweep runs on the simulated vehicle only; drop --connect")
     mapping = {
         "pattern": "sim.scene",
         "Tg": "guidance.Tg_s",
@@ -212,6 +310,10 @@ def main(argv: list[str]) -> int:
             args.overrides.append(f"{key}={json.dumps(v)}")
     cfg = load_from_args(args)
     spec = ManeuverSpec(args.goal_height, tuple(args.goal_offset), args.yaw_offset)
+    if args.connect:
+        out = fly_mavsdk(cfg, spec, args.connect, takeoff_m=args.takeoff, oracle=args.oracle)
+        emit(out, args.json)
+        return 0 if out["state"] == "done" else 1
     if not args.sweep:
         out = fly(cfg, spec, oracle=args.oracle)
         emit(out, args.json)

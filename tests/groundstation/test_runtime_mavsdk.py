@@ -108,3 +108,36 @@ def test_link_killed_mid_maneuver_stops_it_and_tells_the_operator(flying):
         + [m.text for m in vehicle.messages()]
     )
     assert rt.maneuver.reason and (any("link" in m for m in told) or snap.maneuver_reason)
+
+
+def test_headless_maneuver_on_a_mavsdk_vehicle(capsys):
+    """`groundstation maneuver --headless --connect URL --takeoff 2.5 --json` flies to done.
+
+    With --oracle (analytic lines): this test is about the vehicle path, arming, takeoff,
+    offboard and the summary, not about the tracker."""
+    import json
+
+    from groundstation.headless import main
+
+    port = free_udp_port()
+    peer = Px4PeerProcess(port).start()
+    try:
+        rc = main(
+            [
+                "--headless",
+                "--connect",
+                f"udpin://127.0.0.1:{port}",
+                "--takeoff",
+                "2.5",
+                "--Tg",
+                "3",
+                "--oracle",
+                "--json",
+            ]
+        )
+    finally:
+        peer.stop()
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and out["state"] == "done", json.dumps(out)
+    # the peer follows commands almost at once, so the goal is reached closely
+    assert out["pose_error_settled_m"] < 0.1 and out["command_rate_hz"] > 100
