@@ -259,8 +259,20 @@ class Dashboard:
             )
             picked = g.add_markdown("picked: none")
             use_pick = g.add_button("Track picked lines")
+            undo_pick = g.add_button("Remove last picked")
             clear_pick = g.add_button("Clear picked")
-            c.handles.update(pick=pick, picked_md=picked, use_pick=use_pick, clear_pick=clear_pick)
+            c.handles.update(
+                pick=pick,
+                picked_md=picked,
+                use_pick=use_pick,
+                clear_pick=clear_pick,
+                undo_pick=undo_pick,
+            )
+
+            @undo_pick.on_click
+            def _(_) -> None:
+                if self._guard(c) and self.picked_px:
+                    self.picked_px.pop()
 
             @use_pick.on_click
             def _(_) -> None:
