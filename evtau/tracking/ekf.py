@@ -54,6 +54,21 @@ def innovation(x_theta, x_rho, z_theta, z_rho):
 
 
 @njit(cache=True, nogil=True)
+def innovation_distance2(x, P, Qacc, z_theta, z_rho, reliability, r_min_theta, r_min_rho):
+    """Squared Mahalanobis distance νᵀ S⁻¹ ν of the observation z that :func:`ekf_update` would
+    see (S = P + R, same R), without updating: the innovation gate of the event-frame tracker.
+    """
+    r0 = max(Qacc[0] / reliability, r_min_theta)
+    r1 = max(Qacc[1] / reliability, r_min_rho)
+    v0, v1 = innovation(x[0], x[1], z_theta, z_rho)
+    s00 = P[0, 0] + r0
+    s01 = 0.5 * (P[0, 1] + P[1, 0])
+    s11 = P[1, 1] + r1
+    det = s00 * s11 - s01 * s01
+    return (s11 * v0 * v0 - 2.0 * s01 * v0 * v1 + s00 * v1 * v1) / det
+
+
+@njit(cache=True, nogil=True)
 def ekf_update(x, P, Qacc, z_theta, z_rho, reliability, r_min_theta, r_min_rho):
     """Update with the observed line z (identity observation model, circular θ innovation).
 

@@ -185,14 +185,17 @@ _MIN_PER_POLARITY = 3
 
 
 @njit(cache=True, nogil=True, inline="always")
-def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2):
+def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2, max_resid2=math.inf):
     """Centroid of the event Hough space of B_l (module docstring): (θ, ρ, defined).
 
     ``sums_l``: the 6 pooled sums, optionally followed by the 6 sums of the OFF events; with
     both polarities (at least 3 events each) the fit is the stroke's (module docstring).
     θ is given in the representation closest to ``theta_ref``; ρ in centred pixels. The line is
     defined when B_l holds at least ``min_events`` events spreading along it with variance at
-    least ``min_spread2``.
+    least ``min_spread2`` and, across it, with variance at most ``max_resid2`` (the within-edge
+    scatter when both polarities are present, the pooled one otherwise): B_l is line-like.
+    Clutter that crosses the consistency gate at an angle (the strands of a net, a ball's rim)
+    fills the gate across its width, a line's own events do not.
     """
     n = sums_l[0]
     if n < max(min_events, 2):
@@ -224,8 +227,12 @@ def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2):
         mu = su / n - cx
         mv = sv / n - cy
     half_diff = 0.5 * (cuu - cvv)
-    lam1 = (0.5 * (cuu + cvv) + math.sqrt(half_diff * half_diff + cuv * cuv)) / nn
+    root = math.sqrt(half_diff * half_diff + cuv * cuv)
+    lam1 = (0.5 * (cuu + cvv) + root) / nn
     if lam1 < min_spread2:
+        return theta_ref, 0.0, False
+    # λ2: variance of B_l across its line (the TLS residual); a cloud, not a line
+    if (0.5 * (cuu + cvv) - root) / nn > max_resid2:
         return theta_ref, 0.0, False
     # direction of largest spread φ; the normal is φ + π/2
     theta = 0.5 * math.atan2(2.0 * cuv, cuu - cvv) + 0.5 * math.pi

@@ -36,11 +36,13 @@ class FrameTrackerState:
         self.ring_u = np.zeros(frame_events, dtype=np.int64)
         self.ring_v = np.zeros(frame_events, dtype=np.int64)
         self.ring_t = np.zeros(frame_events, dtype=np.int64)
+        self.ring_p = np.zeros(frame_events, dtype=np.int8)
         # [write position, fill, events since the last frame, frames made, time of the last frame]
         self.counters = np.zeros(5, dtype=np.int64)
         self.image = np.zeros((height, width), dtype=np.uint8)
         self.pix_x = np.zeros(frame_events, dtype=np.float64)
         self.pix_y = np.zeros(frame_events, dtype=np.float64)
+        self.pix_p = np.zeros(frame_events, dtype=np.float64)  # +1 ON, −1 OFF (first event)
         self.acc = np.zeros(acc_shape, dtype=np.int32)
         # θ, ρ, votes, distance, half width, kind (CAND_*), along-line extent (std, px)
         self.cand = np.zeros((n_lines, 7), dtype=np.float64)
@@ -53,18 +55,21 @@ class FrameTrackerState:
             self.ring_u,
             self.ring_v,
             self.ring_t,
+            self.ring_p,
             self.counters,
             self.image,
             self.pix_x,
             self.pix_y,
+            self.pix_p,
             self.acc,
             self.cand,
         )
 
 
 @njit(cache=True, nogil=True)
-def frame_pixels(ring_u, ring_v, ring_t, fill, t_min, image, cx, cy, pix_x, pix_y):
-    """Binary event image of the ring's events from ``t_min`` on: the distinct pixels, centred.
+def frame_pixels(ring_u, ring_v, ring_t, ring_p, fill, t_min, image, cx, cy, pix_x, pix_y, pix_p):
+    """Binary event image of the ring's events from ``t_min`` on: the distinct pixels, centred,
+    with the polarity of each pixel's first event in ``pix_p`` (+1 ON, −1 OFF).
 
     Returns their count.
     """
@@ -79,6 +84,7 @@ def frame_pixels(ring_u, ring_v, ring_t, fill, t_min, image, cx, cy, pix_x, pix_
             image[v, u] = 1
             pix_x[n] = u - cx
             pix_y[n] = v - cy
+            pix_p[n] = 1.0 if ring_p[i] > 0 else -1.0
             n += 1
     for i in range(n):  # clear the scratch image for the next frame
         image[int(pix_y[i] + cy + 0.5), int(pix_x[i] + cx + 0.5)] = 0
@@ -88,10 +94,26 @@ def frame_pixels(ring_u, ring_v, ring_t, fill, t_min, image, cx, cy, pix_x, pix_
 _MAX_PEAKS = 64
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _peak_polarity(pix_x, pix_y, pix_p, n_pix, theta, rho, d_rho):
+    """Mean polarity (+1 all ON, −1 all OFF) of the frame pixels on the line (θ, ρ) (± d_rho/2)."""
+    c = math.cos(theta)
+    s = math.sin(theta)
+    half = 0.5 * d_rho
+    n = 0
+    acc = 0.0
+    for i in range(n_pix):
+        if abs(pix_x[i] * c + pix_y[i] * s - rho) <= half:
+            acc += pix_p[i]
+            n += 1
+    return acc / n if n > 0 else 0.0
+
+
 @njit(cache=True, nogil=True)
 def frame_candidates(
     pix_x,
     pix_y,
+    pix_p,
     n_pix,
     lines,
     lost,
@@ -106,6 +128,7 @@ def frame_candidates(
     hw_lines,
     width_known,
     unknown_hw,
+    pol_min,
     acc,
     cand,
 ):
@@ -127,9 +150,19 @@ def frame_candidates(
     lone edge is ambiguous by 2w, and the edges of clutter crossing the line (a ball flying
     through the view, a texture edge) are not pairs of this width. This is what lets a line that
     has been pulled off its stroke miss its frames and be reported lost.
+
+    Polarity: the two edges of a moving stroke have opposite polarities (the stroke's leading
+    edge brightens, its trailing edge darkens, or the reverse). A peak is pure when the mean
+    polarity of its pixels (``pix_p``, within half a ρ bin) is at least ``pol_min`` in magnitude,
+    mixed otherwise (the motion reversed within the frame: then both edges are mixed). Two peaks
+    pair only when both are pure of opposite polarities or both are mixed: two pure peaks of
+    the same polarity are one edge split in two, a pure peak with a mixed one is an edge with
+    a tilted chord across the stroke (or clutter), and the pair's width would be wrong.
+    ``pol_min`` > 1 disables the test.
     """
     n_lines = lines.shape[0]
     pk_t = np.empty(_MAX_PEAKS)
+    pk_p = np.empty(_MAX_PEAKS)
     pk_r = np.empty(_MAX_PEAKS)
     pk_v = np.empty(_MAX_PEAKS)
     pair_th = 3.0 * d_theta + 1e-12
@@ -217,15 +250,30 @@ def frame_candidates(
                 pk_r[n_pk] = rh_l + (sk / w - hr) * d_rho
                 pk_v[n_pk] = a
                 n_pk += 1
+        for m in range(n_pk):
+            pk_p[m] = math.nan  # mean polarity of the peak's pixels, computed when needed
         best_d = 1e300
         for m in range(n_pk):
-            # the strongest partner edge of peak m
+            # the strongest partner edge of peak m (not of the same polarity)
             partner = -1
             for q in range(n_pk):
                 if q == m:
                     continue
                 dr = abs(pk_r[q] - pk_r[m])
                 if abs(pk_t[q] - pk_t[m]) <= pair_th and pair_min <= dr <= pair_max:
+                    if pol_min <= 1.0:
+                        if pk_p[m] != pk_p[m]:
+                            pk_p[m] = _peak_polarity(
+                                pix_x, pix_y, pix_p, n_pix, pk_t[m], pk_r[m], d_rho
+                            )
+                        if pk_p[q] != pk_p[q]:
+                            pk_p[q] = _peak_polarity(
+                                pix_x, pix_y, pix_p, n_pix, pk_t[q], pk_r[q], d_rho
+                            )
+                        pure_m = abs(pk_p[m]) >= pol_min
+                        pure_q = abs(pk_p[q]) >= pol_min
+                        if pure_m != pure_q or (pure_m and pk_p[m] * pk_p[q] > 0.0):
+                            continue
                     if partner < 0 or pk_v[q] > pk_v[partner]:
                         partner = q
             kind = CAND_DIRECT

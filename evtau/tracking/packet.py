@@ -22,7 +22,7 @@ from evtau.tracking import ekf as _ekf
 from evtau.tracking import event_tracker as _event_tracker
 from evtau.tracking import frame_tracker as _frame_tracker
 from evtau.tracking._numba_cache import drop_stale_cache
-from evtau.tracking.ekf import ekf_update
+from evtau.tracking.ekf import ekf_update, innovation_distance2
 from evtau.tracking.event_tracker import (
     _MIN_PER_POLARITY,
     ACCEPTED,
@@ -67,8 +67,9 @@ P_MARGIN, P_REACH, P_PAIRMAX, P_LOSTMISS, P_HWGAIN = 25, 26, 27, 28, 29
 P_FINTERVAL, P_FMAXAGE, P_FMINNEW, P_MAXSTEPRH = 30, 31, 32, 33
 P_STALEAGE, P_THINFRAMES, P_EDGEVAR, P_MINEXTENT, P_EXTGAIN = 34, 35, 36, 37, 38
 P_UNKHW, P_RATETH, P_RATERH, P_SLACKTH, P_SLACKRH, P_EXCESS = 39, 40, 41, 42, 43, 44
-P_THINSEP, P_THINEVID = 45, 46
-N_PARAMS = 47
+P_THINSEP, P_THINEVID, P_MAXRESID, P_INNOV2, P_INNOVFLOOR, P_RIGID = 45, 46, 47, 48, 49, 50
+P_PAIRPOL = 51
+N_PARAMS = 52
 
 # counters (per packet)
 C_PRED, C_UPD, C_MULTI, C_NONE, C_SPUR, C_FRAMES, C_REACQ, C_EVENT, C_FRAME_EV = range(9)
@@ -90,10 +91,11 @@ F_SUPPORT, F_TRACKED_US, F_AGE_US, F_SILENT_US, F_EXTENT, F_GOOD_TH, F_GOOD_RH =
 # rate-limited reference of the event-by-event increments (θ rad, ρ px), the time it last moved
 # (µs), the motion requested beyond it (Hough px, decaying) and the time of that value (µs)
 F_BUD_TH, F_BUD_RH, F_BUD_T, F_EXCESS, F_EXCESS_T = 7, 8, 9, 10, 11
-N_FHEALTH = 12
+F_THETA0 = 12  # θ of the line at the start (the rigid-pattern reference)
+N_FHEALTH = 13
 
 # reasons of a loss (H_LOST_WHY)
-LOST_NONE, LOST_MISSES, LOST_SILENT, LOST_COVARIANCE, LOST_MOTION = 0, 1, 2, 3, 4
+LOST_NONE, LOST_MISSES, LOST_SILENT, LOST_COVARIANCE, LOST_MOTION, LOST_RIGID = 0, 1, 2, 3, 4, 5
 
 
 # cos/sin of the gate are refreshed when θ moved more than this (0.02 px at 200 px)
@@ -169,6 +171,33 @@ def _declare_lost(l, why, x, P, lost, health, fhealth, rmin_th, rmin_rh):
 
 
 @njit(cache=True, nogil=True)
+def rigid_disagreement(l, theta, x, lost, fhealth):
+    """How far θ of line l turned from the turn of the other tracked lines (rad), or NaN.
+
+    The tracked lines of one pattern are rigid: seen by a camera above it, they all turn by the
+    vehicle's yaw (their θ differ from their starting θ by the same amount, up to the small
+    perspective of a tilt). ``theta`` (a candidate, or the line's own state) turned by
+    θ − θ0_l; the pattern turned by the median of θ_k − θ0_k over the other tracked lines k
+    (defined with at least two: one other line could itself be the wrong one). Turns are taken
+    modulo π (the line ≡ its flip).
+    """
+    n = x.shape[0]
+    turns = np.empty(n)
+    m = 0
+    for k in range(n):
+        if k == l or lost[k]:
+            continue
+        d = x[k, 0] - fhealth[k, F_THETA0]
+        turns[m] = d - math.pi * math.floor(d / math.pi + 0.5)
+        m += 1
+    if m < 2:
+        return math.nan
+    med = np.median(turns[:m])
+    d = theta - fhealth[l, F_THETA0] - med
+    return abs(d - math.pi * math.floor(d / math.pi + 0.5))
+
+
+@njit(cache=True, nogil=True)
 def process_packet(
     t,
     u,
@@ -199,10 +228,12 @@ def process_packet(
     ring_u,
     ring_v,
     ring_t,
+    ring_p,
     fcount,
     image,
     pix_x,
     pix_y,
+    pix_p,
     acc,
     cand,
     counters,
@@ -255,6 +286,8 @@ def process_packet(
     scale = prm[P_SCALE]
     thin_sep = prm[P_THINSEP]
     thin_evidence = int(prm[P_THINEVID])
+    max_resid = prm[P_MAXRESID]
+    rigid_tol = prm[P_RIGID]
     wknown = np.empty(n_lines, dtype=np.int64)
     gates = np.empty(n_lines)
     for l in range(n_lines):
@@ -315,7 +348,12 @@ def process_packet(
             health[l, H_ACCEPTED] += 1
             health[l, H_PACKET_ACCEPTED] += 1
             # updateHoughSpace(e) happened in assign_event (the sums); its centroid:
-            th, rh, ok = fit_buffer(sums[l], cx, cy, x[l, 0], spread2, min_fit)
+            # B_l must be line-like across the line: within-edge scatter (both polarities) at
+            # most max_resid, pooled scatter (the two edges of a stroke) at most max_resid + w
+            n_off = sums[l, 6]
+            both = n_off >= _MIN_PER_POLARITY and sums[l, 0] - n_off >= _MIN_PER_POLARITY
+            r_max = max_resid if both else max_resid + hw[l]
+            th, rh, ok = fit_buffer(sums[l], cx, cy, x[l, 0], spread2, min_fit, r_max * r_max)
             dth = 0.0
             drh = 0.0
             # a jump of the centroid is a re-anchoring (B_l's composition changed: a prototype
@@ -394,6 +432,7 @@ def process_packet(
             ring_u[pos] = ui
             ring_v[pos] = vi
             ring_t[pos] = ti
+            ring_p[pos] = pol[i]
             fcount[0] = pos + 1 if pos + 1 < n_frame else 0
             if fcount[1] < n_frame:
                 fcount[1] += 1
@@ -427,11 +466,23 @@ def process_packet(
                                 health[l, H_THIN] = 0
                     wknown[l] = _width_known(l, health, hw, thin_frames, thin_evidence)
                 n_pix = frame_pixels(
-                    ring_u, ring_v, ring_t, fcount[1], ti - f_max_age, image, cx, cy, pix_x, pix_y
+                    ring_u,
+                    ring_v,
+                    ring_t,
+                    ring_p,
+                    fcount[1],
+                    ti - f_max_age,
+                    image,
+                    cx,
+                    cy,
+                    pix_x,
+                    pix_y,
+                    pix_p,
                 )
                 frame_candidates(
                     pix_x,
                     pix_y,
+                    pix_p,
                     n_pix,
                     x,
                     lost,
@@ -446,6 +497,7 @@ def process_packet(
                     hw,
                     wknown,
                     prm[P_UNKHW],
+                    prm[P_PAIRPOL],
                     acc,
                     cand,
                 )
@@ -469,6 +521,37 @@ def process_packet(
                         # ambiguous by the width; clutter edges are not pairs of this width)
                         if cand[l, 5] != CAND_DIRECT or cand[l, 4] < 1.0:
                             votes = 0.0
+                    if votes > 0.0:
+                        # innovation gate: a tracked line moves little between two frames (the
+                        # events carry it); a candidate far outside the EKF's uncertainty (plus a
+                        # floor) is clutter next to the line (a net strand, a passing edge). A
+                        # lost line waits at its anchor, the state of its last update: there the
+                        # uncertainty grows with the motion the pattern can have made since
+                        # (max_rate × time), so re-acquisition does not jump onto the clutter
+                        # that made it lost.
+                        extra = edge_var if cand[l, 5] != CAND_DIRECT else 0.0
+                        fl = prm[P_INNOVFLOOR]
+                        g_th = prm[P_RMINTH] + (fl / scale) ** 2
+                        g_rh = prm[P_RMINRH] + extra + fl * fl
+                        if lost[l]:
+                            since_s = max(float(ti - health[l, H_LAST_UPDATE_T]), 0.0) * 1e-6
+                            g_th += (rate_th * since_s) ** 2
+                            g_rh += (rate_rh * since_s) ** 2
+                        d2 = innovation_distance2(
+                            x[l], P[l], Qacc[l], cand[l, 0], cand[l, 1], prm[P_REL], g_th, g_rh
+                        )
+                        if d2 > prm[P_INNOV2]:
+                            votes = 0.0
+                        elif rigid_tol > 0.0:
+                            # rigid pattern: a candidate that turns this line away from the
+                            # others' turn is clutter crossing it (a ball's trail, a strand).
+                            # Re-acquisition within rigid_tol; an update of a tracked line within
+                            # the loss threshold (2 × rigid_tol: the candidates of a line fed by
+                            # few events jitter by a few degrees), so that steps each inside the
+                            # innovation gate cannot walk the line onto clutter
+                            tol = rigid_tol if lost[l] else 2.0 * rigid_tol
+                            if rigid_disagreement(l, cand[l, 0], x, lost, fhealth) > tol:
+                                votes = 0.0
                     if votes == 0.0:
                         # structure but no association: a line that misses several frames in a row
                         # is lost (a line the events still feed can run away unnoticed)
@@ -567,6 +650,17 @@ def process_packet(
                     _declare_lost(
                         l, LOST_SILENT, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH]
                     )
+                elif (
+                    rigid_tol > 0.0
+                    and rigid_disagreement(l, x[l, 0], x, lost, fhealth) > 2.0 * rigid_tol
+                ):
+                    # the line turned away from the rest of its pattern: it follows clutter
+                    # (twice the re-acquisition tolerance: the turns of lines fed by few events
+                    # jitter by a few degrees each)
+                    _declare_lost(
+                        l, LOST_RIGID, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH]
+                    )
+                    _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
                 elif P[l, 1, 1] > prm[P_LOSTVAR]:
                     _declare_lost(
                         l,

@@ -76,6 +76,14 @@ class TrackerConfig(Section):
         unit="px",
         gt=0.0,
     )
+    max_fit_residual_px: float = param(
+        1.0,
+        "B_l moves the EKF only while it is line-like: the std of its events across the line "
+        "(within each edge when it holds both polarities, plus the stroke half width when not) "
+        "at most this; clutter crossing the gate at an angle fills the gate's width",
+        unit="px",
+        gt=0.0,
+    )
     min_fit_events: int = param(
         8, "B_l moves the EKF only once it holds at least this many events", ge=2, le=1024
     )
@@ -142,6 +150,28 @@ class TrackerConfig(Section):
     assoc_gate_rho_px: float = param(
         6.0, "Association gate in ρ between a tracked line and a frame candidate", unit="px", gt=0.0
     )
+    innovation_gate: float = param(
+        3.0,
+        "A tracked line is updated by an event-frame candidate only within this many standard "
+        "deviations of the innovation (Mahalanobis distance, S = P + R + floor²)",
+        gt=0.0,
+    )
+    innovation_floor_px: float = param(
+        1.0,
+        "Floor of the innovation's std in ρ (and in θ, divided by theta_scale_px), so that a "
+        "line the frames just pinned down can still follow its motion",
+        unit="px",
+        ge=0.0,
+    )
+    rigid_tolerance_deg: float = param(
+        2.0,
+        "The tracked lines are one rigid pattern: a lost line is not re-acquired on a candidate "
+        "whose θ turned from the line's start by more than this beyond the median turn of the "
+        "other tracked lines, and a tracked line turned by more than twice this is lost (0 "
+        "disables: lines picked from unrelated objects)",
+        unit="deg",
+        ge=0.0,
+    )
     theta_scale_px: float = param(
         100.0, "Weight of θ in the Manhattan Hough distance |Δθ|·s + |Δρ|", unit="px/rad", gt=0.0
     )
@@ -151,6 +181,13 @@ class TrackerConfig(Section):
         "Two parallel Hough peaks at most this far apart in ρ are the two edges of one stroke "
         "(observed at their midpoint)",
         unit="px",
+        ge=0.0,
+    )
+    stroke_pair_polarity: float = param(
+        0.5,
+        "Two Hough peaks pair into a stroke only when both are pure (|mean polarity of their "
+        "pixels| ≥ this, ON = +1, OFF = −1) of opposite polarities, or both mixed: a moving "
+        "stroke's edges have opposite polarities (> 1 disables)",
         ge=0.0,
     )
     stroke_width_gain: float = param(
@@ -179,7 +216,7 @@ class TrackerConfig(Section):
         5.0, "A line whose ρ standard deviation exceeds this is lost", unit="px", gt=0.0
     )
     lost_missed_frames: int = param(
-        3, "A line no event frame confirmed this many frames in a row is lost", ge=1
+        5, "A line no event frame confirmed this many frames in a row is lost", ge=1
     )
     thin_max_separation_px: float = param(
         1.0,

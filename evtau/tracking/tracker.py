@@ -39,6 +39,7 @@ from evtau.tracking.packet import (
     F_GOOD_RH,
     F_GOOD_TH,
     F_SUPPORT,
+    F_THETA0,
     F_TRACKED_US,
     H_ACCEPTED,
     H_LAST_T,
@@ -67,10 +68,13 @@ from evtau.tracking.packet import (
     P_GRH,
     P_GTH,
     P_HWGAIN,
+    P_INNOV2,
+    P_INNOVFLOOR,
     P_LOSTAGE,
     P_LOSTMISS,
     P_LOSTVAR,
     P_MARGIN,
+    P_MAXRESID,
     P_MAXSTEP,
     P_MAXSTEPRH,
     P_MINEXTENT,
@@ -78,12 +82,14 @@ from evtau.tracking.packet import (
     P_MINVOTES,
     P_NEAR,
     P_PAIRMAX,
+    P_PAIRPOL,
     P_QRH,
     P_QTH,
     P_RATERH,
     P_RATETH,
     P_REACH,
     P_REL,
+    P_RIGID,
     P_RMINRH,
     P_RMINTH,
     P_SCALE,
@@ -113,6 +119,7 @@ _LOST_REASONS = (
     "silent while the scene moves",
     "covariance",
     "implausibly fast motion",
+    "turned away from the other lines of its pattern",
 )
 
 
@@ -265,6 +272,11 @@ class LineTracker:
         p[P_THINFRAMES] = c.thin_line_frames
         p[P_THINSEP] = c.thin_max_separation_px
         p[P_THINEVID] = c.thin_evidence_frames
+        p[P_MAXRESID] = c.max_fit_residual_px
+        p[P_INNOV2] = c.innovation_gate**2
+        p[P_INNOVFLOOR] = c.innovation_floor_px
+        p[P_RIGID] = math.radians(c.rigid_tolerance_deg)
+        p[P_PAIRPOL] = c.stroke_pair_polarity
         p[P_EDGEVAR] = c.edge_observation_std_px**2
         p[P_MINEXTENT] = c.min_extent_ratio
         p[P_EXTGAIN] = c.extent_gain
@@ -306,6 +318,7 @@ class LineTracker:
         self._fh = np.zeros((n, N_FHEALTH))
         self._fh[:, F_GOOD_TH] = self._x[:, 0]
         self._fh[:, F_GOOD_RH] = self._x[:, 1]
+        self._fh[:, F_THETA0] = self._x[:, 0]
         self._fh[:, F_BUD_T] = -1.0  # no event yet
         self._fh[:, F_BUD_TH] = self._x[:, 0]  # the rate-limited reference starts on the line
         self._fh[:, F_BUD_RH] = self._x[:, 1]
@@ -364,10 +377,12 @@ class LineTracker:
             fr.ring_u,
             fr.ring_v,
             fr.ring_t,
+            fr.ring_p,
             fr.counters,
             fr.image,
             fr.pix_x,
             fr.pix_y,
+            fr.pix_p,
             fr.acc,
             fr.cand,
             self._counters,
