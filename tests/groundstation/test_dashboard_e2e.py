@@ -329,6 +329,10 @@ def test_viewer_without_the_token_cannot_command(browser):
         viewer.field("Operator token").fill("s3cret-token")
         viewer.field("Operator token").press("Enter")
         wait_for(lambda: viewer.client.operator, what="operator rights with the token")
+        alt = viewer.field("Takeoff altitude [m]")
+        alt.fill("3.5")
+        alt.press("Enter")
+        time.sleep(0.3)
         viewer.page.get_by_role("button", name="Take off").click()
         wait_for(
             lambda: dash.runtime.vehicle.state().flight_mode == "TAKEOFF", timeout=5, what="takeoff"
