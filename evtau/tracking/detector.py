@@ -17,7 +17,7 @@ from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.camera import Camera
 from evtau.geometry.lines import canonical
 
-__all__ = ["detect_lines", "refine_line"]
+__all__ = ["detect_lines", "detect_near", "refine_line"]
 
 
 @njit(cache=True, nogil=True)
@@ -161,3 +161,42 @@ def refine_line(
         fit = canonical(np.array([np.arctan2(normal[1], normal[0]), float(mean @ normal)]))
         line = fit
     return line
+
+
+def detect_near(
+    events: np.ndarray,
+    uv: np.ndarray,
+    camera: Camera,
+    *,
+    radius_px: float = 30.0,
+    min_events: int = 15,
+    min_elongation: float = 4.0,
+) -> np.ndarray | None:
+    """The line through the events around pixel ``uv`` (pixel-centred Hough [θ, ρ]), or None.
+
+    For picking by clicking: when no detected line passes near the click, the distinct event
+    pixels within ``radius_px`` are fitted by total least squares; the fit counts as a line only
+    if their spread along it is ``min_elongation`` times the spread across. Then
+    :func:`refine_line` follows the line over the whole image.
+    """
+    if events.dtype != EVENT_DTYPE:
+        raise TypeError(f"events: expected EVENT_DTYPE, got {events.dtype}")
+    u, v = float(uv[0]), float(uv[1])
+    pix = np.unique(events["y"].astype(np.int64) * camera.width + events["x"])
+    pts = np.column_stack([pix % camera.width, pix // camera.width]).astype(float)
+    near = pts[np.hypot(pts[:, 0] - u, pts[:, 1] - v) <= radius_px]
+    if len(near) < min_events:
+        return None
+    inliers = near
+    for _ in range(4):  # fit, keep the pixels near the fit, fit again (noise falls away)
+        if len(inliers) < min_events:
+            return None
+        mean = inliers.mean(axis=0)
+        _, sv, vt = np.linalg.svd(inliers - mean, full_matrices=False)
+        normal = vt[-1]
+        inliers = near[np.abs((near - mean) @ normal) <= 4.0]
+    if len(inliers) < min_events or sv[1] <= 0 or sv[0] / sv[1] < min_elongation:
+        return None
+    c = mean - np.array([camera.cx, camera.cy])
+    line = canonical(np.array([np.arctan2(normal[1], normal[0]), float(c @ normal)]))
+    return refine_line(events, line, camera, band_px=4.0, iterations=3)

@@ -466,23 +466,26 @@ class Dashboard:
             return
         if not self._guard(c):
             return
+        from evtau.tracking.detector import detect_near, refine_line
+
         cands = self.runtime.detect_candidates()
         self.last_pick["candidates"] = cands
         cam = self.runtime.camera
+        _, snap = self.runtime.latest.get()
+        recent = snap.recent_events if snap is not None else self.runtime.recent_events()
+        recent = recent[-max(3000, self.runtime.config.tracker.frame_events) :]
         i = nearest_line(cands, uv, cam.cx, cam.cy, max_px=8.0)
-        if i is None:
+        if i is not None:
+            line = refine_line(recent, cands[i], cam, band_px=6.0, iterations=4)  # snap onto it
+        else:  # no detected line there: fit the events around the click
+            line = detect_near(recent, uv, cam)
+        if line is None or nearest_line(line, uv, cam.cx, cam.cy, max_px=8.0) is None:
             c.client.add_notification(
                 "No line here",
-                f"no detected line within 8 px of ({uv[0]:.0f}, {uv[1]:.0f})",
+                f"no line within 8 px of ({uv[0]:.0f}, {uv[1]:.0f})",
                 auto_close_seconds=3.0,
             )
             return
-        from evtau.tracking.detector import refine_line
-
-        _, snap = self.runtime.latest.get()
-        recent = snap.recent_events if snap is not None else self.runtime.recent_events()
-        n = max(3000, self.runtime.config.tracker.frame_events)
-        line = refine_line(recent[-n:], cands[i], cam, band_px=6.0, iterations=4)  # snap onto it
         if any(np.allclose(line, p) for p in self.picked_px):
             return
         self.picked_px.append(line.copy())

@@ -205,10 +205,9 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
             (uv[0] - cam.cx) * np.cos(L[:, 0]) + (uv[1] - cam.cy) * np.sin(L[:, 0]) - L[:, 1]
         )
 
-    # and picked the line under it: the detected line nearest to the click, snapped onto the
-    # events along it, which is that stroke
+    # and picked the line under it (the detected line nearest to the click, or the line fitted
+    # to the events around it, snapped onto the events along it): that stroke
     got = wait_for(lambda: pick.get("line"), what="a picked line", explain=lambda: str(pick))
-    assert dist(pick["candidates"], pick["uv"]).min() < 8.0
     assert dist(got, pick["uv"])[0] < 4.0
     from evtau.geometry.lines import closest_representation
 
