@@ -15,7 +15,7 @@ from numba import njit
 
 from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.camera import Camera
-from evtau.geometry.lines import canonical
+from evtau.geometry.lines import canonical, closest_representation
 
 __all__ = ["detect_lines", "detect_near", "refine_line"]
 
@@ -199,4 +199,11 @@ def detect_near(
         return None
     c = mean - np.array([camera.cx, camera.cy])
     line = canonical(np.array([np.arctan2(normal[1], normal[0]), float(c @ normal)]))
-    return refine_line(events, line, camera, band_px=4.0, iterations=3)
+    # follow the line over the whole image, unless that walks it off the click (texture
+    # elsewhere along it): then the local fit stands
+    refined = refine_line(events, line, camera, band_px=4.0, iterations=3)
+    d = refined - closest_representation(line, refined)
+    off = abs(
+        (u - camera.cx) * np.cos(refined[0]) + (v - camera.cy) * np.sin(refined[0]) - refined[1]
+    )
+    return refined if abs(d[0]) < np.radians(3.0) and off < 3.0 else line

@@ -474,11 +474,12 @@ class Dashboard:
         _, snap = self.runtime.latest.get()
         recent = snap.recent_events if snap is not None else self.runtime.recent_events()
         recent = recent[-max(3000, self.runtime.config.tracker.frame_events) :]
+        # the events around the click give the line under the cursor; failing that, the nearest
+        # detected line; either is then snapped onto the events along it
+        line = detect_near(recent, uv, cam)
         i = nearest_line(cands, uv, cam.cx, cam.cy, max_px=8.0)
-        if i is not None:
-            line = refine_line(recent, cands[i], cam, band_px=6.0, iterations=4)  # snap onto it
-        else:  # no detected line there: fit the events around the click
-            line = detect_near(recent, uv, cam)
+        if line is None and i is not None:
+            line = refine_line(recent, cands[i], cam, band_px=6.0, iterations=4)
         if line is None or nearest_line(line, uv, cam.cx, cam.cy, max_px=8.0) is None:
             c.client.add_notification(
                 "No line here",

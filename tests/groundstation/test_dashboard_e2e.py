@@ -65,7 +65,8 @@ def browser():
 
 
 def start_station(host="127.0.0.1", token=None):
-    cfg = load_config(overrides=["guidance.Tg_s=2.0"])
+    # Tg = 4 s: a maneuver the default (PX4-SITL-like) vehicle can fly without saturating
+    cfg = load_config(overrides=["guidance.Tg_s=4.0"])
     dash = make_dashboard(cfg, host=host, port=free_port(), token=token)
     dash.runtime.start()
     dash.start()
@@ -298,7 +299,7 @@ def test_abort_stops_the_vehicle(page, station):
         what="running",
         explain=lambda: why(station),
     )
-    time.sleep(0.6)
+    time.sleep(1.5)  # well into the descent
     moving = np.linalg.norm(station.runtime.vehicle.state().velocity_ned_m_s)
     page.click("Abort (space)")
     wait_for(lambda: state(station) == "aborted", timeout=5, what="aborted")
