@@ -266,11 +266,20 @@ class MavsdkVehicle:
         asyncio.set_event_loop(self._loop)
         # MAVSDK's asyncio wrapper runs each (blocking) C call in the default executor; a pool of
         # our own keeps a slow action (waiting for its ack) from starving the setpoint stream.
-        self._loop.set_default_executor(ThreadPoolExecutor(8, thread_name_prefix="mavsdk-call"))
+        executor = ThreadPoolExecutor(8, thread_name_prefix="mavsdk-call")
+        self._loop.set_default_executor(executor)
         try:
             self._loop.run_forever()
         finally:
-            self._loop.run_until_complete(self._loop.shutdown_default_executor())
+            # A C call waiting for an ack from a dead link (or from the MAVSDK instance just
+            # destroyed) may never return. Do not wait for it here, and keep Python's exit hook,
+            # which joins every executor thread, from waiting for it either: one stuck call must
+            # not keep the ground station (or a test run) from exiting.
+            executor.shutdown(wait=False, cancel_futures=True)
+            import concurrent.futures.thread as _cft
+
+            for t in list(getattr(executor, "_threads", ())):
+                _cft._threads_queues.pop(t, None)  # private, stable since Python 3.9
             self._loop.close()
 
     def _submit(self, coro) -> Future:

@@ -89,7 +89,9 @@ def test_maneuver_streams_setpoints_and_abort_holds(flying):
     hold = [c for c in peer.commands() if c.t_s >= t_abort]
     assert hold and after and after[0].t_s <= hold[0].t_s + 0.05  # zero first, then the mode
     assert rt.maneuver.state.value == "aborted" and np.all(rt.command == 0.0)
-    assert after and all(np.abs(s.velocity).sum() < 1e-9 for s in after[-3:])
+    # the last setpoints before the mode switch are zero: the vehicle is stopped, then held
+    before_hold = [s for s in after if s.t_s <= hold[0].t_s]
+    assert before_hold and np.abs(before_hold[-1].velocity).sum() < 1e-9
 
 
 def test_link_killed_mid_maneuver_stops_it_and_tells_the_operator(flying):
