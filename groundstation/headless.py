@@ -91,7 +91,6 @@ def fly(
     except ValueError as exc:
         return {"state": rt.maneuver.state.value, "error": str(exc)}
     n_commands = 0
-    counting: dict[str, Any] = {}
 
     def on_command(_t: float, _cmd: np.ndarray) -> None:
         nonlocal n_commands
@@ -108,8 +107,6 @@ def fly(
         tm = rt.maneuver.elapsed(t)
         if state_at_tg is None and np.isfinite(tm) and tm >= Tg:
             state_at_tg = world.state()
-            counting["commands_to_tg"] = n_commands
-            counting["t_tg"] = tm
         if st in (ManeuverState.DONE, ManeuverState.ABORTED):
             t_end = t
             break

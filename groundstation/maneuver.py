@@ -139,7 +139,6 @@ class Action(enum.StrEnum):
     """What the runtime must do after an update."""
 
     NONE = "none"
-    START = "start"  # start offboard (zero setpoint first), then fly
     COMMAND = "command"  # compute and send the servo command
     STOP = "stop"  # zero velocity, then hold
 
