@@ -143,6 +143,14 @@ class LimitsConfig(Section):
     watchdog_s: float = param(
         0.2, "Command becomes zero if the loop or the events stall longer", unit="s", gt=0.0
     )
+    tracker_loss_s: float = param(
+        0.15,
+        "Abort when fewer than 3 lines stay tracked this long (a line the tracker drops and "
+        "re-acquires within a few event frames keeps its last estimate meanwhile)",
+        unit="s",
+        ge=0.0,
+        le=1.0,
+    )
 
 
 @dataclass(frozen=True)

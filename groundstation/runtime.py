@@ -186,6 +186,7 @@ class Runtime:
         self._rates = Rates()
         self._last_event_t = float("nan")
         self._last_estimate_t = float("nan")
+        self._short_of_lines_since = float("nan")
         self._last_snapshot_wall = 0.0
         self._last_gap_t = -1.0
         self._seq = 0
@@ -316,8 +317,19 @@ class Runtime:
             return f"event stream stalled for more than {wd * 1e3:.0f} ms"
         if not t - self._last_estimate_t <= wd:
             return f"tracker produced no estimate for more than {wd * 1e3:.0f} ms"
-        if self.output is not None and int(self.output.tracked.sum()) < 3:
-            return f"tracker lost: {int(self.output.tracked.sum())} healthy lines (need ≥ 3)"
+        n = int(self.output.tracked.sum()) if self.output is not None else 3
+        if n >= 3:
+            self._short_of_lines_since = float("nan")
+        else:
+            # a line dropped and re-acquired within a few event frames is not a lost tracker
+            if not np.isfinite(self._short_of_lines_since):
+                self._short_of_lines_since = t
+            grace = self.config.limits.tracker_loss_s
+            if t - self._short_of_lines_since >= grace:
+                return (
+                    f"tracker lost: {n} healthy lines (need ≥ 3) for "
+                    f"{(t - self._short_of_lines_since) * 1e3:.0f} ms"
+                )
         return ""
 
     # ---------------------------------------------------------------- geometry

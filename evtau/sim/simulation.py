@@ -179,7 +179,7 @@ class Simulation:
     def pose_at(self, t_s: float) -> np.ndarray:
         """Camera pose at ``t_s`` within the last ~4096 vehicle steps (interpolated)."""
         t_us = t_s * 1e6
-        hist = self._history
+        hist = list(self._history)  # one C-level copy: safe while the sim thread appends
         if not hist or t_us < hist[0][0] - 1e-6 or t_us > hist[-1][0] + 1e-6:
             lo = hist[0][0] * 1e-6 if hist else float("nan")
             raise ValueError(

@@ -132,35 +132,51 @@ def refine_line(
     band_px: float = 5.0,
     iterations: int = 3,
     min_events: int = 20,
+    newest: int | None = None,
 ) -> np.ndarray:
     """Snap a rough line (pixel-centred Hough [θ, ρ]) onto the events along it.
 
     Total-least-squares fit of the distinct event pixels within ``band_px`` of the line, repeated
     ``iterations`` times as the band follows the fit. Both edges of a painted stroke fall in the
-    band, so the fit lands on the stroke's centre. Returns the line unchanged when fewer than
-    ``min_events`` pixels support it.
+    band, so the fit lands on the stroke's centre. With ``newest``, only the newest that many
+    events in the band count (older ones may show where the line was). Returns the line
+    unchanged when fewer than ``min_events`` pixels support it.
     """
     if events.dtype != EVENT_DTYPE:
         raise TypeError(f"events: expected EVENT_DTYPE, got {events.dtype}")
     line = canonical(np.asarray(line_px, dtype=float))
     if len(events) == 0:
         return line
-    pix = np.unique(events["y"].astype(np.int64) * camera.width + events["x"])
-    pts = np.column_stack([pix % camera.width - camera.cx, pix // camera.width - camera.cy]).astype(
-        float
-    )
+    ex = events["x"].astype(np.float64) - camera.cx
+    ey = events["y"].astype(np.float64) - camera.cy
     for _ in range(iterations):
-        n = np.array([np.cos(line[0]), np.sin(line[0])])
-        near = pts[np.abs(pts @ n - line[1]) <= band_px]
-        if len(near) < min_events:
+        band = np.abs(ex * np.cos(line[0]) + ey * np.sin(line[0]) - line[1]) <= band_px
+        idx = np.flatnonzero(band)
+        if newest is not None:
+            idx = idx[-newest:]
+        pix = np.unique(events["y"][idx].astype(np.int64) * camera.width + events["x"][idx])
+        if len(pix) < min_events:
             break
+        near = np.column_stack(
+            [pix % camera.width - camera.cx, pix // camera.width - camera.cy]
+        ).astype(float)
         mean = near.mean(axis=0)
         # the normal is the direction of least spread
         _, _, vt = np.linalg.svd(near - mean, full_matrices=False)
         normal = vt[-1]
-        fit = canonical(np.array([np.arctan2(normal[1], normal[0]), float(mean @ normal)]))
-        line = fit
+        line = canonical(np.array([np.arctan2(normal[1], normal[0]), float(mean @ normal)]))
     return line
+
+
+def _offset_histogram(d: np.ndarray, w: np.ndarray, lo: int, nb: int) -> np.ndarray:
+    """Weighted counts of offsets ``d`` (P, T), weights ``w`` (P,), in 1 px bins centred on
+    lo … lo + nb − 1, per column."""
+    k = np.floor(d - lo + 0.5).astype(np.int64)
+    ok = (k >= 0) & (k < nb)
+    hist = np.zeros((d.shape[1], nb), dtype=np.float64)
+    cols = np.broadcast_to(np.arange(d.shape[1]), d.shape)
+    np.add.at(hist, (cols[ok], k[ok]), np.broadcast_to(w[:, None], d.shape)[ok])
+    return hist
 
 
 def detect_near(
@@ -168,42 +184,135 @@ def detect_near(
     uv: np.ndarray,
     camera: Camera,
     *,
-    radius_px: float = 30.0,
+    radius_px: float = 40.0,
+    max_offset_px: float = 8.0,
+    max_stroke_px: float = 16.0,
     min_events: int = 15,
     min_elongation: float = 4.0,
+    local_events: int = 800,
 ) -> np.ndarray | None:
-    """The line through the events around pixel ``uv`` (pixel-centred Hough [θ, ρ]), or None.
+    """The line (stroke centre) through the events around pixel ``uv`` — Hough [θ, ρ] — or None.
 
-    For picking by clicking: when no detected line passes near the click, the distinct event
-    pixels within ``radius_px`` are fitted by total least squares; the fit counts as a line only
-    if their spread along it is ``min_elongation`` times the spread across. Then
-    :func:`refine_line` follows the line over the whole image.
+    For picking by clicking. It works on the distinct pixels of the newest ``local_events``
+    events within ``radius_px`` of the click — a line that fired long ago has not moved across
+    itself since, so its old events still show it — that have an event pixel among their 8
+    neighbours (background noise is isolated, edges are not). Newer pixels weigh more (1 for the
+    newest down to 1/4), so where a line moved its new place wins.
+
+    1. Direction: over every direction, the pixels' offsets from the click are histogrammed and
+       the direction whose offsets pile into the sharpest peaks (Σh² over a stroke-wide window
+       centred within ``max_offset_px`` of the click) wins. Both edges of a stroke are sharp
+       only when seen along the stroke; a band tilted across them (which holds as many pixels as
+       one edge) spreads. Lines passing farther from the click (the other side of a corner) do
+       not count. Pixel centres are dithered so the integer lattice does not make blobs sharp
+       along 0°, 45°, 90°.
+    2. Edges: peaks of the offset histogram. The line is the middle of the pair of edges (alike
+       in strength, at most ``max_stroke_px`` apart) that has the click between them — the
+       strongest such pair — or else the single edge nearest to the click (a thin cable, a
+       shadow border).
+    3. Fit: the stroke's pixels are fitted by total least squares; the fit counts as a line only
+       if their spread along it is ``min_elongation`` times the spread across. Then
+       :func:`refine_line` follows the line over the whole image unless that walks it off the
+       click.
     """
     if events.dtype != EVENT_DTYPE:
         raise TypeError(f"events: expected EVENT_DTYPE, got {events.dtype}")
     u, v = float(uv[0]), float(uv[1])
-    pix = np.unique(events["y"].astype(np.int64) * camera.width + events["x"])
-    pts = np.column_stack([pix % camera.width, pix // camera.width]).astype(float)
-    near = pts[np.hypot(pts[:, 0] - u, pts[:, 1] - v) <= radius_px]
-    if len(near) < min_events:
+    if not (np.isfinite(u) and np.isfinite(v)):
+        raise ValueError(f"uv: expected a finite pixel, got {uv!r}")
+    click = np.array([u, v])
+    x = events["x"].astype(np.float64)
+    y = events["y"].astype(np.float64)
+    local = events[np.hypot(x - u, y - v) <= radius_px][-local_events:]
+    if len(local) < min_events:
         return None
-    inliers = near
-    for _ in range(4):  # fit, keep the pixels near the fit, fit again (noise falls away)
+    key = local["y"].astype(np.int64) * camera.width + local["x"]
+    # distinct pixels, each with the rank of its newest event (np.unique keeps the first of
+    # each, so look at the events newest first)
+    pix, first = np.unique(key[::-1], return_index=True)
+    recency = 1.0 - 0.75 * first / max(len(key) - 1, 1)
+    pts = np.column_stack([pix % camera.width, pix // camera.width]).astype(float)
+    # background-activity filter
+    occ = np.zeros((camera.height + 2, camera.width + 2), dtype=np.uint8)
+    occ[pix // camera.width + 1, pix % camera.width + 1] = 1
+    nbr = (
+        occ[:-2, :-2]
+        + occ[:-2, 1:-1]
+        + occ[:-2, 2:]
+        + occ[1:-1, :-2]
+        + occ[1:-1, 2:]
+        + occ[2:, :-2]
+        + occ[2:, 1:-1]
+        + occ[2:, 2:]
+    )
+    supported = nbr[pix // camera.width, pix % camera.width] > 0
+    if supported.sum() >= 2 * min_events:
+        pts, recency = pts[supported], recency[supported]
+    if len(pts) < min_events:
+        return None
+    # 1. the direction
+    theta = np.arange(0.0, np.pi, np.radians(0.25))
+    normals = np.column_stack([np.cos(theta), np.sin(theta)])
+    wide = int(np.ceil(max_offset_px + max_stroke_px)) + 1
+    dither = np.random.default_rng(0).uniform(-0.5, 0.5, pts.shape)
+    hist = _offset_histogram((pts + dither - click) @ normals.T, recency, -wide, 2 * wide + 1)
+    w = int(np.ceil(max_stroke_px / 2))
+    c2 = np.cumsum(np.pad(hist**2, ((0, 0), (1, 0))), axis=1)
+    window = c2[:, 2 * w + 1 :] - c2[:, : -(2 * w + 1)]  # centred on offsets -wide + w + i
+    centres_w = -wide + w + np.arange(window.shape[1])
+    window[:, np.abs(centres_w) > max_offset_px] = -1.0
+    ti = int(np.argmax(window.max(axis=1)))
+    n = normals[ti]
+    # 2. the edges
+    d = (pts - click) @ n
+    h2 = hist[ti, :-1] + hist[ti, 1:]  # 2 px bands centred on half-integer offsets
+    offs = -wide + np.arange(len(h2)) + 0.5
+    top = h2.max()
+    if top < 0.25 * min_events:
+        return None
+    peaks: list[int] = []  # non-maximum suppression over 2 bins
+    for j in np.argsort(-h2, kind="stable"):
+        if h2[j] < 0.3 * top:
+            break
+        if all(abs(int(j) - q) > 2 for q in peaks):
+            peaks.append(int(j))
+    pairs = [
+        (min(h2[a], h2[b]), (offs[a] + offs[b]) / 2.0, (offs[b] - offs[a]) / 2.0)
+        for a in peaks
+        for b in peaks
+        if 2.5 <= offs[b] - offs[a] <= max_stroke_px
+        and min(h2[a], h2[b]) >= 0.4 * max(h2[a], h2[b])
+        and offs[a] - 1.0 <= 0.0 <= offs[b] + 1.0
+    ]
+    if pairs:
+        _, centre, half = max(pairs)
+        half += 1.0
+    else:
+        j = min(peaks, key=lambda q: (abs(offs[q]), -h2[q]))
+        centre, half = offs[j], 1.5
+    if abs(centre) > max_offset_px:
+        return None
+    near = pts
+    # 3. fit the stroke
+    inliers = near[np.abs(d - centre) <= half + 0.5]
+    mean = click + centre * n
+    for _ in range(3):
         if len(inliers) < min_events:
             return None
         mean = inliers.mean(axis=0)
         _, sv, vt = np.linalg.svd(inliers - mean, full_matrices=False)
-        normal = vt[-1]
-        inliers = near[np.abs((near - mean) @ normal) <= 4.0]
+        n = vt[-1]
+        inliers = near[np.abs((near - mean) @ n) <= half + 0.5]
     if len(inliers) < min_events or sv[1] <= 0 or sv[0] / sv[1] < min_elongation:
         return None
-    c = mean - np.array([camera.cx, camera.cy])
-    line = canonical(np.array([np.arctan2(normal[1], normal[0]), float(c @ normal)]))
+    c0 = mean - np.array([camera.cx, camera.cy])
+    line = canonical(np.array([np.arctan2(n[1], n[0]), float(c0 @ n)]))
     # follow the line over the whole image, unless that walks it off the click (texture
     # elsewhere along it): then the local fit stands
-    refined = refine_line(events, line, camera, band_px=4.0, iterations=3)
-    d = refined - closest_representation(line, refined)
-    off = abs(
+    refined = refine_line(events, line, camera, band_px=half + 1.0, iterations=3, newest=3000)
+    dl = refined - closest_representation(line, refined)
+    off_click = abs(
         (u - camera.cx) * np.cos(refined[0]) + (v - camera.cy) * np.sin(refined[0]) - refined[1]
     )
-    return refined if abs(d[0]) < np.radians(3.0) and off < 3.0 else line
+    off_local = abs((u - camera.cx) * np.cos(line[0]) + (v - camera.cy) * np.sin(line[0]) - line[1])
+    return refined if abs(dl[0]) < np.radians(1.5) and off_click < off_local + 0.75 else line

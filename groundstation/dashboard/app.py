@@ -26,7 +26,7 @@ import viser.uplot
 
 from evtau.config import ConfigError
 from groundstation.dashboard.overlay import draw_event_view
-from groundstation.dashboard.picking import Screen, nearest_line
+from groundstation.dashboard.picking import PICK_RADIUS_PX, Screen, pick_line
 from groundstation.dashboard.scene3d import Scene3D
 from groundstation.runtime import Runtime
 from groundstation.snapshots import Snapshot
@@ -80,8 +80,9 @@ class _Client:
     operator: bool
     handles: dict[str, Any] = field(default_factory=dict)
     fields: dict[str, GuidanceField] = field(default_factory=dict)
-    last_checks: str = ""
     last_state: str = ""
+    ready: bool = False
+    """True once its controls are built (the update loop skips a browser still connecting)."""
 
 
 class Dashboard:
@@ -423,6 +424,7 @@ class Dashboard:
                         modal.close()
 
         self._set_enabled(c)
+        c.ready = True
 
     def _set_enabled(self, c: _Client) -> None:
         for name, h in c.handles.items():
@@ -461,29 +463,30 @@ class Dashboard:
     def _on_image_click(self, ev) -> None:
         c = self._clients.get(ev.client_id)
         uv = self.screen.pixel_from_ray(np.array(ev.ray_origin), np.array(ev.ray_direction))
-        self.last_pick = {"uv": uv, "client": ev.client_id, "line": None}
+        # what the last click saw and did (the e2e tests read it): uv, the events it looked at,
+        # the line it picked (None if none) and done once handled
+        self.last_pick = {"uv": uv, "client": ev.client_id, "line": None, "done": False}
+        try:
+            self._pick_at(c, uv)
+        finally:
+            self.last_pick["done"] = True
+
+    def _pick_at(self, c: _Client | None, uv: np.ndarray | None) -> None:
         if uv is None or c is None or not c.handles.get("pick") or not c.handles["pick"].value:
             return
         if not self._guard(c):
             return
-        from evtau.tracking.detector import detect_near, refine_line
-
         cands = self.runtime.detect_candidates()
         self.last_pick["candidates"] = cands
         cam = self.runtime.camera
         _, snap = self.runtime.latest.get()
         recent = snap.recent_events if snap is not None else self.runtime.recent_events()
-        recent = recent[-max(3000, self.runtime.config.tracker.frame_events) :]
-        # the events around the click give the line under the cursor; failing that, the nearest
-        # detected line; either is then snapped onto the events along it
-        line = detect_near(recent, uv, cam)
-        i = nearest_line(cands, uv, cam.cx, cam.cy, max_px=8.0)
-        if line is None and i is not None:
-            line = refine_line(recent, cands[i], cam, band_px=6.0, iterations=4)
-        if line is None or nearest_line(line, uv, cam.cx, cam.cy, max_px=8.0) is None:
+        self.last_pick["events"] = recent
+        line = pick_line(recent, cands, uv, cam, max_px=PICK_RADIUS_PX)
+        if line is None:
             c.client.add_notification(
                 "No line here",
-                f"no line within 8 px of ({uv[0]:.0f}, {uv[1]:.0f})",
+                f"no line within {PICK_RADIUS_PX:g} px of ({uv[0]:.0f}, {uv[1]:.0f})",
                 auto_close_seconds=3.0,
             )
             return
@@ -583,6 +586,8 @@ class Dashboard:
             )
         launch_ok = state == "ready"
         for c in list(self._clients.values()):
+            if not c.ready:
+                continue
             if c.last_state != state:
                 c.last_state = state
                 c.handles["launch"].disabled = not (launch_ok and c.operator)

@@ -14,7 +14,10 @@ import numpy as np
 
 from evtau.geometry.lines import homogeneous_from_line
 
-__all__ = ["Screen", "ground_segment_from_line", "nearest_line"]
+__all__ = ["PICK_RADIUS_PX", "Screen", "ground_segment_from_line", "nearest_line", "pick_line"]
+
+PICK_RADIUS_PX = 8.0
+"""A click picks a line only if the line passes this close to it."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +77,34 @@ def nearest_line(
     d = np.abs((uv[0] - cx) * np.cos(L[:, 0]) + (uv[1] - cy) * np.sin(L[:, 0]) - L[:, 1])
     i = int(np.argmin(d))
     return i if d[i] <= max_px else None
+
+
+def pick_line(
+    events: np.ndarray,
+    candidates_px: np.ndarray,
+    uv: np.ndarray,
+    camera,
+    *,
+    max_px: float = PICK_RADIUS_PX,
+) -> np.ndarray | None:
+    """The line under a click at pixel ``uv`` (pixel-centred Hough [θ, ρ]), or None.
+
+    The events around the click give the line under the cursor (:func:`detect_near`); failing
+    that, the nearest detected candidate within ``max_px`` is snapped onto the events along it.
+    The answer must pass within ``max_px`` of the click.
+    """
+    from evtau.tracking.detector import detect_near, refine_line
+
+    line = detect_near(events, uv, camera)
+    if line is None:
+        i = nearest_line(candidates_px, uv, camera.cx, camera.cy, max_px=max_px)
+        if i is not None:
+            line = refine_line(
+                events, candidates_px[i], camera, band_px=6.0, iterations=4, newest=3000
+            )
+    if line is None or nearest_line(line, uv, camera.cx, camera.cy, max_px=max_px) is None:
+        return None
+    return line
 
 
 def ground_segment_from_line(

@@ -182,23 +182,7 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
     rt = station.runtime
     cam = rt.camera
     wait_for(lambda: c if len(c := rt.detect_candidates()) >= 3 else None, what="detected lines")
-    # aim at the middle of a pattern stroke (the simulator's analytic segment), on screen
-    truth = rt.source.sim.ground_truth()
-    i = int(np.flatnonzero(truth.tracked & truth.visible)[0])
-    a, b = truth.endpoints_px[i]
-    target = np.clip((a + b) / 2.0, [5, 5], [cam.width - 6, cam.height - 6])
-    page.page.get_by_label("Pick lines on the image").check()
-    wait_for(lambda: page.client.handles["pick"].value or None, what="pick mode on the server")
-    sx, sy = project(page.client.client, station.screen.world_from_pixel(target))
-    station.picked_px.clear()
-    station.last_pick = {}
-    page.page.mouse.click(sx, sy)
-    pick = wait_for(
-        lambda: station.last_pick if station.last_pick.get("uv") is not None else None,
-        what="the click",
-    )
-    # the pixel mapping: the server saw the click where the test aimed, within 2 px
-    assert np.linalg.norm(pick["uv"] - target) < 2.0, (pick["uv"], target)
+    from evtau.geometry.lines import closest_representation
 
     def dist(lines, uv):
         L = np.atleast_2d(lines)
@@ -206,15 +190,49 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
             (uv[0] - cam.cx) * np.cos(L[:, 0]) + (uv[1] - cam.cy) * np.sin(L[:, 0]) - L[:, 1]
         )
 
-    # and picked the line under it (the detected line nearest to the click, or the line fitted
-    # to the events around it, snapped onto the events along it): that stroke
-    got = wait_for(lambda: pick.get("line"), what="a picked line", explain=lambda: str(pick))
-    assert dist(got, pick["uv"])[0] < 4.0
-    from evtau.geometry.lines import closest_representation
+    def aim():
+        """The middle of the pattern stroke (the simulator's analytic segment) that the newest
+        events show best: a hovering camera's gusts move some lines only along themselves, and a
+        line that fires no events is not on the operator's screen either."""
+        truth = rt.source.sim.ground_truth()
+        ev = rt.recent_events()[-3000:]
 
-    stroke = truth.hough_px[i]
+        def support(i):
+            a, b = truth.endpoints_px[i]
+            m = np.clip((a + b) / 2.0, [5, 5], [cam.width - 6, cam.height - 6])
+            on = dist(truth.hough_px[i], np.array([ev["x"], ev["y"]], dtype=float))[0] < 4
+            return int((on & (np.hypot(ev["x"] - m[0], ev["y"] - m[1]) < 30)).sum()), m
+
+        i = max(np.flatnonzero(truth.tracked & truth.visible), key=lambda j: support(j)[0])
+        return i, support(i)[1]
+
+    page.page.get_by_label("Pick lines on the image").check()
+    wait_for(lambda: page.client.handles["pick"].value or None, what="pick mode on the server")
+    station.picked_px.clear()
+    # the vehicle drifts with the gusts (~10 px/s in the image) while the click travels: if the
+    # stroke has left the click by the time it arrives, aim again (as an operator would)
+    for _ in range(3):
+        i, target = aim()
+        station.last_pick = {}
+        sx, sy = project(page.client.client, station.screen.world_from_pixel(target))
+        page.page.mouse.click(sx, sy)
+        pick = wait_for(lambda: station.last_pick.get("done") and station.last_pick, what="click")
+        # the pixel mapping: the server saw the click where the test aimed, within 2 px
+        assert np.linalg.norm(pick["uv"] - target) < 2.0, (pick["uv"], target)
+        t_pick = float(pick["events"]["t"][-1]) * 1e-6
+        stroke = rt.source.sim.ground_truth(t_pick).hough_px[i]
+        if dist(stroke, pick["uv"])[0] < 2.0:
+            break
+        station.picked_px.clear()
+    else:
+        pytest.fail("the stroke kept moving away from the click")
+    # and picked the line under it (the line fitted to the events around the click, or the
+    # nearest detected line, snapped onto the events along it): that stroke
+    got = pick["line"]
+    assert got is not None, "no line picked on a stroke the events show"
+    assert dist(got, pick["uv"])[0] < 3.0, (got, stroke, pick["uv"])
     c = closest_representation(got, stroke)
-    assert abs(c[0] - stroke[0]) < np.radians(4) and abs(c[1] - stroke[1]) < 5.0, (got, stroke)
+    assert abs(c[0] - stroke[0]) < np.radians(3) and abs(c[1] - stroke[1]) < 3.0, (got, stroke)
     page.shot("02_picked")
     page.page.get_by_label("Pick lines on the image").uncheck()
     station.picked_px.clear()

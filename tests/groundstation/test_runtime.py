@@ -90,8 +90,18 @@ def test_tracker_loss_mid_maneuver_stops_the_vehicle():
         out.tracked[:2] = False
         return out
 
+    grace = rt.config.limits.tracker_loss_s
+    # lines dropped for less than the grace (and re-acquired) do not end the maneuver
     oracle.process = two_lost
-    t = run(rt, 0.01, t)
+    t = run(rt, 0.5 * grace, t)
+    assert rt.maneuver.state.value == "running"
+    oracle.process = real
+    t = run(rt, 0.05, t)
+    oracle.process = two_lost
+    t = run(rt, 0.5 * grace, t)
+    assert rt.maneuver.state.value == "running", "the grace restarts once lines are back"
+    # a loss that lasts aborts once the grace is over (the tracker reports every few packets)
+    t = run(rt, 0.5 * grace + 0.03, t)
     assert rt.maneuver.state.value == "aborted" and "tracker lost" in rt.maneuver.reason
     assert np.all(rt.command == 0.0) and world.state().flight_mode == "HOLD"
 
