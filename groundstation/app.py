@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from concurrent.futures import Future
 
@@ -84,11 +85,20 @@ def serve(
     port: int,
     token: str | None = None,
     connect: str | None = None,
+    record: str | None = None,
 ) -> int:
-    """Run the dashboard until interrupted (Ctrl-C)."""
+    """Run the dashboard until interrupted (Ctrl-C); with ``record``, record the session."""
     dash = make_dashboard(config, host=host, port=port, token=token, connect=connect)
     runtime = dash.runtime
     runtime.start()
+    if record:
+        try:
+            runtime.start_recording(record).result(10)
+        except ValueError as exc:
+            runtime.stop()
+            runtime.vehicle.close()
+            print(f"groundstation: --record: {exc}", file=sys.stderr)
+            return 2
     dash.start()
     where = (
         f"MAVSDK vehicle {connect} carrying the simulated camera"
@@ -106,6 +116,8 @@ def serve(
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     stop.wait()
     dash.stop()
-    runtime.stop()
+    runtime.stop()  # closes a recording
     runtime.vehicle.close()
+    if record:
+        print(f"recorded to {record}", flush=True)
     return 0

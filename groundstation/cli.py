@@ -40,6 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="URL",
         help="MAVSDK connection (udpin://0.0.0.0:14540 for PX4 SITL); default: simulated vehicle",
     )
+    parser.add_argument(
+        "--record",
+        metavar="FILE.h5",
+        help="record the session (events, steps, lines, gaps, messages) to this HDF5 file",
+    )
     return parser
 
 
@@ -58,7 +63,14 @@ def main(argv: list[str] | None = None) -> int:
     config = load_from_args(args)
     from groundstation.app import serve
 
-    return serve(config, host=args.host, port=args.port, token=args.token, connect=args.connect)
+    return serve(
+        config,
+        host=args.host,
+        port=args.port,
+        token=args.token,
+        connect=args.connect,
+        record=args.record,
+    )
 
 
 if __name__ == "__main__":

@@ -49,10 +49,12 @@ def fly(
     world=None,
     oracle: bool = False,
     wall_timeout_s: float = 600.0,
+    record: str | None = None,
 ) -> dict[str, Any]:
     """Fly one maneuver lockstep on the simulated vehicle; returns the summary dict.
 
-    With ``oracle`` the analytic image lines replace the tracker (guidance and vehicle only).
+    With ``oracle`` the analytic image lines replace the tracker (guidance and vehicle only);
+    with ``record`` the run is recorded to that HDF5 file (groundstation/recorder.py).
     """
     from groundstation.vehicles.sim import SimWorld
 
@@ -65,10 +67,16 @@ def fly(
         from groundstation.oracle import OracleTracker
 
         rt.tracker = OracleTracker(world)
-    if oracle:
-        from groundstation.oracle import OracleTracker
+    if record:
+        rt.start_recording(record).result()
+    try:
+        return _fly_lockstep(rt, world, spec, seg, wall_timeout_s)
+    finally:
+        if record:
+            rt.stop_recording(wait=True).result()
 
-        rt.tracker = OracleTracker(world)
+
+def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> dict[str, Any]:
     t = world.now()
     dt = rt.packet_s
     wall0 = time.perf_counter()
@@ -142,7 +150,7 @@ def fly(
     elapsed_us = max(1, int((t - 0.0) * 1e6))
     out["lifetime"] = [min(1.0, h.tracked_us / elapsed_us) for h in health]
     out["Tg_s"] = Tg
-    out["seed"] = config.sim.seed
+    out["seed"] = rt.config.sim.seed
     return out
 
 
@@ -153,6 +161,7 @@ def fly_mavsdk(
     *,
     takeoff_m: float | None = None,
     oracle: bool = False,
+    record: str | None = None,
 ) -> dict[str, Any]:
     """Fly one maneuver on a MAVSDK vehicle (PX4 SITL or hardware), paced to the wall clock.
 
@@ -181,6 +190,8 @@ def fly_mavsdk(
             }
         seg = source.pattern.tracked_segments_m
         rt.start()
+        if record:
+            rt.start_recording(record).result(10)
         rt.set_reference(seg, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))).result(10)
         if oracle:
             from groundstation.oracle import OracleTracker
@@ -230,7 +241,7 @@ def fly_mavsdk(
         out["Tg_s"] = Tg
         return out
     finally:
-        rt.stop()
+        rt.stop()  # closes a recording
         vehicle.close()
 
 
@@ -271,6 +282,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--yaw-offset", type=float, default=20.0, help="goal yaw − start yaw, deg")
     p.add_argument("--oracle", action="store_true", help="analytic lines instead of the tracker")
     p.add_argument(
+        "--record", metavar="FILE.h5", help="record the flight (events, steps, lines, gaps) here"
+    )
+    p.add_argument(
         "--sweep", action="store_true", help="Fig. 6: Tg = 2, 4, 6, 8, 10 s × --runs seeds"
     )
     p.add_argument("--runs", type=int, default=20, help="seeded runs per Tg in a sweep")
@@ -290,6 +304,8 @@ def main(argv: list[str]) -> int:
         fail(
             "maneuver: only --headless is available from the command line; run `groundstation` for the dashboard"
         )
+    if args.record and args.sweep:
+        fail("maneuver --sweep flies many runs; --record records one: drop one of them")
     if args.connect and args.sweep:
         fail("maneuver --sweep runs on the simulated vehicle only; drop --connect")
     mapping = {
@@ -308,11 +324,13 @@ def main(argv: list[str]) -> int:
     cfg = load_from_args(args)
     spec = ManeuverSpec(args.goal_height, tuple(args.goal_offset), args.yaw_offset)
     if args.connect:
-        out = fly_mavsdk(cfg, spec, args.connect, takeoff_m=args.takeoff, oracle=args.oracle)
+        out = fly_mavsdk(
+            cfg, spec, args.connect, takeoff_m=args.takeoff, oracle=args.oracle, record=args.record
+        )
         emit(out, args.json)
         return 0 if out["state"] == "done" else 1
     if not args.sweep:
-        out = fly(cfg, spec, oracle=args.oracle)
+        out = fly(cfg, spec, oracle=args.oracle, record=args.record)
         emit(out, args.json)
         return 0 if out["state"] == "done" else 1
     from evtau.config import load_config

@@ -16,6 +16,8 @@ exception in one step is reported to the operator and the loop goes on with a ze
 from __future__ import annotations
 
 import collections
+import dataclasses
+import json
 import queue
 import sys
 import threading
@@ -45,6 +47,7 @@ from evtau.guidance.ibvs import ServoError, saturate
 from evtau.guidance.servo import TauServo
 from evtau.tracking.tracker import LineTracker, TrackerOutput
 from groundstation.maneuver import Action, Facts, Maneuver, ManeuverState, preflight_checks
+from groundstation.recorder import Recorder, gap_rows, line_rows, step_row
 from groundstation.snapshots import GapSample, Latest, LineView, Rates, Snapshot
 from groundstation.vehicles.base import MessageLog, Vehicle, VehicleState
 
@@ -187,6 +190,10 @@ class Runtime:
         self._last_event_t = float("nan")
         self._last_estimate_t = float("nan")
         self._short_of_lines_since = float("nan")
+        self.recorder: Recorder | None = None
+        """Set to record the run (every event, step, line, gap and message); see recorder.py."""
+        self._messages: collections.deque[str] = collections.deque(maxlen=100)
+        self._messages_total = 0
         self._last_snapshot_wall = 0.0
         self._last_gap_t = -1.0
         self._seq = 0
@@ -210,6 +217,48 @@ class Runtime:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
+        self._close_recorder(wait=True)
+
+    # ---------------------------------------------------------------- recording
+    def start_recording(self, path: str) -> Future:
+        """Record from now on to ``path`` (.h5): a ValueError names a bad path; see recorder.py."""
+
+        def start() -> str:
+            if self.recorder is not None:
+                raise ValueError(f"already recording to {self.recorder.path}")
+            cam = self.camera
+            rec = Recorder(
+                path,
+                (cam.width, cam.height),
+                calibration=np.array([cam.fx, cam.fy, cam.cx, cam.cy, *cam.distortion]),
+                config_text=json.dumps(dataclasses.asdict(self.config), default=str),
+                on_error=lambda why: self.log.add("error", why),
+            )
+            self.recorder = rec
+            self.log.add("info", f"recording to {rec.path}")
+            return rec.path
+
+        return self.call(start)
+
+    def stop_recording(self, *, wait: bool = False) -> Future:
+        """Stop recording (the Future's result: the path). With ``wait`` the file is complete
+        when the Future is done — the loop then waits for the disk; without, it never does."""
+        return self.call(lambda: self._close_recorder(wait=wait))
+
+    def _close_recorder(self, *, wait: bool) -> str | None:
+        rec, self.recorder = self.recorder, None
+        if rec is None:
+            return None
+        rest = [f"[{m.severity}] {m.text}" for m in self.log.drain() + self.vehicle.messages()]
+        self._messages.extend(rest)
+        self._messages_total += len(rest)
+        rec.add_messages(rest + [f"[info] recording stopped: {rec.status}"])
+        if wait:
+            rec.close()
+        else:  # the loop does not wait for the disk
+            threading.Thread(target=rec.close, name="recorder-close", daemon=True).start()
+        self.log.add("info", f"recording stopped: {rec.status}")
+        return rec.path
 
     def call(self, fn: Callable[[], Any]) -> Future:
         """Run ``fn`` on the loop thread between packets; the Future has its result or error."""
@@ -266,10 +315,13 @@ class Runtime:
         self.steps += 1
         wall_in = time.perf_counter()  # latency: events in hand → command sent
         self._meter.add("loop")
+        rec = self.recorder
         if len(events):
             self._meter.add("events", len(events))
             self._remember(events)
             self._last_event_t = t
+            if rec is not None:
+                rec.add_events(events)
         state = self.vehicle.state()
         if self.tracker is not None and len(events):
             self.output = self.tracker.process(events)
@@ -289,6 +341,14 @@ class Runtime:
                 self._latency_ms.append((time.perf_counter() - wall_in) * 1e3)
         elif action == Action.STOP:
             self._finish(t, state)
+        if rec is not None:
+            out = self.output if self.tracker is not None and len(events) else None
+            rec.add_step(
+                step_row(
+                    t, state, self.command, self.maneuver.state.value, self.maneuver.elapsed(t)
+                ),
+                line_rows(t, out.lines_px, out.tracked) if out is not None else None,
+            )
         if len(self._trail) == 0 or t - self._trail[-1][3] > 0.05:
             self._trail.append(np.array([*state.position_ned_m, t]))
         self._meter.add("sim_s", self.packet_s)
@@ -436,6 +496,8 @@ class Runtime:
         self._meter.add("commands")
         if self.on_command is not None:
             self.on_command(t, self.command)
+        if self.recorder is not None:
+            self.recorder.add_gaps(gap_rows(tm, cmd.gaps, cmd.ref_gaps))
         if tm - self._last_gap_t >= 0.01 or tm < self._last_gap_t:
             self._last_gap_t = tm
             self._gaps.append(GapSample(tm, cmd.gaps, cmd.ref_gaps))
@@ -508,6 +570,12 @@ class Runtime:
         goal_px = None
         if self.goal_lines is not None:
             goal_px = self.pixel_lines_from_virtual(self.goal_lines, state)
+        new = [f"[{m.severity}] {m.text}" for m in self.log.drain() + self.vehicle.messages()]
+        if new:
+            self._messages.extend(new)
+            self._messages_total += len(new)
+            if self.recorder is not None:
+                self.recorder.add_messages(new)
         self._seq += 1
         goal_pose = None
         if self.goal is not None:
@@ -527,9 +595,8 @@ class Runtime:
             gap_history=tuple(self._gaps),
             command=self.command.copy(),
             rates=self._rates,
-            messages=tuple(
-                f"[{m.severity}] {m.text}" for m in self.log.drain() + self.vehicle.messages()
-            ),
+            messages=tuple(self._messages),
+            messages_total=self._messages_total,
             candidates_px=self.candidates_px.copy(),
             goal_pose=goal_pose,
             trail=np.array([p[:3] for p in self._trail]) if self._trail else np.zeros((0, 3)),

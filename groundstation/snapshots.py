@@ -79,6 +79,10 @@ class Snapshot:
     """Last command (forward, right, down m/s, yawspeed deg/s)."""
     rates: Rates
     messages: tuple[str, ...] = ()
+    """The newest operator messages (up to 100), oldest first."""
+    messages_total: int = 0
+    """How many messages there have been so far: a reader that saw ``k`` shows the last
+    ``messages_total − k`` of :attr:`messages` (none are lost between snapshots)."""
     candidates_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     """Lines the detector proposes for picking (pixel-centred Hough)."""
     goal_pose: np.ndarray | None = None

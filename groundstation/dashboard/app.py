@@ -200,6 +200,7 @@ class Dashboard:
         )
         self.log_md = s.gui.add_markdown("", order=60)
         self._log: list[str] = []
+        self._messages_seen = 0
         self._last_text = 0.0
         self._last_state_text = ""
         self._plot_keys: set[tuple[int, int, int]] = set()
@@ -372,6 +373,30 @@ class Dashboard:
             def _(_) -> None:
                 if self._guard(c):
                     self.runtime.abort("operator abort (key)")
+
+        with g.add_folder("Recording", order=35, expand_by_default=False):
+            rec_path = g.add_text(
+                "File (.h5)",
+                time.strftime("recordings/flight-%Y%m%d-%H%M%S.h5"),
+                hint="events, loop steps, tracked lines, gaps and messages; "
+                "replay with `evtau track FILE`",
+            )
+            rec_start = g.add_button("Start recording", icon=viser.Icon.PLAYER_RECORD)
+            rec_stop = g.add_button("Stop recording", icon=viser.Icon.PLAYER_STOP)
+            c.handles.update(rec_start=rec_start, rec_stop=rec_stop)
+
+            @rec_start.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    self._report(
+                        c, self.runtime.start_recording(rec_path.value.strip()), "recording"
+                    )
+
+            @rec_stop.on_click
+            def _(_) -> None:
+                if self._guard(c):
+                    self._report(c, self.runtime.stop_recording(), "stop recording")
+                    rec_path.value = time.strftime("recordings/flight-%Y%m%d-%H%M%S.h5")
 
         with g.add_folder("Vehicle", order=40):
             arm = g.add_button("Arm")
@@ -563,6 +588,7 @@ class Dashboard:
             f"events {r.events_hz / 1e3:.0f} k/s · tracker {r.estimates_hz:.0f} Hz · "
             f"commands {r.commands_hz:.0f} Hz · loop {r.loop_hz:.0f} Hz · display {self.fps:.0f} fps · "
             f"×{r.realtime_factor:.2f} real time"
+            + (f"\n\n⏺ {rec.status}" if (rec := self.runtime.recorder) is not None else "")
         )
         checks = "**Preflight**\n\n" + "\n".join(
             f"- {'✅' if ch.ok else '❌'} `{ch.name}` {ch.detail}" for ch in snap.checks
@@ -577,9 +603,11 @@ class Dashboard:
             f"position NED {np.array2string(v.position_ned_m, precision=2)} m · yaw {np.degrees(v.yaw):.1f}° · "
             f"command F/R/D {cmd[0]:+.2f} {cmd[1]:+.2f} {cmd[2]:+.2f} m/s, {cmd[3]:+.1f}°/s"
         )
-        for m in snap.messages:
-            self._log.append(m)
-        if snap.messages or not self.log_md.content:
+        fresh = min(snap.messages_total - self._messages_seen, len(snap.messages))
+        self._messages_seen = snap.messages_total
+        if fresh > 0:
+            self._log.extend(snap.messages[-fresh:])
+        if fresh > 0 or not self.log_md.content:
             self._log = self._log[-12:]
             self.log_md.content = "**Messages**\n\n" + (
                 "\n".join(f"- {m}" for m in reversed(self._log)) or "- none"

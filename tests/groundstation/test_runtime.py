@@ -152,3 +152,22 @@ def test_guidance_values_are_validated_before_they_reach_the_loop():
     with pytest.raises(ConfigError, match=r"k = 0.7 is out of range"):
         rt.set_guidance(k=0.7)
     assert rt.set_guidance(Tg_s=4.0).result().Tg_s == 4.0
+
+
+def test_messages_are_never_lost_between_snapshots():
+    """A reader that skips snapshots still sees every message (messages_total counts them)."""
+    rt, world = station()
+    run(rt, 0.05, 0.0)
+    _, snap = rt.latest.get()
+    seen = snap.messages_total
+    for k in range(3):
+        rt.log.add("info", f"note {k}")
+        rt._publish(1.0 + k, world.state())  # three snapshots; the reader looks only at the last
+    _, snap = rt.latest.get()
+    fresh = snap.messages_total - seen
+    assert fresh == 3
+    assert [m for m in snap.messages[-fresh:]] == [
+        "[info] note 0",
+        "[info] note 1",
+        "[info] note 2",
+    ]

@@ -1,0 +1,126 @@
+"""The flight recorder: everything of a run on disk, the loop never waiting, losses never silent."""
+
+import time
+
+import numpy as np
+import pytest
+
+from evtau.config import load_config
+from evtau.events import open_source
+from evtau.events.dtype import make_events
+from groundstation.headless import ManeuverSpec, fly
+from groundstation.recorder import Recorder, read_recording, step_row
+from groundstation.vehicles.base import VehicleState
+from groundstation.vehicles.sim import SimWorld
+
+
+def test_a_recorded_maneuver_holds_its_events_steps_lines_gaps_and_messages(tmp_path):
+    cfg = load_config(overrides=["guidance.Tg_s=3.0", "guidance.settle_s=0.5"])
+    world = SimWorld(cfg)
+    seen = []
+    read = world.read
+
+    def counting_read(t):
+        ev = read(t)
+        seen.append(ev.copy())
+        return ev
+
+    world.read = counting_read
+    path = tmp_path / "flight.h5"
+    out = fly(cfg, ManeuverSpec(), world=world, oracle=True, record=str(path))
+    assert out["state"] == "done"
+    rec = read_recording(path)
+    # every event the loop read, in order, and readable by evtau's own reader (replayable)
+    ev = np.concatenate(seen)
+    assert len(rec.events) == len(ev) > 10_000
+    assert np.array_equal(rec.events, ev)
+    with open_source(path) as src:
+        assert src.sensor_size == (346, 260) and sum(len(p) for p in src) == len(ev)
+    # one step per loop iteration; the maneuver's states in order
+    steps = rec.steps
+    assert len(steps) == len(seen)
+    assert np.all(np.diff(steps["t"]) > 0)
+    names = [rec.attrs["maneuver_states"][i] for i in steps["state"]]
+    order = [n for i, n in enumerate(names) if i == 0 or n != names[i - 1]]
+    assert order[-3:] == ["running", "settling", "done"]
+    running = steps[np.array(names) == "running"]
+    assert np.abs(running["command"][:, 2]).max() > 0.3, "the descent commands are recorded"
+    # the vehicle came down 1.5 m and the record shows it
+    z = steps["position_ned"][:, 2]
+    assert z[0] == pytest.approx(-2.5, abs=0.05) and z[-1] - z[0] > 1.2
+    # lines of the tracker output, 4 per output
+    assert set(np.unique(rec.lines["line"])) == {0, 1, 2, 3}
+    # gaps of every command; the main gap closes
+    g = rec.gaps
+    assert len(g) >= 8 * 0.9 * 3.0 / 0.002
+    rho0 = g[(g["index"] == 1)]
+    assert abs(rho0["gap"][-1]) < 0.2 * abs(rho0["gap"][0])
+    texts = [t for _, t in rec.messages]
+    assert any("maneuver launched" in t for t in texts)
+    assert any("maneuver done" in t for t in texts)
+    assert '"Tg_s": 3.0' in rec.attrs["config"]
+
+
+def packets(n, size=10_000):
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        t = np.arange(i * size, (i + 1) * size)
+        yield make_events(t, rng.integers(0, 346, size), rng.integers(0, 260, size), t % 2)
+
+
+def test_a_slow_disk_never_blocks_the_loop_and_what_it_drops_is_counted(tmp_path, monkeypatch):
+    rec = Recorder(tmp_path / "slow.h5", (346, 260), max_pending_events=50_000, flush_s=0.05)
+    real = rec._write
+
+    def slow(batch):
+        time.sleep(0.5)
+        real(batch)
+
+    monkeypatch.setattr(rec, "_write", slow)
+    worst = 0.0
+    for p in packets(30):
+        t0 = time.perf_counter()
+        rec.add_events(p)
+        rec.add_step(step_row(float(p["t"][0]), VehicleState(), np.zeros(4), "idle", np.nan))
+        worst = max(worst, time.perf_counter() - t0)
+    assert worst < 0.02, f"an add took {worst * 1e3:.1f} ms"
+    assert rec.dropped_events > 0 and "DROPPED" in rec.status
+    rec.close()
+    back = read_recording(tmp_path / "slow.h5")
+    assert len(back.events) + rec.dropped_events == 300_000
+    assert len(back.steps) == 30, "steps are never dropped"
+
+
+def test_a_write_error_stops_the_recording_says_why_and_keeps_what_was_written(tmp_path):
+    errors = []
+    rec = Recorder(tmp_path / "full.h5", (346, 260), flush_s=0.05, on_error=errors.append)
+    gen = packets(4)
+    rec.add_events(next(gen))
+    deadline = time.monotonic() + 5
+    while rec.events_written == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert rec.events_written == 10_000
+
+    def disk_full(batch):
+        raise OSError(28, "No space left on device")
+
+    rec._write = disk_full
+    rec.add_events(next(gen))
+    while not errors and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(errors) == 1 and "No space left" in errors[0] and "full.h5" in errors[0]
+    rec.add_events(next(gen))  # ignored now, no second report
+    rec.close()
+    assert len(errors) == 1 and "STOPPED" in rec.status
+    assert len(read_recording(tmp_path / "full.h5").events) == 10_000
+
+
+def test_bad_recording_paths_are_refused_naming_them(tmp_path):
+    (tmp_path / "taken.h5").write_bytes(b"")
+    with pytest.raises(ValueError, match="taken.h5.*exists"):
+        Recorder(tmp_path / "taken.h5", (346, 260))
+    with pytest.raises(ValueError, match=r"\.h5 or \.hdf5.*flight\.txt"):
+        Recorder(tmp_path / "flight.txt", (346, 260))
+    (tmp_path / "afile").write_bytes(b"")
+    with pytest.raises(ValueError, match="cannot create the folder"):
+        Recorder(tmp_path / "afile" / "x.h5", (346, 260))
