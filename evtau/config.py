@@ -118,7 +118,11 @@ class GuidanceConfig(Section):
         2.0, "Outer velocity loop P gain on the measured velocity (0: off)", ge=0.0, le=10.0
     )
     velocity_ki: float = param(
-        0.0, "Outer velocity loop I gain (0: off)", unit="1/s", ge=0.0, le=20.0
+        10.0,
+        "Outer velocity loop I gain (0: off); the integral is clamped at ±0.5 m/s",
+        unit="1/s²",
+        ge=0.0,
+        le=20.0,
     )
     max_condition: float = param(
         200.0, "Largest condition number of J accepted before launch", gt=1.0

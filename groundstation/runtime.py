@@ -252,12 +252,16 @@ class Runtime:
         rest = [f"[{m.severity}] {m.text}" for m in self.log.drain() + self.vehicle.messages()]
         self._messages.extend(rest)
         self._messages_total += len(rest)
-        rec.add_messages(rest + [f"[info] recording stopped: {rec.status}"])
-        if wait:
+        rec.add_messages(rest)
+
+        def close() -> None:
             rec.close()
+            self.log.add("info", f"recording stopped: {rec.status}")
+
+        if wait:
+            close()
         else:  # the loop does not wait for the disk
-            threading.Thread(target=rec.close, name="recorder-close", daemon=True).start()
-        self.log.add("info", f"recording stopped: {rec.status}")
+            threading.Thread(target=close, name="recorder-close", daemon=True).start()
         return rec.path
 
     def call(self, fn: Callable[[], Any]) -> Future:

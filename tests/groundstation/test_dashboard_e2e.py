@@ -329,6 +329,38 @@ def test_abort_stops_the_vehicle(page, station):
     page.shot("07_aborted")
 
 
+def test_recording_from_the_dashboard_writes_a_replayable_file(page, station, tmp_path):
+    from groundstation.recorder import read_recording
+
+    path = tmp_path / "session.h5"
+    page.page.get_by_text("Recording", exact=True).click()  # the folder starts collapsed
+    field = page.field("File (.h5)")
+    field.fill(str(path))
+    field.press("Enter")
+    wait_for(lambda: field.input_value() == str(path) or None, what="the path in the field")
+    time.sleep(0.3)  # the field's value reaches the server
+    page.click("Start recording")
+    wait_for(lambda: station.runtime.recorder, what="the recording to start")
+    page.page.get_by_text("recording session.h5").first.wait_for(timeout=5000)
+    time.sleep(1.0)
+    page.click("Stop recording")
+    wait_for(lambda: station.runtime.recorder is None or None, what="the recording to stop")
+    wait_for(
+        lambda: (
+            any("recording stopped" in m for m in station.runtime.latest.get()[1].messages) or None
+        ),
+        what="the file to be closed",
+    )
+    rec = read_recording(path)
+    # every loop step between start and stop (2 ms packets), for at least the second we waited
+    t = rec.steps["t"]
+    span = t[-1] - t[0]
+    assert span >= 0.9 and len(t) == pytest.approx(span / 0.002 + 1, rel=0.01), (len(t), span)
+    assert len(rec.events) > 1000 and np.all(np.diff(rec.events["t"]) >= 0)
+    # the tracked lines of the tracker's outputs, each at a loop step
+    assert len(rec.lines) >= 4 * 20 and np.isin(rec.lines["t"], rec.steps["t"]).all()
+
+
 def test_viewer_without_the_token_cannot_command(browser):
     dash = start_station(host="0.0.0.0", token="s3cret-token")
     try:
