@@ -1,7 +1,8 @@
 """``groundstation bench ui``: the control loop's rate with 0 and 3 browsers, and the image fps.
 
-The runtime runs lockstep (as fast as the CPU allows) over the simulated hover, so its loop rate
-is the capacity left to the control path; the dashboard refreshes at its nominal 30 fps. The rate
+The runtime runs paced (500 steps/s of 2 ms packets) over the simulated hover; the loop rate is
+its steps per second and, since a loop that fell behind catches up in a burst, the lateness of
+the steps against their schedule is reported beside it. The dashboard refreshes at 30 fps. The rate
 is measured first with no browser, then with three headless chromium tabs connected, in one run.
 """
 
@@ -9,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import time
+
+import numpy as np
 
 from evtau._cli import add_common, emit, fail, load_from_args
 
@@ -26,11 +29,26 @@ ARGS = [
 ]
 
 
-def _loop_rate(rt, seconds: float) -> float:
+def _loop_rate(rt, seconds: float) -> dict[str, float]:
+    """Steps per second over ``seconds``, and how late the steps finished (p50/p99, ms).
+
+    The paced loop catches up after a stall (up to 0.5 s behind) with a burst of steps, so the
+    plain rate alone can exceed the nominal 500 Hz; the lateness shows the stalls. ``on_time``
+    is the share of steps that finished within 10 ms of schedule (half the 50 Hz period at
+    which the setpoints stream to PX4).
+    """
+    rt.lateness_s.clear()
     n0 = rt.steps
     t0 = time.perf_counter()
     time.sleep(seconds)
-    return (rt.steps - n0) / (time.perf_counter() - t0)
+    dt = time.perf_counter() - t0
+    late = np.array(rt.lateness_s) * 1e3
+    return {
+        "rate_hz": (rt.steps - n0) / dt,
+        "late_p50_ms": float(np.percentile(late, 50)) if len(late) else float("nan"),
+        "late_p99_ms": float(np.percentile(late, 99)) if len(late) else float("nan"),
+        "on_time": float(np.mean(late <= 10.0)) if len(late) else float("nan"),
+    }
 
 
 def bench_ui(config, seconds: float = 5.0, clients: int = 3) -> dict:
@@ -47,7 +65,7 @@ def bench_ui(config, seconds: float = 5.0, clients: int = 3) -> dict:
     dash.start()
     try:
         time.sleep(1.0)  # warm up (numba, first renders)
-        rate0 = _loop_rate(rt, seconds)
+        m0 = _loop_rate(rt, seconds)
         try:
             from playwright.sync_api import sync_playwright
         except ImportError:
@@ -73,7 +91,7 @@ def bench_ui(config, seconds: float = 5.0, clients: int = 3) -> dict:
                 time.sleep(0.1)
             time.sleep(3.0)  # let the connections settle (the first scene upload is large)
             f0, t0 = dash.frames_sent, time.perf_counter()
-            rate3 = _loop_rate(rt, seconds)
+            m3 = _loop_rate(rt, seconds)
             fps = (dash.frames_sent - f0) / (time.perf_counter() - t0)
             connected = len(dash._clients)
             browser.close()
@@ -81,9 +99,15 @@ def bench_ui(config, seconds: float = 5.0, clients: int = 3) -> dict:
         dash.stop()
         rt.stop()
     return {
-        "loop_rate_hz_0_clients": rate0,
-        "loop_rate_hz_3_clients": rate3,
-        "ratio": rate3 / rate0 if rate0 else float("nan"),
+        "loop_rate_hz_0_clients": m0["rate_hz"],
+        "loop_rate_hz_3_clients": m3["rate_hz"],
+        "ratio": m3["rate_hz"] / m0["rate_hz"] if m0["rate_hz"] else float("nan"),
+        "late_p50_ms_0_clients": m0["late_p50_ms"],
+        "late_p99_ms_0_clients": m0["late_p99_ms"],
+        "late_p50_ms_3_clients": m3["late_p50_ms"],
+        "late_p99_ms_3_clients": m3["late_p99_ms"],
+        "on_time_0_clients": m0["on_time"],
+        "on_time_3_clients": m3["on_time"],
         "image_fps": fps,
         "clients_connected": connected,
         "image_px": [config.camera.width, config.camera.height],
@@ -102,6 +126,10 @@ def main(argv: list[str]) -> int:
         f"control loop: {out['loop_rate_hz_0_clients']:.0f} Hz with no browser, "
         f"{out['loop_rate_hz_3_clients']:.0f} Hz with {out['clients_connected']} "
         f"(ratio {out['ratio']:.3f}, target ≥ 0.95)\n"
+        f"steps finished late by p50/p99 {out['late_p50_ms_0_clients']:.1f}/"
+        f"{out['late_p99_ms_0_clients']:.1f} ms with none, {out['late_p50_ms_3_clients']:.1f}/"
+        f"{out['late_p99_ms_3_clients']:.1f} ms with {out['clients_connected']}; within 10 ms: "
+        f"{100 * out['on_time_0_clients']:.0f} % / {100 * out['on_time_3_clients']:.0f} %\n"
         f"event image delivered: {out['image_fps']:.1f} fps at "
         f"{out['image_px'][0]}×{out['image_px'][1]} (target ≥ 30)"
     )

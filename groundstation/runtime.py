@@ -190,6 +190,8 @@ class Runtime:
         self._last_event_t = float("nan")
         self._last_estimate_t = float("nan")
         self._short_of_lines_since = float("nan")
+        self.lateness_s: collections.deque[float] = collections.deque(maxlen=20_000)
+        """Paced: how late each recent step finished against its schedule, s (see bench ui)."""
         self.recorder: Recorder | None = None
         """Set to record the run (every event, step, line, gap and message); see recorder.py."""
         self._messages: collections.deque[str] = collections.deque(maxlen=100)
@@ -287,13 +289,18 @@ class Runtime:
                 delay = (t - self._t0) - (time.monotonic() - self._wall0)
                 if delay > 0:
                     time.sleep(delay)
-                elif delay < -0.5:  # fell behind: do not try to catch up in a burst
-                    self._t0 += -delay
+                elif delay < -0.5:
+                    # fell behind by more than 0.5 s: move the schedule to now rather than
+                    # catch up in a burst (a shorter lag is caught up)
+                    self._t0 += delay
             try:
                 self.step(t)
             except Exception as exc:  # noqa: BLE001 - the loop must go on, safely
                 self._fail_safe(f"runtime step failed: {exc!r}")
                 traceback.print_exc()
+            if self.paced:
+                # how far behind its schedule the step finished (the bench reads these)
+                self.lateness_s.append((time.monotonic() - self._wall0) - (t - self._t0))
 
     def _drain_intents(self) -> None:
         while True:

@@ -143,6 +143,33 @@ def test_a_failing_step_is_reported_and_the_loop_goes_on():
         rt.stop()
 
 
+def test_a_paced_loop_that_stalled_keeps_the_wall_clock_afterwards():
+    """After a 0.8 s stall the schedule moves to now: no burst, and real time again after."""
+    rt, world = station()
+    rt.paced = True
+    calls = {"n": 0}
+    real = world.read
+
+    def stalling(t_until):
+        calls["n"] += 1
+        if calls["n"] == 100:
+            time.sleep(0.8)
+        return real(t_until)
+
+    world.read = stalling
+    rt.start()
+    try:
+        time.sleep(1.5)  # the stall at ~0.2 s, then the loop resumes
+        n0, w0, t0 = rt.steps, time.monotonic(), rt.source.now()
+        time.sleep(1.5)
+        n1, w1, t1 = rt.steps, time.monotonic(), rt.source.now()
+    finally:
+        rt.stop()
+    rate = (n1 - n0) / (w1 - w0)
+    assert 450 <= rate <= 510, f"{rate:.0f} steps/s after the stall (500 nominal)"
+    assert (t1 - t0) / (w1 - w0) == pytest.approx(1.0, abs=0.05), "sim time runs at wall speed"
+
+
 def test_guidance_values_are_validated_before_they_reach_the_loop():
     rt, _ = station()
     from evtau.config import ConfigError
