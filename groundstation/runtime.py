@@ -196,7 +196,7 @@ class Runtime:
         """Set to record the run (every event, step, line, gap and message); see recorder.py."""
         self._messages: collections.deque[str] = collections.deque(maxlen=100)
         self._messages_total = 0
-        self._last_snapshot_wall = 0.0
+        self._next_snapshot_wall = 0.0
         self._last_gap_t = -1.0
         self._seq = 0
         self.steps = 0
@@ -374,8 +374,12 @@ class Runtime:
                 latency_p99_ms=_percentile(self._latency_ms, 99),
             )
         now = time.monotonic()
-        if now - self._last_snapshot_wall >= self.snapshot_period:
-            self._last_snapshot_wall = now
+        if now >= self._next_snapshot_wall:
+            # on a fixed schedule: "period since the last" would round up to whole 2 ms steps
+            # (30 Hz → 29.4 Hz) and beat against a 30 fps display
+            self._next_snapshot_wall = max(
+                self._next_snapshot_wall + self.snapshot_period, now - self.snapshot_period
+            )
             self._publish(t, state)
 
     def _fault(self, t: float, state: VehicleState) -> str:

@@ -522,13 +522,15 @@ class Dashboard:
 
     # ------------------------------------------------------------------ update loop
     def _loop(self) -> None:
+        # driven by the runtime's snapshots (30 Hz on a fixed schedule): each new one is drawn
+        # as soon as it arrives, at most ``fps`` times a second
         period = 1.0 / self.fps
         seq = -1
         last_plot = 0.0
         next_t = time.monotonic()
         while not self._stop.is_set():
+            seq, snap = self.runtime.latest.wait_newer(seq, timeout=0.5)
             next_t += period
-            seq, snap = self.runtime.latest.wait_newer(seq, timeout=period)
             if snap is not None:
                 try:
                     self._update(snap)
@@ -539,9 +541,9 @@ class Dashboard:
                 except Exception as exc:  # noqa: BLE001 - the view must not die on one bad frame
                     self._log.append(f"[error] dashboard: {exc!r}")
             delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -0.5:  # far behind (a stall): restart the schedule, do not burst
+            if delay > 0.5 * period:  # well ahead of the cap: a burst of snapshots, slow down
+                time.sleep(delay - 0.5 * period)
+            elif delay < -0.5 * period:  # behind: do not burst to catch up
                 next_t = time.monotonic()
 
     def event_counts(self, snap: Snapshot) -> np.ndarray:
