@@ -3,7 +3,8 @@
 Usage::
 
     evtau track sim --scene landing_pad --lighting good [--duration S] [--json] [--out F.csv]
-    evtau track FILE.npz --lines "θ,ρ;θ,ρ;…" [--json] [--out F.json]
+    evtau track FILE --lines "θ,ρ;θ,ρ;…" [--json] [--out F.json]   (any format evtau reads)
+    evtau track RECORDING.h5 [--json]      (a ground-station recording: its own first lines)
 
 ``sim``: the simulated vehicle flies, open loop, a scripted motion and the tracker starts from the
 pattern's analytic lines (its projection at t = 0):
@@ -211,6 +212,13 @@ def _load_events(path: Path) -> np.ndarray:
 
     if not path.exists():
         raise ValueError(f"{path}: no such file")
+    if path.suffix.lower() not in (".npy", ".npz"):
+        # every other format through the event readers (whole file in memory: a tool's input)
+        from evtau.events import open_source
+
+        with open_source(path) as src:
+            packets = list(src)
+        return np.concatenate(packets) if packets else make_events([], [], [], [])
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as e:  # noqa: BLE001 - any unreadable file gets the same one-line reason
@@ -234,12 +242,46 @@ def _load_events(path: Path) -> np.ndarray:
     return make_events(arr["t"], arr["x"], arr["y"], arr["p"])
 
 
-def run_file(path: str, lines_text: str, *, config_path=None, overrides=(), packet_ms=1.0) -> dict:
-    """Track ``--lines`` through an event file; returns the lines over time and rates."""
+def recorded_lines(path: str) -> np.ndarray | None:
+    """The first tracked lines of a ground-station recording (HDF5 ``/flight/lines``), or None.
+
+    The recording's layout is a file convention (groundstation/recorder.py); nothing of the
+    application is imported.
+    """
+    if Path(path).suffix.lower() not in (".h5", ".hdf5"):
+        return None
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            if "flight/lines" not in f:
+                return None
+            rows = f["flight/lines"][:]
+    except OSError:
+        return None
+    if len(rows) == 0:
+        return None
+    first = rows[rows["t"] == rows["t"][0]]
+    first = first[np.argsort(first["line"])]
+    return np.column_stack([first["theta"], first["rho"]]).astype(float)
+
+
+def run_file(
+    path: str, lines_text: str | None, *, config_path=None, overrides=(), packet_ms=1.0
+) -> dict:
+    """Track ``--lines`` (or a recording's own first lines) through an event file."""
     from evtau.config import load_config
     from evtau.tracking.tracker import LineTracker
 
-    lines0 = _parse_lines(lines_text)
+    if lines_text:
+        lines0 = _parse_lines(lines_text)
+    else:
+        lines0 = recorded_lines(path)
+        if lines0 is None:
+            raise ValueError(
+                "--lines: required for file input ('θ,ρ;θ,ρ;…'), unless the file is a "
+                "ground-station recording (it holds its tracked lines)"
+            )
     ev = _load_events(Path(path))
     if len(ev) == 0:
         raise ValueError(f"{path}: no events")
@@ -316,7 +358,10 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__.split("\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("source", help="'sim' or an event file (.npz/.npy)")
+    parser.add_argument(
+        "source",
+        help="'sim' or an event file (any format evtau info reads; a recording needs no --lines)",
+    )
     parser.add_argument("--lines", help="file input: initial lines 'θ,ρ;θ,ρ;…' (rad, centred px)")
     parser.add_argument(
         "--scene", default="landing_pad", help="sim: pattern name (config/patterns)"
@@ -348,8 +393,6 @@ def main(argv: list[str] | None = None) -> int:
                 canny=not ns.no_canny,
             )
         else:
-            if not ns.lines:
-                raise ValueError("--lines: required for file input ('θ,ρ;θ,ρ;…')")
             res = run_file(ns.source, ns.lines, config_path=ns.config, overrides=tuple(ns.set))
         if ns.out:
             _write_out(ns.out, res)

@@ -59,6 +59,13 @@ def test_a_recorded_maneuver_holds_its_events_steps_lines_gaps_and_messages(tmp_
     assert any("maneuver launched" in t for t in texts)
     assert any("maneuver done" in t for t in texts)
     assert '"Tg_s": 3.0' in rec.attrs["config"]
+    # evtau track replays it from the recording's own first lines, and lands where the loop did
+    from evtau.tracking.cli import run_file
+
+    replay = np.array(run_file(str(path), None)["final_lines_px"])
+    last = rec.lines[rec.lines["t"] == rec.lines["t"][-1]]
+    assert np.abs(replay[:, 1] - last["rho"]).max() < 1.0
+    assert np.degrees(np.abs(replay[:, 0] - last["theta"])).max() < 0.5
 
 
 def packets(n, size=10_000):
