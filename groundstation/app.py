@@ -19,8 +19,18 @@ def _ground_planes(n: int) -> np.ndarray:
     return np.tile([0.0, 0.0, 1.0, 0.0], (n, 1))
 
 
-def build_station(config: Config, connect: str | None = None):
-    """(runtime, source): the simulated quadrotor, or a MAVSDK vehicle carrying the sim camera."""
+def build_station(
+    config: Config, connect: str | None = None, replay: str | None = None, speed: float = 1.0
+):
+    """(runtime, source): the simulated quadrotor, a MAVSDK vehicle carrying the sim camera, or
+    (``replay``) an event file played as if live, tracking only."""
+    if replay:
+        from groundstation.vehicles.replay import FileReplaySource, ReplayVehicle
+
+        if connect:
+            raise ValueError("--replay shows a file, tracking only: drop --connect")
+        src = FileReplaySource(replay, config, speed=speed)
+        return Runtime(config, src, ReplayVehicle(src, config), paced=True), src
     if not connect:
         from groundstation.vehicles.sim import SimWorld
 
@@ -41,12 +51,17 @@ def make_dashboard(
     port: int = 8080,
     token: str | None = None,
     connect: str | None = None,
+    replay: str | None = None,
+    speed: float = 1.0,
 ):
-    """Build (not start) the runtime and the dashboard over it, tracking the scene's pattern."""
+    """Build (not start) the runtime and the dashboard over it, tracking the scene's pattern
+    (or, replaying a file, the recording's own lines / the lines the operator picks)."""
     from evtau.sim.patterns import available_patterns
     from groundstation.dashboard.app import Dashboard
 
-    runtime, source = build_station(config, connect)
+    runtime, source = build_station(config, connect, replay, speed)
+    if replay:
+        return _replay_dashboard(runtime, replay, host=host, port=port, token=token)
     pattern = source.pattern
 
     def choose_pattern(name: str) -> Future:
@@ -78,6 +93,27 @@ def make_dashboard(
     return dash
 
 
+def _replay_dashboard(runtime: Runtime, path: str, **kw):
+    from evtau.tracking.cli import recorded_lines
+    from groundstation.dashboard.app import Dashboard
+
+    def choose_pattern(name: str) -> Future:
+        f: Future = Future()
+        f.set_exception(
+            ValueError(
+                f"replaying {path}: there is no pattern scene; pick lines on the image, then "
+                "Track picked lines"
+            )
+        )
+        return f
+
+    dash = Dashboard(runtime, patterns=[], choose_pattern=choose_pattern, world={}, **kw)
+    lines = recorded_lines(path)
+    if lines is not None and len(lines) >= 3:
+        runtime.set_reference_from_picked(list(lines)).result()
+    return dash
+
+
 def serve(
     config: Config,
     *,
@@ -86,9 +122,18 @@ def serve(
     token: str | None = None,
     connect: str | None = None,
     record: str | None = None,
+    replay: str | None = None,
+    speed: float = 1.0,
 ) -> int:
-    """Run the dashboard until interrupted (Ctrl-C); with ``record``, record the session."""
-    dash = make_dashboard(config, host=host, port=port, token=token, connect=connect)
+    """Run the dashboard until interrupted (Ctrl-C); with ``record``, record the session; with
+    ``replay``, show an event file as if live (tracking only)."""
+    try:
+        dash = make_dashboard(
+            config, host=host, port=port, token=token, connect=connect, replay=replay, speed=speed
+        )
+    except ValueError as exc:
+        print(f"groundstation: {exc}", file=sys.stderr)
+        return 2
     runtime = dash.runtime
     runtime.start()
     if record:
@@ -100,15 +145,15 @@ def serve(
             print(f"groundstation: --record: {exc}", file=sys.stderr)
             return 2
     dash.start()
-    where = (
-        f"MAVSDK vehicle {connect} carrying the simulated camera"
-        if connect
-        else "simulated vehicle"
-    )
-    print(
-        f"evtau ground station: {dash.url}  ({where} over {runtime.source.pattern.name!r})",
-        flush=True,
-    )
+    if replay:
+        where = f"replaying {replay} at ×{speed:g}, tracking only"
+    else:
+        where = (
+            f"MAVSDK vehicle {connect} carrying the simulated camera"
+            if connect
+            else "simulated vehicle"
+        ) + f" over {runtime.source.pattern.name!r}"
+    print(f"evtau ground station: {dash.url}  ({where})", flush=True)
     if dash.require_token:
         print(f"operator token (enter it in the dashboard to command): {dash.token}", flush=True)
     stop = threading.Event()

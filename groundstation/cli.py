@@ -41,6 +41,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="MAVSDK connection (udpin://0.0.0.0:14540 for PX4 SITL); default: simulated vehicle",
     )
     parser.add_argument(
+        "--replay",
+        metavar="FILE",
+        help="show an event file (any format evtau reads, or a recording) as if live: tracking only",
+    )
+    parser.add_argument(
+        "--speed", type=float, default=1.0, help="with --replay: playback speed factor (default 1)"
+    )
+    parser.add_argument(
         "--record",
         metavar="FILE.h5",
         help="record the session (events, steps, lines, gaps, messages) to this HDF5 file",
@@ -70,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
         token=args.token,
         connect=args.connect,
         record=args.record,
+        replay=args.replay,
+        speed=args.speed,
     )
 
 
