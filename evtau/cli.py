@@ -16,8 +16,14 @@ _COMMANDS = {
     ("track", ""): ("evtau.tracking.cli", "track lines: sim (with metrics) or an event FILE"),
     ("bench", "io"): ("evtau.events.bench", "event file read M ev/s per format, peak memory"),
     # "module:function" runs a function other than main
-    ("info", ""): ("evtau.events.cli:info_main", "FILE: count, duration, resolution, rate, polarity"),
-    ("convert", ""): ("evtau.events.cli:convert_main", "IN OUT: rewrite a recording as .npz/.h5/.npy"),
+    ("info", ""): (
+        "evtau.events.cli:info_main",
+        "FILE: count, duration, resolution, rate, polarity",
+    ),
+    ("convert", ""): (
+        "evtau.events.cli:convert_main",
+        "IN OUT: rewrite a recording as .npz/.h5/.npy",
+    ),
 }
 
 

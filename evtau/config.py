@@ -147,6 +147,13 @@ class LimitsConfig(Section):
     watchdog_s: float = param(
         0.2, "Command becomes zero if the loop or the events stall longer", unit="s", gt=0.0
     )
+    launch_line_age_s: float = param(
+        0.5,
+        "A line counts as healthy for launch if an event supported it this recently",
+        unit="s",
+        gt=0.0,
+        le=5.0,
+    )
     tracker_loss_s: float = param(
         0.15,
         "Abort when fewer than 3 lines stay tracked this long (a line the tracker drops and "

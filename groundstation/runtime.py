@@ -440,10 +440,11 @@ class Runtime:
         goal = None
         planes = np.array([0.0, 0.0, 1.0, -1.0])
         if self.output is not None and self.goal_lines is not None:
-            # healthy for launch: tracked and recently supported by events (not stale)
-            mask = self.output.tracked & ~getattr(
-                self.output, "stale", np.zeros_like(self.output.tracked)
-            )
+            # healthy for launch: tracked and supported by events within launch_line_age_s (a
+            # hovering camera leaves a line that moves only along itself silent — "stale" after
+            # 100 ms — while its estimate still holds; a line silent for longer is not trusted)
+            max_age_us = self.config.limits.launch_line_age_s * 1e6
+            mask = self.output.tracked & (np.asarray(self.output.age_us) <= max_age_us)
             lines = self.virtual_lines(self.output.lines_px, state)
             healthy = lines[mask]
             goal = self.goal_lines[mask]

@@ -285,16 +285,30 @@ def set_goal_and_wait_ready(page, station):
     )
 
 
+def launch(page, station, attempts=3):
+    """Press Launch until the maneuver runs. The loop re-checks the preflight when the press
+    arrives; a check can fail in between (a line the hover leaves silent), and the launch is then
+    refused with the failing checks named — an operator presses again once they pass."""
+    for _ in range(attempts):
+        wait_for(
+            lambda: not page.page.get_by_role("button", name="Launch").is_disabled(),
+            what="Launch enabled",
+            explain=lambda: why(station),
+        )
+        page.click("Launch")
+        try:
+            wait_for(lambda: state(station) == "running", timeout=5, what="running")
+            return
+        except AssertionError:
+            if state(station) not in ("idle", "ready"):
+                raise
+    raise AssertionError(f"the maneuver did not start: {why(station)}")
+
+
 def test_launch_flies_to_done_while_the_gap_plots_fill(page, station):
     set_goal_and_wait_ready(page, station)
     page.shot("04_ready")
-    page.click("Launch")
-    wait_for(
-        lambda: state(station) == "running",
-        timeout=10,
-        what="running",
-        explain=lambda: why(station),
-    )
+    launch(page, station)
     time.sleep(1.2)
     page.shot("05_running")
     wait_for(lambda: state(station) in ("done", "aborted"), timeout=40, what="the maneuver to end")
@@ -310,13 +324,7 @@ def test_launch_flies_to_done_while_the_gap_plots_fill(page, station):
 
 def test_abort_stops_the_vehicle(page, station):
     set_goal_and_wait_ready(page, station)
-    page.click("Launch")
-    wait_for(
-        lambda: state(station) == "running",
-        timeout=10,
-        what="running",
-        explain=lambda: why(station),
-    )
+    launch(page, station)
     time.sleep(1.5)  # well into the descent
     moving = np.linalg.norm(station.runtime.vehicle.state().velocity_ned_m_s)
     page.click("Abort (space)")

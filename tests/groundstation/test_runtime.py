@@ -198,3 +198,18 @@ def test_messages_are_never_lost_between_snapshots():
         "[info] note 1",
         "[info] note 2",
     ]
+
+
+def test_a_line_silent_a_moment_still_counts_for_launch_but_not_one_silent_long():
+    rt, world = station()
+    run(rt, 0.2, 0.0)
+    rt.set_goal(np.array([0.0, 0.0, -1.0]), world.state().yaw).result()
+    out = rt.output
+    limit = rt.config.limits.launch_line_age_s
+    out.age_us[:] = 0
+    out.age_us[0] = int(0.4 * limit * 1e6)  # stale (> 100 ms) at hover, estimate still good
+    assert len(rt._facts(world.state()).healthy_lines) == 4
+    out.age_us[0] = int(1.2 * limit * 1e6)
+    out.age_us[1] = int(1.2 * limit * 1e6)
+    facts = rt._facts(world.state())
+    assert len(facts.healthy_lines) == 2
