@@ -147,8 +147,7 @@ class Recorder:
         self.steps_written = 0
         self.dropped_events = 0
         self.error: str | None = None
-        self._pending_events = 0
-        self._last_t_us = -1
+        self._queued_events = 0
         self._q: queue.SimpleQueue[tuple[str, object] | None] = queue.SimpleQueue()
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
@@ -159,10 +158,11 @@ class Recorder:
         """Queue one packet of EVENT_DTYPE events (copied); dropped and counted if behind."""
         if self._closed or self.error is not None or len(events) == 0:
             return
-        if self._pending_events + len(events) > self.max_pending_events:
+        # queued minus written: each counter has one writer thread, so no lock is needed
+        if self._queued_events - self.events_written + len(events) > self.max_pending_events:
             self.dropped_events += len(events)
             return
-        self._pending_events += len(events)
+        self._queued_events += len(events)
         self._q.put(("events", np.array(events, dtype=EVENT_DTYPE, copy=True)))
 
     def add_step(self, step: np.ndarray, lines: np.ndarray | None = None) -> None:
@@ -248,20 +248,12 @@ class Recorder:
 
     def _write(self, batch: dict[str, list]) -> None:
         if batch["events"]:
-            ev = np.concatenate(batch["events"])
-            self._pending_events -= len(ev)
-            # the runtime's packets are time-ordered; keep the file so even if a source is not
-            t0 = int(ev["t"][0])
-            if t0 < self._last_t_us or bool((ev["t"][1:] < ev["t"][:-1]).any()):
-                ev = ev[np.argsort(ev["t"], kind="stable")]
-                ev = ev[ev["t"] >= self._last_t_us]
+            ev = np.concatenate(batch["events"])  # time-ordered packets (the source contract)
             n0 = self.events_written
             for name, ds in self._ev.items():
                 ds.resize((n0 + len(ev),))
                 ds[n0:] = ev[name]
             self.events_written += len(ev)
-            if len(ev):
-                self._last_t_us = int(ev["t"][-1])
         for name in ("steps", "lines", "gaps"):
             if batch[name]:
                 rows = np.concatenate([np.atleast_1d(r) for r in batch[name]])

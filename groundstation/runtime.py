@@ -247,14 +247,22 @@ class Runtime:
         when the Future is done — the loop then waits for the disk; without, it never does."""
         return self.call(lambda: self._close_recorder(wait=wait))
 
+    def _take_messages(self) -> list[str]:
+        """Drain the loop's and the vehicle's new messages into the snapshots' history (and the
+        recording); returns them."""
+        new = [f"[{m.severity}] {m.text}" for m in self.log.drain() + self.vehicle.messages()]
+        if new:
+            self._messages.extend(new)
+            self._messages_total += len(new)
+            if self.recorder is not None:
+                self.recorder.add_messages(new)
+        return new
+
     def _close_recorder(self, *, wait: bool) -> str | None:
         rec, self.recorder = self.recorder, None
         if rec is None:
             return None
-        rest = [f"[{m.severity}] {m.text}" for m in self.log.drain() + self.vehicle.messages()]
-        self._messages.extend(rest)
-        self._messages_total += len(rest)
-        rec.add_messages(rest)
+        rec.add_messages(self._take_messages())
 
         def close() -> None:
             rec.close()
@@ -586,12 +594,7 @@ class Runtime:
         goal_px = None
         if self.goal_lines is not None:
             goal_px = self.pixel_lines_from_virtual(self.goal_lines, state)
-        new = [f"[{m.severity}] {m.text}" for m in self.log.drain() + self.vehicle.messages()]
-        if new:
-            self._messages.extend(new)
-            self._messages_total += len(new)
-            if self.recorder is not None:
-                self.recorder.add_messages(new)
+        self._take_messages()
         self._seq += 1
         goal_pose = None
         if self.goal is not None:

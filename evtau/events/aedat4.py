@@ -15,7 +15,7 @@ from collections.abc import Iterator, Sequence
 import numpy as np
 
 from evtau.events.errors import EventFileError
-from evtau.events.source import IMU_DTYPE, Chunk, EventSource, Frame
+from evtau.events.source import Chunk, EventSource, Frame, imu_from_rows
 
 __all__ = ["Aedat4Source", "decoder_available"]
 
@@ -161,11 +161,7 @@ class Aedat4Source(EventSource):
                 raise EventFileError(
                     self.path, f"imu sample {len(rows)}", f"decoder stopped: {_short(exc)}"
                 ) from exc
-            imu = np.empty(len(rows), IMU_DTYPE)
-            if rows:
-                v = np.asarray(rows, dtype=np.float64)
-                imu["t"], imu["acc"], imu["gyro"] = v[:, 0].astype(np.int64), v[:, 1:4], v[:, 4:7]
-            self._imu = imu
+            self._imu = imu_from_rows(rows)
         return self._imu
 
     @property

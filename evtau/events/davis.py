@@ -15,7 +15,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from evtau.events.errors import CameraUnavailable
-from evtau.events.source import IMU_DTYPE, Chunk, EventSource
+from evtau.events.source import Chunk, EventSource, imu_from_rows
 
 __all__ = ["DavisSource", "list_cameras"]
 
@@ -109,8 +109,4 @@ class DavisSource(EventSource):
         """IMU samples received since the last call, in :data:`~evtau.events.source.IMU_DTYPE`."""
         self._poll_imu()
         rows, self._imu_rows = self._imu_rows, []
-        imu = np.empty(len(rows), IMU_DTYPE)
-        if rows:
-            v = np.asarray(rows, dtype=np.float64)
-            imu["t"], imu["acc"], imu["gyro"] = v[:, 0].astype(np.int64), v[:, 1:4], v[:, 4:7]
-        return imu
+        return imu_from_rows(rows)

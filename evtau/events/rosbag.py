@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from evtau.events.errors import EventFileError
-from evtau.events.source import IMU_DTYPE, Calibration, Chunk, EventSource, Frame
+from evtau.events.source import Calibration, Chunk, EventSource, Frame, imu_from_rows
 
 __all__ = ["DVS_MSGS", "RosbagSource", "dvs_typestore", "write_bag"]
 
@@ -209,11 +209,7 @@ class RosbagSource(EventSource):
                  m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z)
                 for _, _, m in self._messages(self._imu_conns[:1])
             ]  # fmt: skip
-            imu = np.empty(len(rows), IMU_DTYPE)
-            if rows:
-                v = np.asarray(rows, dtype=np.float64)
-                imu["t"], imu["acc"], imu["gyro"] = v[:, 0].astype(np.int64), v[:, 1:4], v[:, 4:7]
-            self._imu = imu
+            self._imu = imu_from_rows(rows)
         return self._imu
 
     @property

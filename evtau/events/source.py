@@ -37,6 +37,7 @@ from evtau.events.errors import EventFileError
 __all__ = [
     "DEFAULT_CHUNK_EVENTS",
     "IMU_DTYPE",
+    "imu_from_rows",
     "Calibration",
     "Chunk",
     "EventSource",
@@ -51,6 +52,15 @@ DEFAULT_CHUNK_EVENTS = 1 << 20
 IMU_DTYPE = np.dtype([("t", "<i8"), ("acc", "<f8", (3,)), ("gyro", "<f8", (3,))])
 
 _T_LIMIT_US = 2**62  # any |t| above this is corrupt, not a date
+
+
+def imu_from_rows(rows) -> np.ndarray:
+    """IMU_DTYPE samples from rows (t µs, ax, ay, az, gx, gy, gz) as decoders yield them."""
+    imu = np.empty(len(rows), IMU_DTYPE)
+    if len(rows):
+        v = np.asarray(rows, dtype=np.float64)
+        imu["t"], imu["acc"], imu["gyro"] = v[:, 0].astype(np.int64), v[:, 1:4], v[:, 4:7]
+    return imu
 
 
 @dataclass(frozen=True)

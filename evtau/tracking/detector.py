@@ -15,7 +15,7 @@ from numba import njit
 
 from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.camera import Camera
-from evtau.geometry.lines import canonical, closest_representation
+from evtau.geometry.lines import canonical, closest_representation, point_line_distance
 
 __all__ = ["detect_lines", "detect_near", "refine_line"]
 
@@ -147,10 +147,9 @@ def refine_line(
     line = canonical(np.asarray(line_px, dtype=float))
     if len(events) == 0:
         return line
-    ex = events["x"].astype(np.float64) - camera.cx
-    ey = events["y"].astype(np.float64) - camera.cy
+    exy = np.column_stack([events["x"] - camera.cx, events["y"] - camera.cy])
     for _ in range(iterations):
-        band = np.abs(ex * np.cos(line[0]) + ey * np.sin(line[0]) - line[1]) <= band_px
+        band = np.abs(point_line_distance(exy, line)) <= band_px
         idx = np.flatnonzero(band)
         if newest is not None:
             idx = idx[-newest:]
@@ -292,9 +291,8 @@ def detect_near(
         centre, half = offs[j], 1.5
     if abs(centre) > max_offset_px:
         return None
-    near = pts
     # 3. fit the stroke
-    inliers = near[np.abs(d - centre) <= half + 0.5]
+    inliers = pts[np.abs(d - centre) <= half + 0.5]
     mean = click + centre * n
     for _ in range(3):
         if len(inliers) < min_events:
@@ -302,7 +300,7 @@ def detect_near(
         mean = inliers.mean(axis=0)
         _, sv, vt = np.linalg.svd(inliers - mean, full_matrices=False)
         n = vt[-1]
-        inliers = near[np.abs((near - mean) @ n) <= half + 0.5]
+        inliers = pts[np.abs((pts - mean) @ n) <= half + 0.5]
     if len(inliers) < min_events or sv[1] <= 0 or sv[0] / sv[1] < min_elongation:
         return None
     c0 = mean - np.array([camera.cx, camera.cy])
@@ -311,8 +309,7 @@ def detect_near(
     # elsewhere along it): then the local fit stands
     refined = refine_line(events, line, camera, band_px=half + 1.0, iterations=3, newest=3000)
     dl = refined - closest_representation(line, refined)
-    off_click = abs(
-        (u - camera.cx) * np.cos(refined[0]) + (v - camera.cy) * np.sin(refined[0]) - refined[1]
-    )
-    off_local = abs((u - camera.cx) * np.cos(line[0]) + (v - camera.cy) * np.sin(line[0]) - line[1])
+    c = click - np.array([camera.cx, camera.cy])
+    off_click = abs(float(point_line_distance(c, refined)))
+    off_local = abs(float(point_line_distance(c, line)))
     return refined if abs(dl[0]) < np.radians(1.5) and off_click < off_local + 0.75 else line

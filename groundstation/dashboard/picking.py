@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from evtau.geometry.lines import homogeneous_from_line
+from evtau.geometry.lines import homogeneous_from_line, point_line_distance
 
 __all__ = ["PICK_RADIUS_PX", "Screen", "ground_segment_from_line", "nearest_line", "pick_line"]
 
@@ -74,7 +74,7 @@ def nearest_line(
     L = np.atleast_2d(np.asarray(lines_px, dtype=float))
     if L.size == 0:
         return None
-    d = np.abs((uv[0] - cx) * np.cos(L[:, 0]) + (uv[1] - cy) * np.sin(L[:, 0]) - L[:, 1])
+    d = np.abs(point_line_distance(np.array([uv[0] - cx, uv[1] - cy]), L))
     i = int(np.argmin(d))
     return i if d[i] <= max_px else None
 

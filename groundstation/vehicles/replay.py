@@ -10,6 +10,7 @@ file is a ground-station recording (``/flight/steps``), else a level hover at
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from concurrent.futures import Future
@@ -103,7 +104,7 @@ class ReplayVehicle:
     def state(self) -> VehicleState:
         s = self._steps
         if s is None:
-            return VehicleState(**{**self._hover.__dict__, "t_s": self.source.now()})
+            return dataclasses.replace(self._hover, t_s=self.source.now())
         t = self.source.now()
         i = int(np.clip(np.searchsorted(s["t"], t), 0, len(s) - 1))
         r = s[i]

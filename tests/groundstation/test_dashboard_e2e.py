@@ -15,26 +15,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from groundstation.bench import ARGS, CHROMIUM  # the same browser and flags as bench ui
+
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
-CHROMIUM = "/usr/bin/chromium"
 if not Path(CHROMIUM).exists():
     pytest.skip(
         "Debian's chromium is not installed (apt-get install chromium)", allow_module_level=True
     )
 
 from evtau.config import load_config  # noqa: E402
+from evtau.geometry.lines import closest_representation, point_line_distance  # noqa: E402
 from groundstation.app import make_dashboard  # noqa: E402
 
 SHOTS = Path(__file__).resolve().parents[2] / "artifacts" / "screenshots"
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 # WebGL on software rendering prints performance warnings; they are not errors of ours
 BENIGN = ("GPU stall", "WebGL", "THREE.", "KHR_parallel", "favicon", "DevTools")
 
@@ -182,13 +175,11 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
     rt = station.runtime
     cam = rt.camera
     wait_for(lambda: c if len(c := rt.detect_candidates()) >= 3 else None, what="detected lines")
-    from evtau.geometry.lines import closest_representation
 
     def dist(lines, uv):
-        L = np.atleast_2d(lines)
-        return np.abs(
-            (uv[0] - cam.cx) * np.cos(L[:, 0]) + (uv[1] - cam.cy) * np.sin(L[:, 0]) - L[:, 1]
-        )
+        """|distance| of pixel(s) uv (2,) or (2, K) from lines, per line (and pixel)."""
+        c = np.moveaxis(np.asarray(uv, dtype=float), 0, -1) - [cam.cx, cam.cy]
+        return np.abs(point_line_distance(c[..., None, :], np.atleast_2d(lines))).T
 
     def aim():
         """The middle of the pattern stroke (the simulator's analytic segment) that the newest
