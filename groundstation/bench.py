@@ -2,7 +2,8 @@
 
 The runtime runs paced (500 steps/s of 2 ms packets) over the simulated hover; the loop rate is
 its steps per second and, since a loop that fell behind catches up in a burst, the lateness of
-the steps against their schedule is reported beside it. The dashboard refreshes at 30 fps. The rate
+the steps against their schedule is reported beside it. The dashboard refreshes at 30 fps
+(``image_fps`` from the intervals of the frames sent). The rate
 is measured first with no browser, then with three headless chromium tabs connected, in one run.
 """
 
@@ -74,10 +75,17 @@ def bench_ui(config, seconds: float = 5.0, clients: int = 3) -> dict:
         import tempfile
 
         # the browsers stand for operators' machines: on this one they run at the lowest CPU
-        # priority so that the numbers are the server's cost, not chromium's software WebGL
+        # priority so that the numbers are the server's cost, not chromium's software WebGL.
+        # Playwright starts chromium in a session of its own, and Linux's autogroup scheduler
+        # shares the CPU fairly between sessions whatever their processes' nice values: without
+        # lowering the group too, three tabs stalled the loop for up to 50 ms on 2 cores.
         wrapper = os.path.join(tempfile.mkdtemp(prefix="evtau-bench-"), "chromium")
         with open(wrapper, "w") as f:
-            f.write(f'#!/bin/sh\nexec nice -n 19 {CHROMIUM} "$@"\n')
+            f.write(
+                "#!/bin/sh\n"
+                "echo 19 > /proc/self/autogroup 2>/dev/null\n"
+                f'exec nice -n 19 {CHROMIUM} "$@"\n'
+            )
         os.chmod(wrapper, 0o755)
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=wrapper, args=ARGS)
@@ -90,9 +98,9 @@ def bench_ui(config, seconds: float = 5.0, clients: int = 3) -> dict:
             while len(dash._clients) < clients and time.monotonic() - t_wait < 30:
                 time.sleep(0.1)
             time.sleep(3.0)  # let the connections settle (the first scene upload is large)
-            f0, t0 = dash.frames_sent, time.perf_counter()
+            t0 = time.monotonic()
             m3 = _loop_rate(rt, seconds)
-            fps = (dash.frames_sent - f0) / (time.perf_counter() - t0)
+            fps = dash.delivered_fps(since=t0)
             connected = len(dash._clients)
             browser.close()
     finally:

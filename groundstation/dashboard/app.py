@@ -11,6 +11,7 @@ the server for every intent); other browsers are read-only viewers.
 
 from __future__ import annotations
 
+import collections
 import hmac
 import secrets
 import threading
@@ -126,6 +127,8 @@ class Dashboard:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.frames_sent = 0
+        self.frame_times: collections.deque[float] = collections.deque(maxlen=1024)
+        """``time.monotonic()`` of each event image sent, newest last (see :meth:`delivered_fps`)."""
         self.last_pick: dict[str, Any] = {}
         self._build_shared()
         self.scene3d = Scene3D(self.server, runtime, world or {})
@@ -546,6 +549,14 @@ class Dashboard:
             elif delay < -0.5 * period:  # behind: do not burst to catch up
                 next_t = time.monotonic()
 
+    def delivered_fps(self, since: float | None = None) -> float:
+        """Event images sent per second: frame intervals over the frames sent after ``since``
+        (``time.monotonic()``; default the last second). Intervals, not a count over a window,
+        which would be off by up to one frame (±6 % over half a second)."""
+        t = np.array(self.frame_times)
+        t = t[t >= (time.monotonic() - 1.0 if since is None else since)]
+        return (len(t) - 1) / (t[-1] - t[0]) if len(t) > 2 else 0.0
+
     def event_counts(self, snap: Snapshot) -> np.ndarray:
         """(H, W, 2) OFF/ON counts of the chosen window of the snapshot's newest events."""
         cam = self.runtime.camera
@@ -576,6 +587,7 @@ class Dashboard:
         )
         self.event_node.image = img
         self.frames_sent += 1
+        self.frame_times.append(time.monotonic())
         self.scene3d.update(snap, img)
         now = time.monotonic()
         state = snap.maneuver_state
@@ -588,7 +600,7 @@ class Dashboard:
         self.status_md.content = (
             f"**{state.upper()}**{tm} — {snap.maneuver_reason[:160]}\n\n"
             f"events {r.events_hz / 1e3:.0f} k/s · tracker {r.estimates_hz:.0f} Hz · "
-            f"commands {r.commands_hz:.0f} Hz · loop {r.loop_hz:.0f} Hz · display {self.fps:.0f} fps · "
+            f"commands {r.commands_hz:.0f} Hz · loop {r.loop_hz:.0f} Hz · display {self.delivered_fps():.0f} fps · "
             f"×{r.realtime_factor:.2f} real time"
             + (f"\n\n⏺ {rec.status}" if (rec := self.runtime.recorder) is not None else "")
         )

@@ -139,6 +139,8 @@ def test_page_loads_without_console_errors_and_the_event_image_updates(page, sta
     n0 = station.frames_sent
     time.sleep(1.5)
     assert station.frames_sent - n0 >= 20, "the event view should refresh at ~30 fps"
+    # the status line's "display N fps" is measured from the frames sent, not the set rate
+    assert 20 <= station.delivered_fps() <= 31, station.delivered_fps()
     # the event view fills the middle of the viewport: its pixels change as events arrive
     clip = {"x": 350, "y": 220, "width": 600, "height": 420}
     first = page.page.screenshot(clip=clip)
