@@ -38,7 +38,9 @@ def quadrotor() -> trimesh.Scene:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "static" / "quadrotor.glb"))
+    p.add_argument(
+        "--out", default=str(Path(__file__).resolve().parents[1] / "static" / "quadrotor.glb")
+    )
     args = p.parse_args()
     data = quadrotor().export(file_type="glb")
     Path(args.out).write_bytes(data)
