@@ -30,6 +30,29 @@ ARGS = [
 ]
 
 
+def low_priority_chromium() -> str:
+    """The path of a script that runs Debian's chromium at the lowest CPU priority.
+
+    Browsers on this machine stand for operators' machines (bench ui, the e2e tests): they must
+    not take the cores from the control loop. Playwright starts chromium in a session of its own,
+    and Linux's autogroup scheduler shares the CPU fairly between sessions whatever their
+    processes' nice values, so the script lowers its group too (without it, three tabs stalled
+    the loop for up to 50 ms on 2 cores); where /proc/self/autogroup is missing it only nices.
+    """
+    import os
+    import tempfile
+
+    path = os.path.join(tempfile.mkdtemp(prefix="evtau-chromium-"), "chromium")
+    with open(path, "w") as f:
+        f.write(
+            "#!/bin/sh\n"
+            "echo 19 > /proc/self/autogroup 2>/dev/null\n"
+            f'exec nice -n 19 {CHROMIUM} "$@"\n'
+        )
+    os.chmod(path, 0o755)
+    return path
+
+
 def _loop_rate(rt, seconds: float) -> dict[str, float]:
     """Steps per second over ``seconds``, and how late the steps finished (p50/p99, ms).
 
@@ -71,22 +94,7 @@ def bench_ui(config, seconds: float = 5.0, clients: int = 3) -> dict:
             from playwright.sync_api import sync_playwright
         except ImportError:
             fail("bench ui needs playwright (pip install playwright) and /usr/bin/chromium")
-        import os
-        import tempfile
-
-        # the browsers stand for operators' machines: on this one they run at the lowest CPU
-        # priority so that the numbers are the server's cost, not chromium's software WebGL.
-        # Playwright starts chromium in a session of its own, and Linux's autogroup scheduler
-        # shares the CPU fairly between sessions whatever their processes' nice values: without
-        # lowering the group too, three tabs stalled the loop for up to 50 ms on 2 cores.
-        wrapper = os.path.join(tempfile.mkdtemp(prefix="evtau-bench-"), "chromium")
-        with open(wrapper, "w") as f:
-            f.write(
-                "#!/bin/sh\n"
-                "echo 19 > /proc/self/autogroup 2>/dev/null\n"
-                f'exec nice -n 19 {CHROMIUM} "$@"\n'
-            )
-        os.chmod(wrapper, 0o755)
+        wrapper = low_priority_chromium()
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=wrapper, args=ARGS)
             pages = []

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.bench import ARGS, CHROMIUM  # the same browser and flags as bench ui
+from groundstation.bench import ARGS, CHROMIUM, low_priority_chromium  # as bench ui does
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
 if not Path(CHROMIUM).exists():
@@ -52,7 +52,9 @@ def wait_for(pred, timeout=20.0, what="condition", explain=None):
 @pytest.fixture(scope="module")
 def browser():
     with playwright.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        # at the lowest priority: the browser stands for an operator's machine, and on 2 cores it
+        # would otherwise take CPU from the station's control loop under test
+        b = p.chromium.launch(executable_path=low_priority_chromium(), args=ARGS)
         yield b
         b.close()
 
