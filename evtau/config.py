@@ -104,11 +104,17 @@ class GuidanceConfig(Section):
         "feedforward: ν = J⁺(ṡ* − K e); derivative: the paper's printed form ν = −K J⁺e + J⁺ė",
         choices=("feedforward", "derivative"),
     )
+    K_schedule: str = param(
+        "tau",
+        "constant: K throughout (the paper's form); tau: K(t) = max(K, min(1/τ(t), settle_K)), the "
+        "error closing at least as fast as the gaps do (Eq. 1) and reaching the settling gain at Tg",
+        choices=("constant", "tau"),
+    )
     settle_s: float = param(
         2.0, "IBVS hold after Tg to remove the residual (0 disables settling)", unit="s", ge=0.0
     )
     settle_K: float = param(
-        4.0,
+        1.5,
         "IBVS gain while settling after Tg (the reference is then the goal)",
         unit="1/s",
         gt=0.0,

@@ -88,6 +88,20 @@ class TauServo:
         """Index of the main gap in the stacked gap vector."""
         return self.references.main
 
+    def gain(self, t: float) -> float:
+        """The IBVS gain K at ``t`` s (Eq. 3): ``settle_K`` after Tg; before, ``K`` or
+        (``K_schedule = "tau"``) max(K, min(1/τ(t), settle_K)) with τ the gaps' tau (Eq. 1–2) — the error is then
+        removed at least as fast as the gaps close, so a lag of the vehicle (or a gust) near Tg
+        is not left to the constant K's 1/K = 5 s, and the gain is continuous into settling."""
+        g = self.guidance
+        if t > g.Tg_s:
+            return g.settle_K
+        if g.K_schedule == "constant":
+            return g.K
+        # coupled gaps close at 1/(κτ) (Eq. 2): the slower of the two rates
+        rate = float(self.references.profile.closure_rate(t)) / max(1.0, g.kappa)
+        return max(g.K, min(rate, g.settle_K))
+
     def command(
         self,
         t: float,
@@ -108,7 +122,7 @@ class TauServo:
         J4 = reduced_interaction_matrix(interaction_matrix(s, planes), self.R_body_cam)
         cond = check_servo_lines(s, J4, self.guidance.max_condition) if check else float("nan")
         err_rate = None if gap_rates is None else np.asarray(gap_rates, dtype=float) - rate
-        K = self.guidance.K if t <= self.guidance.Tg_s else self.guidance.settle_K
+        K = self.gain(t)
         nu = servo_velocity(J4, gaps - ref, rate, K, law=self.guidance.law, error_rate=err_rate)
         v_body = self.R_body_cam @ nu[:3]
         sat = saturate(

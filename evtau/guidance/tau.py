@@ -66,6 +66,14 @@ class TauProfile:
         tail = q ** ((1.0 - 2.0 * k) / k) if k < 0.5 else np.ones_like(q)
         return np.where(q > 0.0, lead * tail, 0.0)
 
+    def closure_rate(self, t: np.ndarray | float) -> np.ndarray:
+        """1/τ(t) = −χ'(t)/χ(t) = 2t / (k (Tg² − t²)), 1/s: how fast the gap closes relative to
+        its size (Eq. 1); 0 at t = 0, growing without bound towards Tg (inf from Tg on)."""
+        t = np.clip(np.asarray(t, dtype=float), 0.0, None)
+        left = self.Tg**2 - t**2
+        safe = np.where(left > 0.0, left, 1.0)
+        return np.where(left > 0.0, 2.0 * t / (self.k * safe), np.inf)
+
     def t_peak(self) -> float:
         """Time of the largest |χ'|, where χ'' = 0: t = Tg √(k / (2 − k)) (Tg/√3 for k = 0.5)."""
         return self.Tg * float(np.sqrt(self.k / (2.0 - self.k)))

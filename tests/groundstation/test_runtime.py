@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,8 @@ from groundstation.headless import ManeuverSpec, fly
 from groundstation.oracle import OracleTracker
 from groundstation.runtime import Runtime
 from groundstation.vehicles.sim import SimWorld
+
+F450 = str(Path(__file__).resolve().parents[2] / "config" / "vehicles" / "f450.toml")
 
 
 def station(*overrides, oracle=True):
@@ -213,3 +216,28 @@ def test_a_line_silent_a_moment_still_counts_for_launch_but_not_one_silent_long(
     out.age_us[1] = int(1.2 * limit * 1e6)
     facts = rt._facts(world.state())
     assert len(facts.healthy_lines) == 2
+
+
+def test_tau_gain_schedule_removes_the_vehicle_lag_at_tg():
+    """Still air, perfect lines, the F450: the error closing with the gaps' tau halves the ρ gap
+    the PX4-like vehicle's lag leaves at Tg with the constant K = 0.2 (and meets the paper's)."""
+    out = {}
+    for schedule in ("constant", "tau"):
+        cfg = load_config(
+            F450,
+            [f"guidance.K_schedule={schedule}", "guidance.Tg_s=4", "sim.wind.gust_sigma_m_s=0"],
+        )
+        out[schedule] = fly(cfg, ManeuverSpec(), oracle=True)
+        assert out[schedule]["state"] == "done", out[schedule]
+    assert out["tau"]["gap_error_rho_px"] < 0.32
+    assert out["tau"]["gap_error_rho_px"] < 0.5 * out["constant"]["gap_error_rho_px"], out
+
+
+@pytest.mark.parametrize("vehicle", [None, F450], ids=["sitl-fitted", "f450"])
+def test_settling_holds_the_goal_in_gusts(vehicle):
+    """After Tg the IBVS hold (settle_K, with the outer velocity loop) converges and rejects the
+    default 0.1 m/s gusts; a settling gain of 4 made this loop oscillate (3 cm, growing)."""
+    cfg = load_config(vehicle, ["guidance.Tg_s=4", "guidance.settle_s=3"])
+    out = fly(cfg, ManeuverSpec(), oracle=True)
+    assert out["state"] == "done", out
+    assert out["pose_error_settled_m"] < 0.015, out

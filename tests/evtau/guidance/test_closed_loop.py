@@ -69,3 +69,26 @@ def test_gaps_follow_tau_and_camera_reaches_goal(Tg):
     assert np.all(max_dev[~big] < 2e-5)
     assert np.linalg.norm(p - goal_p) < 0.01
     assert abs(np.degrees(yaw - goal_yaw)) < 0.5
+
+
+def test_tau_gain_schedule_rises_from_k_to_the_settling_gain_at_tg():
+    seg = square_pad()
+    goal = lines_from_segments(seg, T_world_cam(np.array([0.0, 0.0, -1.0]), 0.0))
+    lines0 = lines_from_segments(seg, T_world_cam(np.array([0.1, 0.0, -2.5]), 0.2))
+    g = CFG.guidance.__class__(Tg_s=4.0, K=0.2, settle_K=1.5, K_schedule="tau")
+    servo = TauServo(goal, lines0, g, CFG.limits, R_BODY_CAM)
+    t = np.linspace(0.0, 4.0, 401)
+    K = np.array([servo.gain(x) for x in t])
+    assert K[0] == 0.2 and np.all(np.diff(K) >= 0.0)
+    # 1/τ = 2t / (k (Tg² − t²)) where it lies between the two gains
+    mid = (K > 0.2) & (K < 1.5)
+    np.testing.assert_allclose(K[mid], 2 * t[mid] / (0.5 * (16.0 - t[mid] ** 2)))
+    assert servo.gain(4.0) == 1.5 == servo.gain(4.5)  # continuous into settling
+    const = TauServo(
+        goal,
+        lines0,
+        CFG.guidance.__class__(Tg_s=4.0, K_schedule="constant"),
+        CFG.limits,
+        R_BODY_CAM,
+    )
+    assert {const.gain(x) for x in t} == {0.2} and const.gain(4.5) == const.guidance.settle_K

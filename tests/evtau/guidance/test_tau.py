@@ -96,3 +96,12 @@ def test_invalid_parameters(kwargs, message):
 def test_invalid_kappa():
     with pytest.raises(ValueError, match="kappa"):
         CoupledGaps(np.array([1.0]), TauProfile(2.0), kappa=0.0)
+
+
+@pytest.mark.parametrize("k", KS)
+def test_closure_rate_is_the_inverse_tau(k):
+    prof = TauProfile(4.0, k)
+    t = np.linspace(0.0, 3.95, 41)
+    np.testing.assert_allclose(prof.closure_rate(t), -prof.dr(t) / prof.r(t), rtol=1e-9, atol=1e-12)
+    assert prof.closure_rate(0.0) == 0.0
+    assert prof.closure_rate(4.0) == np.inf and prof.closure_rate(9.0) == np.inf
