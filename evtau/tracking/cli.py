@@ -2,7 +2,7 @@
 
 Usage::
 
-    evtau track sim --scene landing_pad --lighting good [--duration S] [--json] [--out F.csv]
+    evtau track sim --scene landing_pad --lighting good [--duration S] [--seeds N] [--json] [--out F.csv]
     evtau track FILE --lines "θ,ρ;θ,ρ;…" [--json] [--out F.json]   (any format evtau reads)
     evtau track RECORDING.h5 [--json]      (a ground-station recording: its own first lines)
 
@@ -371,6 +371,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--motion", choices=("descent", "hover"), default=None)
     parser.add_argument("--gate", type=float, default=3.0, help="lifetime correctness gate, px")
     parser.add_argument("--no-canny", action="store_true", help="skip the Canny metric")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="sim: fly seeds 0…N−1 (sim.seed) and report lifetime and error per seed and their "
+        "mean; the other metrics are seed 0's (one clutter run is one sample: seeds differ a lot)",
+    )
     parser.add_argument("--config", default=None, help="TOML config file")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     parser.add_argument("--out", default=None, help="write tracked lines over time (.csv/.json)")
@@ -382,16 +389,33 @@ def main(argv: list[str] | None = None) -> int:
         if ns.out is not None and Path(ns.out).suffix not in (".csv", ".json"):
             raise ValueError(f"--out: expected a .csv or .json file, got {ns.out!r}")
         if ns.source == "sim":
-            res = run_sim(
-                ns.scene,
-                ns.lighting,
-                ns.duration,
-                motion=ns.motion,
-                config_path=ns.config,
-                overrides=tuple(ns.set),
-                gate_px=ns.gate,
-                canny=not ns.no_canny,
-            )
+            if ns.seeds < 1:
+                raise ValueError(f"--seeds: expected ≥ 1, got {ns.seeds}")
+            runs = [
+                run_sim(
+                    ns.scene,
+                    ns.lighting,
+                    ns.duration,
+                    motion=ns.motion,
+                    config_path=ns.config,
+                    overrides=(*ns.set, f"sim.seed={seed}") if ns.seeds > 1 else tuple(ns.set),
+                    gate_px=ns.gate,
+                    canny=not ns.no_canny and seed == 0,
+                    record=seed == 0,
+                )
+                for seed in range(ns.seeds)
+            ]
+            res = runs[0]
+            if ns.seeds > 1:
+                mins = [r["lifetime"]["min"] for r in runs]
+                errs = [r["tracking_error_px"] for r in runs]
+                res["seeds"] = {
+                    "n": ns.seeds,
+                    "lifetime_min_by_seed": mins,
+                    "lifetime_min_mean": float(np.mean(mins)),
+                    "tracking_error_px_by_seed": errs,
+                    "tracking_error_px_mean": float(np.mean(errs)),
+                }
         else:
             res = run_file(ns.source, ns.lines, config_path=ns.config, overrides=tuple(ns.set))
         if ns.out:
@@ -420,6 +444,14 @@ def main(argv: list[str] | None = None) -> int:
             + ", ".join(f"{k} {v:.1%}" for k, v in out["lifetime"]["by_line"].items())
             + f"; min {out['lifetime']['min']:.1%}; false tracked max {out['false_tracked']['max']:.1%}"
         )
+        if "seeds" in out:
+            sd = out["seeds"]
+            print(
+                f"over seeds 0–{sd['n'] - 1}: lifetime min "
+                + ", ".join(f"{x:.1%}" for x in sd["lifetime_min_by_seed"])
+                + f" (mean {sd['lifetime_min_mean']:.1%}); tracking error mean "
+                f"{sd['tracking_error_px_mean']:.3f} px"
+            )
     else:
         print(
             f"{out['source']}: {out['n_events']} events, {out['duration_s']:.2f} s, "

@@ -64,3 +64,21 @@ def test_short_simulated_descent_in_gusts_is_tracked_within_one_pixel():
     assert r["tracking_error_px"] < 1.0, r["tracking_error_by_line_px"]
     assert r["lifetime"]["min"] > 0.9, r["lifetime"]
     assert r["false_tracked"]["max"] < 0.02, r["false_tracked"]
+
+
+def test_track_sim_over_seeds_reports_each_seed_and_their_mean(capsys):
+    import json
+
+    from evtau.tracking.cli import main
+
+    args = ["sim", "--scene", "office", "--duration", "0.4", "--no-canny", "--json"]
+    assert main([*args, "--seeds", "2"]) == 0
+    sd = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["seeds"]
+    assert sd["n"] == 2 and len(sd["lifetime_min_by_seed"]) == 2
+    assert sd["lifetime_min_mean"] == sum(sd["lifetime_min_by_seed"]) / 2
+    # each seed is its own flight: seed 1 alone gives the second entry
+    assert main([*args, "--set", "sim.seed=1"]) == 0
+    one = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert one["lifetime"]["min"] == sd["lifetime_min_by_seed"][1]
+    assert one["tracking_error_px"] == sd["tracking_error_px_by_seed"][1]
+    assert main([*args, "--seeds", "0"]) == 2  # refused with a reason

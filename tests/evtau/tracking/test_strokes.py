@@ -95,8 +95,11 @@ def _frames_run(tr, rng, camera, make, n_packets, t0=0):
 
 
 @pytest.mark.xfail(
-    reason="open: the running half width settles near 1.5 px, not 3, on this synthetic stroke (see the report)",
-    strict=False,
+    reason="open: the running half width starts at 0 and passes 1 px (from then on only pairs "
+    "within max(1 px, 35 %) of it are associated) after 2 pairs, at 1.5 px, and the 3 px pairs "
+    "are locked out; set from the first pair it passes, but the clutter lifetimes fell (4 seeds: "
+    "safety net 0.73 → 0.56, flying object 0.88 → 0.82, office 0.95 → 0.74)",
+    strict=True,
 )
 def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
     cfg = TrackerConfig(frame_events=400)
@@ -111,8 +114,9 @@ def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
 
 
 @pytest.mark.xfail(
-    reason="open: the running half width settles near 1.5 px, not 3, on this synthetic stroke (see the report)",
-    strict=False,
+    reason="open: a lone edge 0.5 px beyond the stroke's edge is taken for the stroke seen by "
+    "that edge (CAND_EDGE, shifted by the half width) and keeps confirming the line",
+    strict=True,
 )
 def test_line_pulled_off_its_stroke_is_reported_lost(rng, camera):
     cfg = TrackerConfig(frame_events=400, lost_missed_frames=3)
