@@ -3,8 +3,8 @@
 The runtime runs paced (500 steps/s of 2 ms packets) over the simulated hover; the loop rate is
 its steps per second and, since a loop that fell behind catches up in a burst, the lateness of
 the steps against their schedule is reported beside it. The dashboard refreshes at 30 fps
-(``image_fps`` from the intervals of the frames sent). The rate
-is measured first with no browser, then with three headless chromium tabs connected, in one run.
+(``image_fps`` from the intervals of the frames sent). The rate is measured first with no
+browser, then with three headless chromium tabs connected, in one run.
 """
 
 from __future__ import annotations

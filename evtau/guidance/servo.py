@@ -89,10 +89,12 @@ class TauServo:
         return self.references.main
 
     def gain(self, t: float) -> float:
-        """The IBVS gain K at ``t`` s (Eq. 3): ``settle_K`` after Tg; before, ``K`` or
-        (``K_schedule = "tau"``) max(K, min(1/τ(t), settle_K)) with τ the gaps' tau (Eq. 1–2) — the error is then
-        removed at least as fast as the gaps close, so a lag of the vehicle (or a gust) near Tg
-        is not left to the constant K's 1/K = 5 s, and the gain is continuous into settling."""
+        """The IBVS gain K at ``t`` s (Eq. 3): ``settle_K`` after Tg; before, ``K``, or with
+        ``K_schedule = "tau"`` max(K, min(1/τ(t), settle_K)), τ the gaps' tau (Eq. 1–2).
+
+        The error is then removed at least as fast as the gaps close: a lag of the vehicle (or a
+        gust) near Tg is not left to the constant K's 1/K = 5 s, and the gain is continuous into
+        settling."""
         g = self.guidance
         if t > g.Tg_s:
             return g.settle_K
