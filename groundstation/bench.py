@@ -10,6 +10,7 @@ browser, then with three headless chromium tabs connected, in one run.
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 
 import numpy as np
@@ -30,6 +31,7 @@ ARGS = [
 ]
 
 
+@functools.cache  # one wrapper script per process
 def low_priority_chromium() -> str:
     """The path of a script that runs Debian's chromium at the lowest CPU priority.
 
