@@ -92,7 +92,8 @@ F_SUPPORT, F_TRACKED_US, F_AGE_US, F_SILENT_US, F_EXTENT, F_GOOD_TH, F_GOOD_RH =
 # (µs), the motion requested beyond it (Hough px, decaying) and the time of that value (µs)
 F_BUD_TH, F_BUD_RH, F_BUD_T, F_EXCESS, F_EXCESS_T = 7, 8, 9, 10, 11
 F_THETA0 = 12  # θ of the line at the start (the rigid-pattern reference)
-N_FHEALTH = 13
+F_RHO0 = 13  # ρ of the line at the start
+N_FHEALTH = 14
 
 # reasons of a loss (H_LOST_WHY)
 LOST_NONE, LOST_MISSES, LOST_SILENT, LOST_COVARIANCE, LOST_MOTION, LOST_RIGID = 0, 1, 2, 3, 4, 5
@@ -195,6 +196,74 @@ def rigid_disagreement(l, theta, x, lost, fhealth):
     med = np.median(turns[:m])
     d = theta - fhealth[l, F_THETA0] - med
     return abs(d - math.pi * math.floor(d / math.pi + 0.5))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _det3(a):
+    return (
+        a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1])
+        - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+        + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0])
+    )
+
+
+@njit(cache=True, nogil=True)
+def pattern_line(l, x, lost, fhealth):
+    """Where the rigid pattern puts line l now, from the other tracked lines: (θ, ρ, ok).
+
+    Seen from a camera above it, the pattern moves in the image by a similarity (the vehicle's
+    yaw φ, its height as a scale s, its horizontal motion as a shift t), up to the small
+    perspective of a tilt. A line (θ0, ρ0) at the start is then at θ = θ0 + φ,
+    ρ = s ρ0 + t · (cos θ, sin θ). φ is the median turn of the other tracked lines (as in
+    :func:`rigid_disagreement`); (s, t) their least-squares fit, which needs at least three of
+    them with normals not all parallel. ``ok`` is False when they do not determine it.
+    """
+    n = x.shape[0]
+    th_a = np.empty(n)
+    rh_a = np.empty(n)
+    turns = np.empty(n)
+    m = 0
+    for k in range(n):
+        if k == l or lost[k]:
+            continue
+        d = x[k, 0] - fhealth[k, F_THETA0]
+        j = math.floor(d / math.pi + 0.5)
+        # the branch of (θ, ρ) ≡ (θ + π, −ρ) next to the line's start
+        th_a[m] = x[k, 0] - j * math.pi
+        rh_a[m] = x[k, 1] if (int(j) % 2) == 0 else -x[k, 1]
+        turns[m] = th_a[m] - fhealth[k, F_THETA0]
+        m += 1
+    if m < 3:
+        return math.nan, math.nan, False
+    phi = np.median(turns[:m])
+    # normal equations of rh_a = s ρ0 + tx cos θ + ty sin θ over the m lines
+    a = np.zeros((3, 3))
+    b = np.zeros(3)
+    mm = 0
+    for k in range(n):
+        if k == l or lost[k]:
+            continue
+        r = (fhealth[k, F_RHO0], math.cos(th_a[mm]), math.sin(th_a[mm]))
+        for i in range(3):
+            b[i] += r[i] * rh_a[mm]
+            for j in range(3):
+                a[i, j] += r[i] * r[j]
+        mm += 1
+    det = _det3(a)
+    scale = a[0, 0] * a[1, 1] * a[2, 2]
+    if not (abs(det) > 1e-6 * scale) or scale <= 0.0:
+        return math.nan, math.nan, False
+    sol = np.empty(3)
+    for c in range(3):  # Cramer's rule (3 × 3; numba's solve needs scipy)
+        col = a[:, c].copy()
+        a[:, c] = b
+        sol[c] = _det3(a) / det
+        a[:, c] = col
+    if not 0.5 < sol[0] < 2.0:
+        return math.nan, math.nan, False
+    th = fhealth[l, F_THETA0] + phi
+    rh = sol[0] * fhealth[l, F_RHO0] + sol[1] * math.cos(th) + sol[2] * math.sin(th)
+    return th, rh, True
 
 
 @njit(cache=True, nogil=True)
@@ -448,6 +517,14 @@ def process_packet(
                 fcount[4] = ti
                 counters[C_FRAMES] += 1
                 for l in range(n_lines):
+                    if lost[l] and rigid_tol > 0.0:
+                        # a lost line rides with its pattern: the frame looks for it where the
+                        # other lines put it, not where it was lost (the vehicle moved since)
+                        pth, prh, pok = pattern_line(l, x, lost, fhealth)
+                        if pok:
+                            x[l, 0] = pth
+                            x[l, 1] = prh
+                            _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
                     if (
                         health[l, H_PAIRS] == 0
                         and not lost[l]

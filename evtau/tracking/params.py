@@ -167,8 +167,9 @@ class TrackerConfig(Section):
         2.0,
         "The tracked lines are one rigid pattern: a lost line is not re-acquired on a candidate "
         "whose θ turned from the line's start by more than this beyond the median turn of the "
-        "other tracked lines, and a tracked line turned by more than twice this is lost (0 "
-        "disables: lines picked from unrelated objects)",
+        "other tracked lines, a tracked line turned by more than twice this is lost, and a lost "
+        "line is held where the other lines put it (0 disables: lines picked from unrelated "
+        "objects)",
         unit="deg",
         ge=0.0,
     )

@@ -38,6 +38,7 @@ from evtau.tracking.packet import (
     F_BUD_TH,
     F_GOOD_RH,
     F_GOOD_TH,
+    F_RHO0,
     F_SUPPORT,
     F_THETA0,
     F_TRACKED_US,
@@ -319,6 +320,7 @@ class LineTracker:
         self._fh[:, F_GOOD_TH] = self._x[:, 0]
         self._fh[:, F_GOOD_RH] = self._x[:, 1]
         self._fh[:, F_THETA0] = self._x[:, 0]
+        self._fh[:, F_RHO0] = self._x[:, 1]
         self._fh[:, F_BUD_T] = -1.0  # no event yet
         self._fh[:, F_BUD_TH] = self._x[:, 0]  # the rate-limited reference starts on the line
         self._fh[:, F_BUD_RH] = self._x[:, 1]

@@ -13,7 +13,7 @@ from evtau.tracking.frame_tracker import (
     FrameTrackerState,
     frame_candidates,
 )
-from evtau.tracking.packet import F_THETA0, N_FHEALTH, rigid_disagreement
+from evtau.tracking.packet import F_RHO0, F_THETA0, N_FHEALTH, pattern_line, rigid_disagreement
 
 CX, CY = 172.5, 129.5
 
@@ -75,6 +75,39 @@ def test_rigid_disagreement_compares_a_line_turn_with_the_others_median():
     # fewer than two other tracked lines: undefined (one line could itself be wrong)
     lost[1] = lost[2] = 1
     assert math.isnan(rigid_disagreement(3, x[3, 0], x, lost, fh))
+
+
+def _moved(lines0, phi, s, t):
+    """Lines (θ, ρ) of a pattern after the image similarity x' = s R(φ) x + t."""
+    th = lines0[:, 0] + phi
+    rh = s * lines0[:, 1] + t[0] * np.cos(th) + t[1] * np.sin(th)
+    return np.column_stack([th, rh])
+
+
+def test_pattern_line_puts_a_lost_line_where_the_other_lines_put_it():
+    # the 4 sides of a square pad; the vehicle yawed 7°, climbed (scale 0.8) and drifted
+    lines0 = np.array([[0.0, 40.0], [math.pi / 2, 35.0], [0.0, -45.0], [math.pi / 2, -38.0]])
+    fh = np.zeros((4, N_FHEALTH))
+    fh[:, F_THETA0], fh[:, F_RHO0] = lines0[:, 0], lines0[:, 1]
+    now = _moved(lines0, math.radians(7.0), 0.8, (6.0, -4.0))
+    x = now.copy()
+    x[1] = (x[1, 0] + math.pi, -x[1, 1])  # the flipped representation of the same line
+    x[3] = (0.3, 99.0)  # line 3 was lost somewhere else
+    lost = np.array([0, 0, 0, 1], dtype=np.int8)
+    th, rh, ok = pattern_line(3, x, lost, fh)
+    assert ok and math.isclose(th, now[3, 0], abs_tol=1e-9) and math.isclose(rh, now[3, 1])
+    # one of three others misplaced by 2 px moves the prediction by about that, not more
+    x[0, 1] += 2.0
+    th, rh, ok = pattern_line(3, x, lost, fh)
+    assert ok and abs(rh - now[3, 1]) < 2.5
+    # fewer than three other tracked lines: not determined
+    lost[1] = 1
+    assert not pattern_line(3, x, lost, fh)[2]
+    # three parallel others do not tell the shift along them: not determined either
+    par = np.array([[0.0, 40.0], [0.0, 0.0], [0.0, -45.0], [math.pi / 2, -38.0]])
+    fh[:, F_THETA0], fh[:, F_RHO0] = par[:, 0], par[:, 1]
+    x = _moved(par, 0.1, 1.1, (3.0, 2.0))
+    assert not pattern_line(3, x, np.array([0, 0, 0, 1], dtype=np.int8), fh)[2]
 
 
 def _edge_pixels(rho, pol, rng, n=150):

@@ -159,3 +159,30 @@ def test_from_config_and_bench_json(capsys):
     ):
         assert key in r
     assert set(r["events_per_s_by_lines"]) == {"4", "8", "16", "32"}
+
+
+def test_lost_line_rides_with_its_pattern_and_is_reacquired_where_it_reappears():
+    # the square turns 12° and shifts ~15 px while one side is occluded for 0.7 s: the lost side
+    # is held where the three others put it, so it is found again as soon as it reappears
+    square = square_pattern(60.0)
+    kw = dict(omega_rad_s=0.3, amplitude_px=(15.0, 10.0), frequency_hz=0.5)
+    scene = MovingSegments(square, **kw)
+    three = MovingSegments(square[:3], **kw).events(1.4, seed=1)
+    side = MovingSegments(square[3:], **kw).events(1.4, noise_rate_hz=0.0, seed=2)
+    side = side[(side["t"] < 300_000) | (side["t"] >= 1_000_000)]
+    events = np.sort(np.concatenate([three, side]), order="t")
+    tr = LineTracker(TrackerConfig(), scene.camera, scene.lines_at(0))
+    t = events["t"]
+    idx = np.searchsorted(t, np.arange(0, 1_400_001, 1000))
+    held, back = [], None
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
+        out = tr.process(events[a:b])
+        err = line_error_px(out.lines_px, scene.segments_at(out.t_us), scene.camera)
+        if 600_000 <= out.t_us < 1_000_000:
+            assert not out.tracked[3]
+            held.append(err[3])
+        if out.t_us >= 1_000_000 and back is None and out.tracked[3]:
+            back = out.t_us
+    assert max(held) < 2.0, max(held)  # the side moved by ~10 px meanwhile
+    assert back is not None and back - 1_000_000 < 50_000, back
+    assert out.tracked.all() and err.max() < 1.0, err
