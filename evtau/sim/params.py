@@ -125,7 +125,8 @@ class LightingPresets(Section):
 
 @dataclass(frozen=True)
 class WindConfig(Section):
-    """Mean wind plus Ornstein–Uhlenbeck gusts (off by default)."""
+    """Mean wind (none by default) plus Ornstein–Uhlenbeck gusts (light by default: a hovering
+    vehicle drifts a little, so the camera sees its lines)."""
 
     mean_ned_m_s: Vec3 = param((0.0, 0.0, 0.0), "Mean wind velocity, NED", unit="m/s")
     gust_sigma_m_s: float = param(0.1, "Gust standard deviation per axis", unit="m/s", ge=0.0)
