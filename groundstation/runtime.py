@@ -509,7 +509,16 @@ class Runtime:
     def _servo(self, t: float, state: VehicleState) -> None:
         lines = self.virtual_lines(self.output.lines_px, state)
         tm = self.maneuver.elapsed(t)
-        cmd = self.servo.command(tm, lines, self.planes(state))
+        planes = self.planes(state)
+        # a lost line's held estimate is reported but does not steer — unless fewer than three
+        # are tracked (the grace of limits.tracker_loss_s) or the tracked ones are degenerate
+        use = self.output.tracked
+        try:
+            cmd = self.servo.command(tm, lines, planes, use=use if use.sum() >= 3 else None)
+        except ServoError:
+            if use.all() or use.sum() < 3:
+                raise
+            cmd = self.servo.command(tm, lines, planes)
         v = cmd.v_body
         if self.guidance.velocity_kp > 0 or self.guidance.velocity_ki > 0:
             v_level = rot_z(state.yaw).T @ state.velocity_ned_m_s
