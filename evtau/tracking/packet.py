@@ -22,7 +22,7 @@ from evtau.tracking import ekf as _ekf
 from evtau.tracking import event_tracker as _event_tracker
 from evtau.tracking import frame_tracker as _frame_tracker
 from evtau.tracking._numba_cache import drop_stale_cache
-from evtau.tracking.ekf import ekf_update, innovation_distance2
+from evtau.tracking.ekf import ekf_update, innovation, innovation_distance2
 from evtau.tracking.event_tracker import (
     _MIN_PER_POLARITY,
     ACCEPTED,
@@ -69,7 +69,8 @@ P_STALEAGE, P_THINFRAMES, P_EDGEVAR, P_MINEXTENT, P_EXTGAIN = 34, 35, 36, 37, 38
 P_UNKHW, P_RATETH, P_RATERH, P_SLACKTH, P_SLACKRH, P_EXCESS = 39, 40, 41, 42, 43, 44
 P_THINSEP, P_THINEVID, P_MAXRESID, P_INNOV2, P_INNOVFLOOR, P_RIGID = 45, 46, 47, 48, 49, 50
 P_PAIRPOL = 51
-N_PARAMS = 52
+P_RIDERH, P_RIDEHOLD = 52, 53
+N_PARAMS = 54
 
 # counters (per packet)
 C_PRED, C_UPD, C_MULTI, C_NONE, C_SPUR, C_FRAMES, C_REACQ, C_EVENT, C_FRAME_EV = range(9)
@@ -358,6 +359,9 @@ def process_packet(
     max_resid = prm[P_MAXRESID]
     rigid_tol = prm[P_RIGID]
     wknown = np.empty(n_lines, dtype=np.int64)
+    riding = np.zeros(n_lines, dtype=np.int8)  # a lost line placed by its pattern this frame
+    ride_rh = prm[P_RIDERH]
+    ride_hold = prm[P_RIDEHOLD]
     gates = np.empty(n_lines)
     for l in range(n_lines):
         gates[l] = gate + hw[l]
@@ -521,6 +525,7 @@ def process_packet(
                         # a lost line rides with its pattern: the frame looks for it where the
                         # other lines put it, not where it was lost (the vehicle moved since)
                         pth, prh, pok = pattern_line(l, x, lost, fhealth)
+                        riding[l] = 1 if pok else 0
                         if pok:
                             x[l, 0] = pth
                             x[l, 1] = prh
@@ -610,7 +615,16 @@ def process_packet(
                         fl = prm[P_INNOVFLOOR]
                         g_th = prm[P_RMINTH] + (fl / scale) ** 2
                         g_rh = prm[P_RMINRH] + extra + fl * fl
-                        if lost[l]:
+                        since_us = float(ti - health[l, H_LAST_UPDATE_T])
+                        if lost[l] and riding[l] and ride_rh > 0.0 and since_us < ride_hold:
+                            # placed by its pattern: re-acquired only where the pattern puts it,
+                            # not on the clutter beside it that made it lost; after ride_hold
+                            # (the pattern's fit may be off: perspective, a dragged line) as
+                            # below
+                            d_rh = innovation(x[l, 0], x[l, 1], cand[l, 0], cand[l, 1])[1]
+                            if abs(d_rh) > ride_rh:
+                                votes = 0.0
+                        elif lost[l]:
                             since_s = max(float(ti - health[l, H_LAST_UPDATE_T]), 0.0) * 1e-6
                             g_th += (rate_th * since_s) ** 2
                             g_rh += (rate_rh * since_s) ** 2

@@ -173,6 +173,21 @@ class TrackerConfig(Section):
         unit="deg",
         ge=0.0,
     )
+    pattern_gate_px: float = param(
+        2.5,
+        "A lost line held where its rigid pattern puts it is re-acquired only on a candidate "
+        "within this of there (in ρ; θ: rigid_tolerance_deg); 0: within the innovation gate "
+        "from the start",
+        unit="px",
+        ge=0.0,
+    )
+    pattern_hold_ms: float = param(
+        200.0,
+        "… for this long after its last update; then within the innovation gate grown with "
+        "the time since",
+        unit="ms",
+        ge=0.0,
+    )
     theta_scale_px: float = param(
         100.0, "Weight of θ in the Manhattan Hough distance |Δθ|·s + |Δρ|", unit="px/rad", gt=0.0
     )

@@ -90,6 +90,8 @@ from evtau.tracking.packet import (
     P_RATETH,
     P_REACH,
     P_REL,
+    P_RIDEHOLD,
+    P_RIDERH,
     P_RIGID,
     P_RMINRH,
     P_RMINTH,
@@ -278,6 +280,8 @@ class LineTracker:
         p[P_INNOVFLOOR] = c.innovation_floor_px
         p[P_RIGID] = math.radians(c.rigid_tolerance_deg)
         p[P_PAIRPOL] = c.stroke_pair_polarity
+        p[P_RIDERH] = c.pattern_gate_px
+        p[P_RIDEHOLD] = c.pattern_hold_ms * 1000.0
         p[P_EDGEVAR] = c.edge_observation_std_px**2
         p[P_MINEXTENT] = c.min_extent_ratio
         p[P_EXTGAIN] = c.extent_gain

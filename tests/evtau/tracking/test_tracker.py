@@ -186,3 +186,33 @@ def test_lost_line_rides_with_its_pattern_and_is_reacquired_where_it_reappears()
     assert max(held) < 2.0, max(held)  # the side moved by ~10 px meanwhile
     assert back is not None and back - 1_000_000 < 50_000, back
     assert out.tracked.all() and err.max() < 1.0, err
+
+
+def _false_tracked_ms_with_a_decoy(cfg):
+    # one side of the square vanishes at 0.3 s and a parallel decoy (a ball's rim, a strand)
+    # shows 7 px beside it for 0.25 s; the side is back at 0.6 s
+    square = square_pattern(60.0)
+    kw = dict(omega_rad_s=0.3, amplitude_px=(15.0, 10.0), frequency_hz=0.5)
+    scene = MovingSegments(square, **kw)
+    three = MovingSegments(square[:3], **kw).events(1.0, seed=1)
+    side = MovingSegments(square[3:], **kw).events(1.0, noise_rate_hz=0.0, seed=2)
+    side = side[(side["t"] < 300_000) | (side["t"] >= 600_000)]
+    decoy = MovingSegments(square[3:], center_px=(-7.0, 0.0), **kw)
+    decoy_ev = decoy.events(0.25, noise_rate_hz=0.0, seed=3, t0_us=300_000)
+    events = np.sort(np.concatenate([three, side, decoy_ev]), order="t")
+    tr = LineTracker(cfg, scene.camera, scene.lines_at(0))
+    idx = np.searchsorted(events["t"], np.arange(0, 1_000_001, 1000))
+    bad = 0
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
+        out = tr.process(events[a:b])
+        err = line_error_px(out.lines_px, scene.segments_at(out.t_us), scene.camera)
+        bad += int(out.tracked[3] and err[3] > 3.0)
+    return bad, out, err
+
+
+def test_lost_line_is_not_reacquired_on_clutter_beside_where_its_pattern_puts_it():
+    bad, out, err = _false_tracked_ms_with_a_decoy(TrackerConfig())
+    assert bad <= 150, bad
+    assert out.tracked.all() and err.max() < 1.0, err
+    # re-acquired within the innovation gate alone, it follows the decoy twice as long
+    assert _false_tracked_ms_with_a_decoy(TrackerConfig(pattern_gate_px=0.0))[0] >= 2 * bad
