@@ -97,8 +97,9 @@ def _frames_run(tr, rng, camera, make, n_packets, t0=0):
 @pytest.mark.xfail(
     reason="open: the running half width starts at 0 and passes 1 px (from then on only pairs "
     "within max(1 px, 35 %) of it are associated) after 2 pairs, at 1.5 px, and the 3 px pairs "
-    "are locked out; set from the first pair it passes, but the clutter lifetimes fell (4 seeds: "
-    "safety net 0.73 → 0.56, flying object 0.88 → 0.82, office 0.95 → 0.74)",
+    "are locked out; set from the first pair it passes, but a first pair from clutter then sets "
+    "a wrong width and the clutter lifetimes fall (8 seeds: safety net 0.89 → 0.84, office "
+    "0.96 → 0.87, one seed 0.32)",
     strict=True,
 )
 def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
