@@ -120,6 +120,19 @@ class GuidanceConfig(Section):
         gt=0.0,
         le=50.0,
     )
+    lost_line_hold_s: float = param(
+        0.2,
+        "A line the tracker lost keeps steering at full weight this long (a short dropout does "
+        "not jolt the command) …",
+        unit="s",
+        ge=0.0,
+    )
+    lost_line_fade_s: float = param(
+        0.5,
+        "… then its weight fades to 0 over this (its held estimate does not steer for long)",
+        unit="s",
+        ge=0.0,
+    )
     velocity_kp: float = param(
         2.0, "Outer velocity loop P gain on the measured velocity (0: off)", ge=0.0, le=10.0
     )

@@ -190,6 +190,7 @@ class Runtime:
         self._last_event_t = float("nan")
         self._last_estimate_t = float("nan")
         self._short_of_lines_since = float("nan")
+        self._lost_since: np.ndarray | None = None  # when each line was lost (s), NaN: tracked
         self.lateness_s: collections.deque[float] = collections.deque(maxlen=20_000)
         """Paced: how late each recent step finished against its schedule, s (see bench ui)."""
         self.recorder: Recorder | None = None
@@ -500,6 +501,7 @@ class Runtime:
             self.goal_lines, lines0, self.guidance, self.config.limits, self.R_body_cam
         )
         self.maneuver.launch(t)
+        self._lost_since = None
         self.compensator = VelocityCompensator(self.guidance.velocity_kp, self.guidance.velocity_ki)
         self._gaps.clear()
         self._last_estimate_t = t
@@ -510,15 +512,7 @@ class Runtime:
         lines = self.virtual_lines(self.output.lines_px, state)
         tm = self.maneuver.elapsed(t)
         planes = self.planes(state)
-        # a lost line's held estimate is reported but does not steer — unless fewer than three
-        # are tracked (the grace of limits.tracker_loss_s) or the tracked ones are degenerate
-        use = self.output.tracked
-        try:
-            cmd = self.servo.command(tm, lines, planes, use=use if use.sum() >= 3 else None)
-        except ServoError:
-            if use.all() or use.sum() < 3:
-                raise
-            cmd = self.servo.command(tm, lines, planes)
+        cmd = self.servo.command(tm, lines, planes, weights=self._steering_weights(t))
         v = cmd.v_body
         if self.guidance.velocity_kp > 0 or self.guidance.velocity_ki > 0:
             v_level = rot_z(state.yaw).T @ state.velocity_ned_m_s
@@ -540,6 +534,23 @@ class Runtime:
         self.summary["peak_speed"] = max(
             self.summary.get("peak_speed", 0.0), float(np.linalg.norm(cmd.v_body))
         )
+
+    def _steering_weights(self, t: float) -> np.ndarray | None:
+        """How much each line steers: 1 while tracked; a lost line keeps 1 for
+        ``guidance.lost_line_hold_s``, then fades to 0 over ``lost_line_fade_s`` (its held
+        estimate must not steer the vehicle onto a wrong pose). None (all steer) while fewer
+        than three would."""
+        tracked = np.asarray(self.output.tracked, dtype=bool)
+        since = self._lost_since
+        if since is None or since.shape != tracked.shape:
+            since = self._lost_since = np.full(tracked.shape, np.nan)
+        since[tracked] = np.nan
+        since[~tracked & np.isnan(since)] = t
+        g = self.guidance
+        age = np.where(np.isnan(since), 0.0, t - np.nan_to_num(since)) - g.lost_line_hold_s
+        fade = max(g.lost_line_fade_s, 1e-9)
+        w = np.clip(1.0 - age / fade, 0.0, 1.0)
+        return w if int(np.count_nonzero(w)) >= 3 else None
 
     def _finish(self, t: float, state: VehicleState) -> None:
         self._send_zero()

@@ -112,34 +112,43 @@ class TauServo:
         *,
         check: bool = True,
         gap_rates: np.ndarray | None = None,
-        use: np.ndarray | None = None,
+        weights: np.ndarray | None = None,
     ) -> ServoCommand:
         """The command at ``t`` s for tracked ``lines`` (N, 2) on planes (N, 4) or (4,).
 
         ``gap_rates`` (2N,), the measured gap velocities, is needed by the ``derivative`` law only.
-        ``use`` (N,) bool: the lines that steer (the tracker's tracked lines: a lost line's held
-        estimate must not); all when None. The gaps of every line are reported.
+        ``weights`` (N,) in [0, 1]: how much each line steers (weighted least squares of Eq. 3;
+        a lost line's held estimate fades out); all 1 when None. Lines of weight 0 only report
+        their gaps; at least three must steer.
         Raises :class:`evtau.guidance.ibvs.ServoError` if the lines cannot servo (with check=True).
         """
         s = features_near_goal(np.atleast_2d(lines), self.goal)
         gaps = (s - self.goal).reshape(-1)
         ref, rate = self.references.reference(t)
         J4 = reduced_interaction_matrix(interaction_matrix(s, planes), self.R_body_cam)
-        rows = slice(None)
-        s_use = s
-        if use is not None:
-            m = np.asarray(use, dtype=bool)
-            if m.shape != (s.shape[0],):
-                raise ValueError(f"use: expected shape ({s.shape[0]},), got {m.shape}")
-            if not m.all():
-                rows = np.repeat(m, 2)
-                s_use = s[m]
-        J4u = J4[rows]
-        cond = check_servo_lines(s_use, J4u, self.guidance.max_condition) if check else float("nan")
-        err_rate = None if gap_rates is None else (np.asarray(gap_rates, dtype=float) - rate)[rows]
+        w = np.ones(s.shape[0])
+        if weights is not None:
+            w = np.asarray(weights, dtype=float)
+            if w.shape != (s.shape[0],) or not np.all((w >= 0.0) & (w <= 1.0)):
+                raise ValueError(f"weights: expected ({s.shape[0]},) values in [0, 1], got {w}")
+        on = w > 0.0
+        cond = (
+            check_servo_lines(s[on], J4[np.repeat(on, 2)], self.guidance.max_condition)
+            if check
+            else float("nan")
+        )
+        w2 = np.repeat(w, 2)
+        err_rate = None
+        if gap_rates is not None:
+            err_rate = (np.asarray(gap_rates, dtype=float) - rate) * w2
         K = self.gain(t)
         nu = servo_velocity(
-            J4u, (gaps - ref)[rows], rate[rows], K, law=self.guidance.law, error_rate=err_rate
+            J4 * w2[:, None],
+            (gaps - ref) * w2,
+            rate * w2,
+            K,
+            law=self.guidance.law,
+            error_rate=err_rate,
         )
         v_body = self.R_body_cam @ nu[:3]
         sat = saturate(

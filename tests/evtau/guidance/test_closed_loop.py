@@ -95,24 +95,27 @@ def test_tau_gain_schedule_rises_from_k_to_the_settling_gain_at_tg():
 
 
 def test_a_lost_line_held_somewhere_else_does_not_steer():
-    # the tracker holds a lost line where it last saw it (or where its pattern puts it): with
-    # ``use`` the command comes from the tracked lines only, whatever that estimate is
+    # the tracker holds a lost line where it last saw it (or where its pattern puts it): at weight
+    # 0 the command comes from the other lines only, whatever that estimate is
     seg = square_pad()
     goal = lines_from_segments(seg, T_world_cam(np.array([0.0, 0.0, -1.0]), 0.0))
     T = T_world_cam(np.array([0.2, -0.1, -2.0]), 0.3)
     lines = lines_from_segments(seg, T)
     servo = TauServo(goal, lines, CFG.guidance.__class__(Tg_s=4.0), CFG.limits, R_BODY_CAM)
     planes = planes_in_camera(GROUND, T)[0]
-    use = np.array([True, True, True, False])
+    w = np.array([1.0, 1.0, 1.0, 0.0])
     held = lines.copy()
     held[3, 1] += 20.0 / CFG.camera.fx  # 20 px off (lines in normalised units): a stale estimate
-    exact = servo.command(1.0, lines, planes, use=use)
-    steered = servo.command(1.0, held, planes, use=use)
+    exact = servo.command(1.0, lines, planes, weights=w)
+    steered = servo.command(1.0, held, planes, weights=w)
     np.testing.assert_allclose(steered.v_body, exact.v_body, atol=1e-12)
     assert steered.yaw_rate == pytest.approx(exact.yaw_rate, abs=1e-12)
     assert steered.gaps[7] == pytest.approx(exact.gaps[7] + 20.0 / CFG.camera.fx)  # reported
-    # without the mask the stale line pulls the command away
+    # at full weight the stale line pulls the command away; half weight, part of the way
     pulled = servo.command(1.0, held, planes)
-    assert np.linalg.norm(pulled.v_body - exact.v_body) > 0.05
-    with pytest.raises(ValueError, match="use"):
-        servo.command(1.0, lines, planes, use=use[:3])
+    half = servo.command(1.0, held, planes, weights=[1.0, 1.0, 1.0, 0.5])
+    d_full = np.linalg.norm(pulled.v_body - exact.v_body)
+    assert d_full > 0.05
+    assert 0.1 * d_full < np.linalg.norm(half.v_body - exact.v_body) < d_full
+    with pytest.raises(ValueError, match="weights"):
+        servo.command(1.0, lines, planes, weights=w[:3])
