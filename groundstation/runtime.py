@@ -511,8 +511,7 @@ class Runtime:
     def _servo(self, t: float, state: VehicleState) -> None:
         lines = self.virtual_lines(self.output.lines_px, state)
         tm = self.maneuver.elapsed(t)
-        planes = self.planes(state)
-        cmd = self.servo.command(tm, lines, planes, weights=self._steering_weights(t))
+        cmd = self.servo.command(tm, lines, self.planes(state), weights=self._steering_weights(t))
         v = cmd.v_body
         if self.guidance.velocity_kp > 0 or self.guidance.velocity_ki > 0:
             v_level = rot_z(state.yaw).T @ state.velocity_ned_m_s
@@ -547,9 +546,8 @@ class Runtime:
         since[tracked] = np.nan
         since[~tracked & np.isnan(since)] = t
         g = self.guidance
-        age = np.where(np.isnan(since), 0.0, t - np.nan_to_num(since)) - g.lost_line_hold_s
-        fade = max(g.lost_line_fade_s, 1e-9)
-        w = np.clip(1.0 - age / fade, 0.0, 1.0)
+        lost_for = np.where(tracked, 0.0, t - since)
+        w = np.clip(1.0 - (lost_for - g.lost_line_hold_s) / max(g.lost_line_fade_s, 1e-9), 0, 1)
         return w if int(np.count_nonzero(w)) >= 3 else None
 
     def _finish(self, t: float, state: VehicleState) -> None:

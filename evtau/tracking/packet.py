@@ -172,6 +172,28 @@ def _declare_lost(l, why, x, P, lost, health, fhealth, rmin_th, rmin_rh):
     fhealth[l, F_BUD_RH] = x[l, 1]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _other_lines(l, x, lost, fhealth):
+    """The tracked lines other than l, each in the branch of (θ, ρ) ≡ (θ + π, −ρ) next to its
+    start, with their starts: (θ (m,), ρ (m,), θ0 (m,), ρ0 (m,), m) in the first m entries."""
+    n = x.shape[0]
+    th_a = np.empty(n)
+    rh_a = np.empty(n)
+    th0 = np.empty(n)
+    rh0 = np.empty(n)
+    m = 0
+    for k in range(n):
+        if k == l or lost[k]:
+            continue
+        j = math.floor((x[k, 0] - fhealth[k, F_THETA0]) / math.pi + 0.5)
+        th_a[m] = x[k, 0] - j * math.pi
+        rh_a[m] = x[k, 1] if (int(j) % 2) == 0 else -x[k, 1]
+        th0[m] = fhealth[k, F_THETA0]
+        rh0[m] = fhealth[k, F_RHO0]
+        m += 1
+    return th_a, rh_a, th0, rh0, m
+
+
 @njit(cache=True, nogil=True)
 def rigid_disagreement(l, theta, x, lost, fhealth):
     """How far θ of line l turned from the turn of the other tracked lines (rad), or NaN.
@@ -183,18 +205,10 @@ def rigid_disagreement(l, theta, x, lost, fhealth):
     (defined with at least two: one other line could itself be the wrong one). Turns are taken
     modulo π (the line ≡ its flip).
     """
-    n = x.shape[0]
-    turns = np.empty(n)
-    m = 0
-    for k in range(n):
-        if k == l or lost[k]:
-            continue
-        d = x[k, 0] - fhealth[k, F_THETA0]
-        turns[m] = d - math.pi * math.floor(d / math.pi + 0.5)
-        m += 1
+    th_a, _, th0, _, m = _other_lines(l, x, lost, fhealth)
     if m < 2:
         return math.nan
-    med = np.median(turns[:m])
+    med = np.median(th_a[:m] - th0[:m])
     d = theta - fhealth[l, F_THETA0] - med
     return abs(d - math.pi * math.floor(d / math.pi + 0.5))
 
@@ -219,37 +233,19 @@ def pattern_line(l, x, lost, fhealth):
     :func:`rigid_disagreement`); (s, t) their least-squares fit, which needs at least three of
     them with normals not all parallel. ``ok`` is False when they do not determine it.
     """
-    n = x.shape[0]
-    th_a = np.empty(n)
-    rh_a = np.empty(n)
-    turns = np.empty(n)
-    m = 0
-    for k in range(n):
-        if k == l or lost[k]:
-            continue
-        d = x[k, 0] - fhealth[k, F_THETA0]
-        j = math.floor(d / math.pi + 0.5)
-        # the branch of (θ, ρ) ≡ (θ + π, −ρ) next to the line's start
-        th_a[m] = x[k, 0] - j * math.pi
-        rh_a[m] = x[k, 1] if (int(j) % 2) == 0 else -x[k, 1]
-        turns[m] = th_a[m] - fhealth[k, F_THETA0]
-        m += 1
+    th_a, rh_a, th0, rh0, m = _other_lines(l, x, lost, fhealth)
     if m < 3:
         return math.nan, math.nan, False
-    phi = np.median(turns[:m])
+    phi = np.median(th_a[:m] - th0[:m])
     # normal equations of rh_a = s ρ0 + tx cos θ + ty sin θ over the m lines
     a = np.zeros((3, 3))
     b = np.zeros(3)
-    mm = 0
-    for k in range(n):
-        if k == l or lost[k]:
-            continue
-        r = (fhealth[k, F_RHO0], math.cos(th_a[mm]), math.sin(th_a[mm]))
+    for k in range(m):
+        r = (rh0[k], math.cos(th_a[k]), math.sin(th_a[k]))
         for i in range(3):
-            b[i] += r[i] * rh_a[mm]
+            b[i] += r[i] * rh_a[k]
             for j in range(3):
                 a[i, j] += r[i] * r[j]
-        mm += 1
     det = _det3(a)
     scale = a[0, 0] * a[1, 1] * a[2, 2]
     if not (abs(det) > 1e-6 * scale) or scale <= 0.0:
@@ -615,7 +611,7 @@ def process_packet(
                         fl = prm[P_INNOVFLOOR]
                         g_th = prm[P_RMINTH] + (fl / scale) ** 2
                         g_rh = prm[P_RMINRH] + extra + fl * fl
-                        since_us = float(ti - health[l, H_LAST_UPDATE_T])
+                        since_us = max(float(ti - health[l, H_LAST_UPDATE_T]), 0.0)
                         if lost[l] and riding[l] and ride_rh > 0.0 and since_us < ride_hold:
                             # placed by its pattern: re-acquired only where the pattern puts it,
                             # not on the clutter beside it that made it lost; after ride_hold
@@ -625,7 +621,7 @@ def process_packet(
                             if abs(d_rh) > ride_rh:
                                 votes = 0.0
                         elif lost[l]:
-                            since_s = max(float(ti - health[l, H_LAST_UPDATE_T]), 0.0) * 1e-6
+                            since_s = since_us * 1e-6
                             g_th += (rate_th * since_s) ** 2
                             g_rh += (rate_rh * since_s) ** 2
                         d2 = innovation_distance2(

@@ -161,23 +161,37 @@ def test_from_config_and_bench_json(capsys):
     assert set(r["events_per_s_by_lines"]) == {"4", "8", "16", "32"}
 
 
+_SQUARE_MOTION = dict(omega_rad_s=0.3, amplitude_px=(15.0, 10.0), frequency_hz=0.5)
+
+
+def _square_missing_a_side(duration_s, gone_us, back_us, *extra):
+    """A turning, shifting square whose side 3 shows no events in [gone_us, back_us), plus
+    ``extra`` event arrays: (scene, time-ordered events)."""
+    square = square_pattern(60.0)
+    scene = MovingSegments(square, **_SQUARE_MOTION)
+    three = MovingSegments(square[:3], **_SQUARE_MOTION).events(duration_s, seed=1)
+    side = MovingSegments(square[3:], **_SQUARE_MOTION)
+    side = side.events(duration_s, noise_rate_hz=0.0, seed=2)
+    side = side[(side["t"] < gone_us) | (side["t"] >= back_us)]
+    events = np.sort(np.concatenate([three, side, *extra]), order="t")
+    return scene, events
+
+
+def _run_1ms(cfg, scene, events, end_us):
+    """Track ``events`` in 1 ms packets: (output, per-line error px) after each."""
+    tr = LineTracker(cfg, scene.camera, scene.lines_at(0))
+    idx = np.searchsorted(events["t"], np.arange(0, end_us + 1, 1000))
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
+        out = tr.process(events[a:b])
+        yield out, line_error_px(out.lines_px, scene.segments_at(out.t_us), scene.camera)
+
+
 def test_lost_line_rides_with_its_pattern_and_is_reacquired_where_it_reappears():
     # the square turns 12° and shifts ~15 px while one side is occluded for 0.7 s: the lost side
     # is held where the three others put it, so it is found again as soon as it reappears
-    square = square_pattern(60.0)
-    kw = dict(omega_rad_s=0.3, amplitude_px=(15.0, 10.0), frequency_hz=0.5)
-    scene = MovingSegments(square, **kw)
-    three = MovingSegments(square[:3], **kw).events(1.4, seed=1)
-    side = MovingSegments(square[3:], **kw).events(1.4, noise_rate_hz=0.0, seed=2)
-    side = side[(side["t"] < 300_000) | (side["t"] >= 1_000_000)]
-    events = np.sort(np.concatenate([three, side]), order="t")
-    tr = LineTracker(TrackerConfig(), scene.camera, scene.lines_at(0))
-    t = events["t"]
-    idx = np.searchsorted(t, np.arange(0, 1_400_001, 1000))
+    scene, events = _square_missing_a_side(1.4, 300_000, 1_000_000)
     held, back = [], None
-    for a, b in zip(idx[:-1], idx[1:], strict=True):
-        out = tr.process(events[a:b])
-        err = line_error_px(out.lines_px, scene.segments_at(out.t_us), scene.camera)
+    for out, err in _run_1ms(TrackerConfig(), scene, events, 1_400_000):
         if 600_000 <= out.t_us < 1_000_000:
             assert not out.tracked[3]
             held.append(err[3])
@@ -191,21 +205,11 @@ def test_lost_line_rides_with_its_pattern_and_is_reacquired_where_it_reappears()
 def _false_tracked_ms_with_a_decoy(cfg):
     # one side of the square vanishes at 0.3 s and a parallel decoy (a ball's rim, a strand)
     # shows 7 px beside it for 0.25 s; the side is back at 0.6 s
-    square = square_pattern(60.0)
-    kw = dict(omega_rad_s=0.3, amplitude_px=(15.0, 10.0), frequency_hz=0.5)
-    scene = MovingSegments(square, **kw)
-    three = MovingSegments(square[:3], **kw).events(1.0, seed=1)
-    side = MovingSegments(square[3:], **kw).events(1.0, noise_rate_hz=0.0, seed=2)
-    side = side[(side["t"] < 300_000) | (side["t"] >= 600_000)]
-    decoy = MovingSegments(square[3:], center_px=(-7.0, 0.0), **kw)
+    decoy = MovingSegments(square_pattern(60.0)[3:], center_px=(-7.0, 0.0), **_SQUARE_MOTION)
     decoy_ev = decoy.events(0.25, noise_rate_hz=0.0, seed=3, t0_us=300_000)
-    events = np.sort(np.concatenate([three, side, decoy_ev]), order="t")
-    tr = LineTracker(cfg, scene.camera, scene.lines_at(0))
-    idx = np.searchsorted(events["t"], np.arange(0, 1_000_001, 1000))
+    scene, events = _square_missing_a_side(1.0, 300_000, 600_000, decoy_ev)
     bad = 0
-    for a, b in zip(idx[:-1], idx[1:], strict=True):
-        out = tr.process(events[a:b])
-        err = line_error_px(out.lines_px, scene.segments_at(out.t_us), scene.camera)
+    for out, err in _run_1ms(cfg, scene, events, 1_000_000):
         bad += int(out.tracked[3] and err[3] > 3.0)
     return bad, out, err
 
