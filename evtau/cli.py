@@ -12,6 +12,7 @@ __all__ = ["main"]
 _COMMANDS = {
     ("bench", "sim"): ("evtau.sim.bench", "simulator speed, simulated s per wall s"),
     ("bench", "tracker"): ("evtau.tracking.bench", "line tracker events/s, estimate rate vs Hough"),
+    ("bench", "servo"): ("evtau.guidance.bench", "one velocity command, kernels vs plain numpy"),
     # no fixed target: the rest of the line (`sim` or a FILE) goes to the command
     ("track", ""): ("evtau.tracking.cli", "track lines: sim (with metrics) or an event FILE"),
     ("bench", "io"): ("evtau.events.bench", "event file read M ev/s per format, peak memory"),

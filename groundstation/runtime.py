@@ -39,11 +39,11 @@ from evtau.geometry.lines import (
     closest_representation,
     hough_from_normalized,
     line_through_rotation,
-    normalized_from_hough,
 )
 from evtau.guidance.compensation import VelocityCompensator
 from evtau.guidance.goal import lines_from_segments, planes_in_camera
 from evtau.guidance.ibvs import ServoError, saturate
+from evtau.guidance.kernels import virtual_lines
 from evtau.guidance.servo import TauServo
 from evtau.tracking.tracker import LineTracker, TrackerOutput
 from groundstation.maneuver import Action, Facts, Maneuver, ManeuverState, preflight_checks
@@ -425,9 +425,8 @@ class Runtime:
 
     def virtual_lines(self, lines_px: np.ndarray, state: VehicleState) -> np.ndarray:
         """Tracked pixel lines → normalized lines on the virtual image plane (Eq. 6–7)."""
-        n = normalized_from_hough(lines_px, self.camera.fx, self.camera.fy)
         R_vc = virtual_from_camera_rotation(state.roll, state.pitch, self.R_body_cam)
-        return line_through_rotation(n, R_vc)
+        return virtual_lines(lines_px, self.camera.fx, self.camera.fy, R_vc)
 
     def pixel_lines_from_virtual(self, lines: np.ndarray, state: VehicleState) -> np.ndarray:
         """Virtual-plane normalized lines → pixel-centred Hough lines of the real camera."""
@@ -540,6 +539,10 @@ class Runtime:
         estimate must not steer the vehicle onto a wrong pose). None (all steer) while fewer
         than three would."""
         tracked = np.asarray(self.output.tracked, dtype=bool)
+        if tracked.all():  # the common case, at every command: every line steers fully
+            if self._lost_since is not None:
+                self._lost_since[:] = np.nan
+            return None
         since = self._lost_since
         if since is None or since.shape != tracked.shape:
             since = self._lost_since = np.full(tracked.shape, np.nan)

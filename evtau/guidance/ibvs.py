@@ -15,17 +15,20 @@ law uses four columns: the linear velocity and the rate about the vehicle's vert
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from evtau.geometry.lines import as_lines, homogeneous_from_line
+from evtau.guidance.kernels import pinv, svd
 
 __all__ = [
     "ServoError",
     "check_servo_lines",
     "interaction_matrix",
     "reduced_interaction_matrix",
+    "refuse_unservoable",
     "saturate",
     "servo_velocity",
     "yaw_axis_in_camera",
@@ -96,20 +99,32 @@ def check_servo_lines(
     span 3-D, so the ρ rows cannot fix the three translations), or when J4 is ill-conditioned.
     """
     L = np.atleast_2d(as_lines(lines))
-    n = L.shape[0]
-    if n < 3:
-        raise ServoError(f"need at least 3 lines to servo, got {n}")
-    H = homogeneous_from_line(L)
-    sv = np.linalg.svd(H, compute_uv=False)
-    if sv[2] < 1e-3 * sv[0]:
+    if L.shape[0] < 3:
+        raise ServoError(f"need at least 3 lines to servo, got {L.shape[0]}")
+    sj = None if J4 is None else svd(J4)[1]
+    return refuse_unservoable(L.shape[0], svd(homogeneous_from_line(L))[1], sj, max_condition)
+
+
+def refuse_unservoable(
+    n_lines: int,
+    sv_lines: np.ndarray,
+    sv_J4: np.ndarray | None = None,
+    max_condition: float = 200.0,
+) -> float:
+    """:func:`check_servo_lines` from singular values already at hand: those of the lines'
+    homogeneous vectors (N, 3) and of J4 (or None). Returns cond(J4) (nan without it)."""
+    if n_lines < 3:
+        raise ServoError(f"need at least 3 lines to servo, got {n_lines}")
+    sv = np.asarray(sv_lines, dtype=float)
+    if not sv[2] >= 1e-3 * sv[0]:
         raise ServoError(
             "the lines are degenerate: all parallel or all through one point "
             f"(singular values of the line set {np.array2string(sv, precision=3)}); "
             "J is rank deficient"
         )
-    if J4 is None:
+    if sv_J4 is None:
         return float("nan")
-    sj = np.linalg.svd(np.asarray(J4, dtype=float), compute_uv=False)
+    sj = np.asarray(sv_J4, dtype=float)
     cond = float(sj[0] / sj[-1]) if sj[-1] > 0 else float("inf")
     if not cond <= max_condition:
         raise ServoError(
@@ -142,7 +157,7 @@ def servo_velocity(
             f"error and ref_rate: expected shape ({J.shape[0]},), got {e.shape}, {sd.shape}"
         )
     Kd = np.broadcast_to(np.asarray(K, dtype=float), e.shape)
-    Jp = np.linalg.pinv(J)
+    Jp = pinv(J)
     if law == "feedforward":
         return Jp @ (sd - Kd * e)
     if law == "derivative":
@@ -164,14 +179,18 @@ class Saturated:
 def saturate(
     v_body: np.ndarray, yaw_rate: float, max_speed: float, max_yaw_rate: float
 ) -> Saturated:
-    """Scale the whole command so |v| ≤ max_speed and |yaw rate| ≤ max_yaw_rate, keeping direction."""
+    """Scale the whole command so |v| ≤ max_speed and |yaw rate| ≤ max_yaw_rate, keeping direction.
+
+    A non-finite command becomes zero (scale 0)."""
     v = np.asarray(v_body, dtype=float)
-    if not (np.all(np.isfinite(v)) and np.isfinite(yaw_rate)):
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    yaw_rate = float(yaw_rate)
+    speed = math.hypot(x, y, z)
+    if not (math.isfinite(speed) and math.isfinite(yaw_rate)):
         return Saturated(np.zeros(3), 0.0, 0.0)
-    speed = float(np.linalg.norm(v))
     scale = 1.0
     if speed > max_speed:
         scale = max_speed / speed
     if abs(yaw_rate) * scale > max_yaw_rate:
         scale = max_yaw_rate / abs(yaw_rate)
-    return Saturated(v * scale, float(yaw_rate) * scale, scale)
+    return Saturated(v * scale, yaw_rate * scale, scale)

@@ -15,14 +15,15 @@ import numpy as np
 
 from evtau.config import GuidanceConfig, LimitsConfig
 from evtau.geometry.lines import as_lines
-from evtau.guidance.gaps import features_near_goal, gap_vector
+from evtau.guidance.gaps import gap_vector
 from evtau.guidance.ibvs import (
+    ServoError,
     check_servo_lines,
-    interaction_matrix,
-    reduced_interaction_matrix,
+    refuse_unservoable,
     saturate,
-    servo_velocity,
+    yaw_axis_in_camera,
 )
+from evtau.guidance.kernels import servo_solve
 from evtau.guidance.tau import CoupledGaps, TauProfile
 
 __all__ = ["ServoCommand", "TauServo"]
@@ -76,6 +77,7 @@ class TauServo:
         self.guidance = guidance
         self.limits = limits
         self.R_body_cam = np.asarray(R_body_cam, dtype=float)
+        self._yaw_axis = yaw_axis_in_camera(self.R_body_cam)
         gaps0 = gap_vector(lines0, self.goal)
         # the main gap: the largest ρ gap at t = 0 (the paper's Fig. 4a "main ρ gap")
         main = 1 + 2 * int(np.argmax(np.abs(gaps0[1::2])))
@@ -120,36 +122,28 @@ class TauServo:
         ``weights`` (N,) in [0, 1]: how much each line steers (weighted least squares of Eq. 3;
         a lost line's held estimate fades out); all 1 when None. Lines of weight 0 only report
         their gaps; at least three must steer.
-        Raises :class:`evtau.guidance.ibvs.ServoError` if the lines cannot servo (with check=True).
+        Raises :class:`evtau.guidance.ibvs.ServoError` if fewer than three lines steer and, with
+        ``check``, if they are degenerate or J is ill-conditioned.
         """
-        s = features_near_goal(np.atleast_2d(lines), self.goal)
-        gaps = (s - self.goal).reshape(-1)
+        lines = np.atleast_2d(lines)
+        n = lines.shape[0]
         ref, rate = self.references.reference(t)
-        J4 = reduced_interaction_matrix(interaction_matrix(s, planes), self.R_body_cam)
-        w = np.ones(s.shape[0])
-        if weights is not None:
-            w = np.asarray(weights, dtype=float)
-            if w.shape != (s.shape[0],) or not np.all((w >= 0.0) & (w <= 1.0)):
-                raise ValueError(f"weights: expected ({s.shape[0]},) values in [0, 1], got {w}")
-        on = w > 0.0
-        cond = (
-            check_servo_lines(s[on], J4[np.repeat(on, 2)], self.guidance.max_condition)
-            if check
-            else float("nan")
+        w = np.ones(n) if weights is None else weights
+        if self.guidance.law == "feedforward":  # Eq. 3: ν = J⁺(ṡ* − K e)
+            rate_term = rate
+        elif gap_rates is None:
+            raise ValueError("law 'derivative' needs gap_rates")
+        else:  # the paper's printed form: ν = −K J⁺ e + J⁺ ė
+            rate_term = np.asarray(gap_rates, dtype=float) - rate
+        s, gaps, nu, sv_lines, sv_J = servo_solve(
+            lines, self.goal, planes, self._yaw_axis, w, ref, rate_term, self.gain(t)
         )
-        w2 = np.repeat(w, 2)
-        err_rate = None
-        if gap_rates is not None:
-            err_rate = (np.asarray(gap_rates, dtype=float) - rate) * w2
-        K = self.gain(t)
-        nu = servo_velocity(
-            J4 * w2[:, None],
-            (gaps - ref) * w2,
-            rate * w2,
-            K,
-            law=self.guidance.law,
-            error_rate=err_rate,
-        )
+        n_on = int(np.count_nonzero(w))  # w is checked by servo_solve
+        cond = np.nan
+        if check:
+            cond = refuse_unservoable(n_on, sv_lines, sv_J, self.guidance.max_condition)
+        elif n_on < 3:
+            raise ServoError(f"need at least 3 lines to servo, got {n_on}")
         v_body = self.R_body_cam @ nu[:3]
         sat = saturate(
             v_body, nu[3], self.limits.max_speed_m_s, np.radians(self.limits.max_yaw_rate_deg_s)

@@ -47,15 +47,24 @@ class TauProfile:
         q = np.where(inside, 1.0 - (t / self.Tg) ** 2, 0.0)
         return t, q
 
-    def r(self, t: np.ndarray | float) -> np.ndarray:
+    # r, dr and closure_rate take a plain float on a path of their own: the servo asks for them at
+    # every command, and the array path costs ~20 numpy calls on a scalar
+
+    def r(self, t: np.ndarray | float) -> np.ndarray | float:
         """χ(t)/χ(0): 1 at t ≤ 0, 0 at t ≥ Tg (Eq. 1)."""
+        if isinstance(t, (int, float)):
+            return max(0.0, 1.0 - (max(t, 0.0) / self.Tg) ** 2) ** (1.0 / self.k)
         _, q = self._base(t)
         return q ** (1.0 / self.k)
 
-    def dr(self, t: np.ndarray | float) -> np.ndarray:
+    def dr(self, t: np.ndarray | float) -> np.ndarray | float:
         """χ'(t)/χ(0) in 1/s (Eq. 1)."""
-        t, q = self._base(t)
         k, Tg = self.k, self.Tg
+        if isinstance(t, (int, float)):
+            t = max(float(t), 0.0)
+            q = 1.0 - (t / Tg) ** 2
+            return -2.0 * t / (k * Tg**2) * q ** (1.0 / k - 1.0) if t < Tg and q > 0.0 else 0.0
+        t, q = self._base(t)
         return np.where(q > 0.0, -2.0 * t / (k * Tg**2) * q ** (1.0 / k - 1.0), 0.0)
 
     def ddr(self, t: np.ndarray | float) -> np.ndarray:
@@ -66,9 +75,13 @@ class TauProfile:
         tail = q ** ((1.0 - 2.0 * k) / k) if k < 0.5 else np.ones_like(q)
         return np.where(q > 0.0, lead * tail, 0.0)
 
-    def closure_rate(self, t: np.ndarray | float) -> np.ndarray:
+    def closure_rate(self, t: np.ndarray | float) -> np.ndarray | float:
         """1/τ(t) = −χ'(t)/χ(t) = 2t / (k (Tg² − t²)), 1/s: how fast the gap closes relative to
         its size (Eq. 1); 0 at t = 0, growing without bound towards Tg (inf from Tg on)."""
+        if isinstance(t, (int, float)):
+            t = max(float(t), 0.0)
+            left = self.Tg**2 - t**2
+            return 2.0 * t / (self.k * left) if left > 0.0 else float("inf")
         t = np.clip(np.asarray(t, dtype=float), 0.0, None)
         left = self.Tg**2 - t**2
         safe = np.where(left > 0.0, left, 1.0)
