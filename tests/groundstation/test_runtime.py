@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from evtau.config import load_config
+from evtau.events.dtype import EVENT_DTYPE
 from groundstation.headless import ManeuverSpec, fly
 from groundstation.oracle import OracleTracker
 from groundstation.runtime import Runtime
@@ -146,23 +147,35 @@ def test_a_failing_step_is_reported_and_the_loop_goes_on():
         rt.stop()
 
 
+class _StallingClock:
+    """A source with no events that stalls once: the pacing under test, not the simulator (whose
+    camera alone may not keep real time on a slow machine)."""
+
+    def __init__(self, camera, stall_at_call: int, stall_s: float) -> None:
+        self.camera, self.t, self.calls = camera, 0.0, 0
+        self.stall_at_call, self.stall_s = stall_at_call, stall_s
+
+    def now(self) -> float:
+        return self.t
+
+    def read(self, t_until_s: float) -> np.ndarray:
+        self.calls += 1
+        if self.calls == self.stall_at_call:
+            time.sleep(self.stall_s)
+        self.t = t_until_s
+        return np.zeros(0, dtype=EVENT_DTYPE)
+
+
 def test_a_paced_loop_that_stalled_keeps_the_wall_clock_afterwards():
     """After a 0.8 s stall the schedule moves to now: no burst, and real time again after."""
-    rt, world = station()
-    rt.paced = True
-    calls = {"n": 0}
-    real = world.read
-
-    def stalling(t_until):
-        calls["n"] += 1
-        if calls["n"] == 100:
-            time.sleep(0.8)
-        return real(t_until)
-
-    world.read = stalling
+    cfg = load_config()
+    world = SimWorld(cfg)
+    clock = _StallingClock(world.camera, stall_at_call=100, stall_s=0.8)
+    rt = Runtime(cfg, clock, world, paced=True)
     rt.start()
     try:
         time.sleep(1.5)  # the stall at ~0.2 s, then the loop resumes
+        assert clock.calls > clock.stall_at_call
         n0, w0, t0 = rt.steps, time.monotonic(), rt.source.now()
         time.sleep(1.5)
         n1, w1, t1 = rt.steps, time.monotonic(), rt.source.now()

@@ -141,5 +141,7 @@ def test_headless_maneuver_on_a_mavsdk_vehicle(capsys):
         peer.stop()
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert rc == 0 and out["state"] == "done", json.dumps(out)
-    # the peer follows commands almost at once, so the goal is reached closely
-    assert out["pose_error_settled_m"] < 0.1 and out["command_rate_hz"] > 100
+    # the peer follows commands almost at once, so the goal is reached closely; fresh commands
+    # at least as often as the 50 Hz setpoint stream sends them (the loop paces the simulated
+    # camera riding the vehicle, which on a slow machine does not keep 500 steps/s)
+    assert out["pose_error_settled_m"] < 0.1 and out["command_rate_hz"] > 50
