@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.bench import ARGS, CHROMIUM, low_priority_chromium  # as bench ui does
+from groundstation.bench import ARGS, CHROMIUM  # as bench ui does
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
 if not Path(CHROMIUM).exists():
@@ -52,9 +52,11 @@ def wait_for(pred, timeout=20.0, what="condition", explain=None):
 @pytest.fixture(scope="module")
 def browser():
     with playwright.sync_playwright() as p:
-        # at the lowest priority: the browser stands for an operator's machine, and on 2 cores it
-        # would otherwise take CPU from the station's control loop under test
-        b = p.chromium.launch(executable_path=low_priority_chromium(), args=ARGS)
+        # at normal priority, as an operator's browser on the station's own computer runs: at the
+        # lowest (bench ui's low_priority_chromium, which measures what a browser costs the loop)
+        # it starved whenever the station's loop could not keep real time on a slow machine —
+        # the panel took 35 s instead of 6 s to appear and every test timed out
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         yield b
         b.close()
 
