@@ -203,6 +203,7 @@ class Runtime:
         self.steps = 0
         """Loop iterations so far."""
         self._wall0 = 0.0
+        self._behind_warned = -1e9
         self._t0 = 0.0
         self._pending_start: Future | None = None
         self.summary: dict[str, Any] = {}
@@ -302,6 +303,7 @@ class Runtime:
                     # fell behind by more than 0.5 s: move the schedule to now rather than
                     # catch up in a burst (a shorter lag is caught up)
                     self._t0 += delay
+                    self._warn_behind(-delay)
             try:
                 self.step(t)
             except Exception as exc:  # noqa: BLE001 - the loop must go on, safely
@@ -321,6 +323,21 @@ class Runtime:
                 fut.set_result(fn())
             except Exception as exc:  # noqa: BLE001 - handed to the caller through the future
                 fut.set_exception(exc)
+
+    def _warn_behind(self, lag_s: float) -> None:
+        """Tell the operator (at most once a minute) that the loop cannot keep real time."""
+        now = time.monotonic()
+        if now - self._behind_warned < 60.0:
+            return
+        self._behind_warned = now
+        rf = self._rates.realtime_factor
+        pace = f" (×{rf:.2f} real time)" if rf > 0 else ""
+        self.log.add(
+            "warning",
+            f"the loop fell {lag_s:.1f} s behind the wall clock{pace}: this computer cannot "
+            "keep up with the source and the tracker; a simulation just runs slower, live events "
+            "are processed late",
+        )
 
     def _fail_safe(self, reason: str) -> None:
         self.log.add("error", reason)

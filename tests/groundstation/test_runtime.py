@@ -186,6 +186,36 @@ def test_a_paced_loop_that_stalled_keeps_the_wall_clock_afterwards():
     assert (t1 - t0) / (w1 - w0) == pytest.approx(1.0, abs=0.05), "sim time runs at wall speed"
 
 
+class _SlowClock(_StallingClock):
+    """Every read takes twice its packet: the loop cannot keep real time."""
+
+    def read(self, t_until_s: float) -> np.ndarray:
+        time.sleep(0.004)
+        return super().read(t_until_s)
+
+
+def test_a_loop_that_cannot_keep_real_time_tells_the_operator():
+    cfg = load_config()
+    world = SimWorld(cfg)
+    rt = Runtime(cfg, _SlowClock(world.camera, stall_at_call=-1, stall_s=0.0), world, paced=True)
+    rt.start()
+
+    def told():
+        _, snap = rt.latest.get()
+        return [m for m in snap.messages if "behind the wall clock" in m] if snap else []
+
+    try:
+        deadline = time.monotonic() + 6.0
+        while time.monotonic() < deadline and not told():
+            time.sleep(0.1)
+        time.sleep(1.0)  # still behind: no second warning within the minute
+        warned = told()
+    finally:
+        rt.stop()
+    assert len(warned) == 1, warned
+    assert "cannot keep up" in warned[0]
+
+
 def test_guidance_values_are_validated_before_they_reach_the_loop():
     rt, _ = station()
     from evtau.config import ConfigError
