@@ -4,7 +4,9 @@
 called at every new line estimate. Lines are normalized and on the virtual image plane (Eq. 6–7:
 the caller reprojects them with the IMU roll and pitch); planes are in that virtual camera frame.
 The command is a body velocity in the yaw-aligned level frame (forward, right, down) plus a yaw
-rate — what MAVSDK ``set_velocity_body`` carries — saturated keeping its direction.
+rate — what MAVSDK ``set_velocity_body`` carries — saturated keeping its direction. The
+per-command math runs in :mod:`evtau.guidance.kernels` (equal to the readable functions of
+:mod:`evtau.guidance.ibvs` and :mod:`evtau.guidance.gaps`, which tests hold it to).
 """
 
 from __future__ import annotations
