@@ -134,7 +134,14 @@ class NpzSource(ColumnSource):
         try:
             self._zip = zipfile.ZipFile(path)
             infos = {i.filename.removesuffix(".npy"): i for i in self._zip.infolist()}
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError, struct.error) as exc:
+        except (
+            zipfile.BadZipFile,
+            OSError,
+            ValueError,
+            EOFError,
+            struct.error,
+            NotImplementedError,  # a (corrupt) "version needed to extract" zipfile cannot read
+        ) as exc:
             raise EventFileError(path, "", f"not a readable .npz (zip) file: {exc}") from exc
         self.calibration = None
         meta_size = None

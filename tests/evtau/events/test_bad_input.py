@@ -92,6 +92,18 @@ def test_empty_and_truncated_files(tmp_path, events):
         open_source(tmp_path / "w.npz")
 
 
+def test_npz_claiming_an_unknown_zip_version_is_an_event_file_error(tmp_path, events):
+    """Found by the fuzz test: zipfile raises NotImplementedError for a "version needed to
+    extract" it does not know (here a corrupt byte of the central directory)."""
+    write_events(tmp_path / "v.npz", events, SENSOR)
+    data = bytearray((tmp_path / "v.npz").read_bytes())
+    central = data.find(b"PK\x01\x02")
+    data[central + 6 : central + 8] = (250).to_bytes(2, "little")  # version 25.0
+    (tmp_path / "v.npz").write_bytes(bytes(data))
+    with pytest.raises(EventFileError, match=r"v\.npz.*not a readable \.npz.*zip file version"):
+        open_source(tmp_path / "v.npz")
+
+
 # -- fuzz: mutate small valid files; only EventFileError (or success) may come out ------------------
 def _valid_files(root):
     ev = random_events(300, seed=3)
