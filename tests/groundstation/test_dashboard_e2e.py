@@ -322,13 +322,20 @@ def test_launch_flies_to_done_while_the_gap_plots_fill(page, station):
 def test_abort_stops_the_vehicle(page, station):
     set_goal_and_wait_ready(page, station)
     launch(page, station)
-    time.sleep(1.5)  # well into the descent
-    moving = np.linalg.norm(station.runtime.vehicle.state().velocity_ned_m_s)
+    vehicle = station.runtime.vehicle
+
+    def speed():
+        return float(np.linalg.norm(vehicle.state().velocity_ned_m_s))
+
+    # well into the descent, in sim time (a slow machine runs the simulation below real time)
+    wait_for(lambda: speed() > 0.25, timeout=30, what="the descent to be under way")
+    moving = speed()
     page.click("Abort (space)")
     wait_for(lambda: state(station) == "aborted", timeout=5, what="aborted")
     assert np.all(station.runtime.command == 0.0)
-    time.sleep(2.0)
-    v = np.linalg.norm(station.runtime.vehicle.state().velocity_ned_m_s)
+    t_abort = vehicle.state().t_s
+    wait_for(lambda: vehicle.state().t_s - t_abort >= 2.0, timeout=30, what="2 s after the abort")
+    v = speed()
     assert moving > 0.2 and v < 0.3 * moving, (moving, v)
     assert station.runtime.vehicle.state().flight_mode == "HOLD"
     page.shot("07_aborted")

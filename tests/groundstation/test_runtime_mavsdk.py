@@ -144,4 +144,4 @@ def test_headless_maneuver_on_a_mavsdk_vehicle(capsys):
     # the peer follows commands almost at once, so the goal is reached closely; fresh commands
     # at least as often as the 50 Hz setpoint stream sends them (the loop paces the simulated
     # camera riding the vehicle, which on a slow machine does not keep 500 steps/s)
-    assert out["pose_error_settled_m"] < 0.1 and out["command_rate_hz"] > 50
+    assert out["pose_error_settled_m"] < 0.1 and out["command_rate_hz"] > 50, json.dumps(out)
