@@ -39,7 +39,9 @@ def build_station(
     from groundstation.vehicles.mavsdk_link import MavsdkVehicle
     from groundstation.vehicles.sim_camera import SimCameraSource
 
-    vehicle = MavsdkVehicle(connect, telemetry_rate_hz=50.0)  # the sim camera rides its poses
+    vehicle = MavsdkVehicle(  # 50 Hz telemetry: the sim camera rides its poses
+        connect, telemetry_rate_hz=50.0, command_timeout_s=config.limits.watchdog_s
+    )
     source = SimCameraSource(config, vehicle)
     return Runtime(config, source, vehicle, paced=True), source
 

@@ -15,7 +15,9 @@ Decisions written down here:
   velocity command becomes zero (a link that comes back never resumes a stale command) and the
   operator is told; MAVSDK and PX4's own offboard-loss failsafe take it from there.
 - While offboard is active a task streams the newest command at ``setpoint_rate_hz``; MAVSDK
-  additionally re-sends the last setpoint at 20 Hz by itself. ``start_offboard`` resets the command
+  additionally re-sends the last setpoint at 20 Hz by itself. A command older than
+  ``command_timeout_s`` (the control loop stalled: it cannot zero the command itself) is streamed
+  as zero velocity, and the operator is told; a fresh command resumes the stream. ``start_offboard`` resets the command
   to zero and sends it before ``start()``, as PX4 refuses offboard without a setpoint stream.
 - ``hold()`` while offboard is the abort path: zero velocity, then Hold (MAVSDK's ``Offboard.stop``).
 - MAVSDK's ``ActionError`` / ``OffboardError`` become :class:`VehicleError` with a readable reason
@@ -101,12 +103,14 @@ class MavsdkVehicle:
         telemetry_rate_hz: float = 20.0,
         connect_timeout_s: float = 30.0,
         link_timeout_s: float = 1.0,
+        command_timeout_s: float = 0.2,
     ) -> None:
         for key, value in (
             ("setpoint_rate_hz", setpoint_rate_hz),
             ("telemetry_rate_hz", telemetry_rate_hz),
             ("connect_timeout_s", connect_timeout_s),
             ("link_timeout_s", link_timeout_s),
+            ("command_timeout_s", command_timeout_s),
         ):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"MavsdkVehicle: {key} must be a positive number, got {value!r}")
@@ -116,9 +120,11 @@ class MavsdkVehicle:
         self._telemetry_rate_hz = telemetry_rate_hz
         self._connect_timeout_s = connect_timeout_s
         self._link_timeout_s = link_timeout_s
+        self._command_timeout_s = command_timeout_s
         self._log = MessageLog()
         self._lock = threading.Lock()
         self._command = _ZERO
+        self._command_t = time.monotonic()  # when the stored command was set
         self._samples: dict[str, Any] = {}
         self._last_rx_s: float | None = None
         self._offboard_active = False
@@ -201,6 +207,7 @@ class MavsdkVehicle:
             command = _ZERO
         with self._lock:
             self._command = command
+            self._command_t = time.monotonic()
 
     def start_offboard(self) -> Future:
         return self._submit(self._start_offboard())
@@ -381,9 +388,27 @@ class MavsdkVehicle:
         """
         assert self._offboard is not None
         next_t = self._loop.time()
+        stale_since: float | None = None
         while True:
             with self._lock:
-                command = self._command
+                command, age = self._command, time.monotonic() - self._command_t
+            if age > self._command_timeout_s and command != _ZERO:
+                # the control loop stopped refreshing its command: its own watchdog cannot run,
+                # so stop here rather than fly the last command on (a stale zero is already safe)
+                command = _ZERO
+                if stale_since is None:
+                    stale_since = time.monotonic()
+                    self._log.add(
+                        "error",
+                        f"no new velocity command for {age:.2f} s (the control loop stalled): "
+                        "streaming zero velocity",
+                    )
+            elif stale_since is not None and age <= self._command_timeout_s:
+                self._log.add(
+                    "info",
+                    f"velocity commands resumed after {time.monotonic() - stale_since:.1f} s",
+                )
+                stale_since = None
             try:
                 await self._offboard.set_velocity_body(VelocityBodyYawspeed(*command))
             except OffboardError as e:
@@ -422,6 +447,7 @@ class MavsdkVehicle:
         assert self._offboard is not None
         with self._lock:
             self._command = _ZERO
+            self._command_t = time.monotonic()  # the loop's first command is due from now
         try:
             await self._offboard.set_velocity_body(VelocityBodyYawspeed(*_ZERO))
             if self._streamer is None:

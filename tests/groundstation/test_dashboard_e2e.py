@@ -262,7 +262,8 @@ def set_goal_and_wait_ready(page, station):
     rt = station.runtime
     if rt.vehicle.state().height_above_ground_m < 2.3:  # a previous test flew down: climb back
         rt.vehicle_action("takeoff", 2.5).result(5)
-        wait_for(lambda: rt.vehicle.state().flight_mode == "HOLD" or None, timeout=20, what="climb")
+        # a few seconds of sim time, which a slow machine runs at a fraction of real time
+        wait_for(lambda: rt.vehicle.state().flight_mode == "HOLD" or None, timeout=60, what="climb")
     rt.goal = None
     page.click("Track pattern lines")
     wait_for(

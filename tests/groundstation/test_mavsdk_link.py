@@ -128,9 +128,10 @@ def test_offboard_streams_newest_command_in_the_yaw_aligned_body_frame(airborne)
     d = vehicle.state().position_ned_m - p0
     assert d[1] > 0.8 and d[0] < -0.4 and abs(d[2]) < 0.1
 
-    vehicle.set_velocity_body(0.0, 0.0, 0.0, 45.0)
     yaw0 = vehicle.state().yaw
-    time.sleep(1.0)
+    for _ in range(10):  # refreshed like the loop does: a command older than 0.2 s stops
+        vehicle.set_velocity_body(0.0, 0.0, 0.0, 45.0)
+        time.sleep(0.1)
     assert (vehicle.state().yaw - yaw0) == pytest.approx(math.radians(45.0), abs=0.15)
     t_end = time.monotonic()
 
@@ -146,11 +147,38 @@ def test_offboard_streams_newest_command_in_the_yaw_aligned_body_frame(airborne)
     assert not [sp for sp in peer.setpoints() if sp.velocity[0] == 5.0]  # the stale command
 
 
+def test_a_command_the_loop_stops_refreshing_becomes_zero(airborne):
+    """The runtime's watchdog runs in its loop; if the loop itself stalls, the link must not
+    stream its last command on (MAVSDK and PX4 would fly it until the link drops)."""
+    vehicle, peer = airborne
+    vehicle.start_offboard().result(timeout=TIMEOUT_S)
+    for _ in range(5):
+        vehicle.set_velocity_body(1.0, 0.0, 0.0, 0.0)
+        time.sleep(0.05)
+    t_last = time.monotonic()  # the loop "stalls" here
+    messages = wait_for_message(vehicle, "the control loop stalled", timeout_s=2.0)
+    time.sleep(0.3)
+    sent = [sp for sp in peer.setpoints() if sp.t_s >= t_last + 0.3]
+    assert sent and all(sp.velocity == (0.0, 0.0, 0.0) for sp in sent)
+    early = [sp for sp in peer.setpoints() if t_last + 0.05 <= sp.t_s < t_last + 0.15]
+    assert early and all(sp.velocity[0] == 1.0 for sp in early)  # not before the timeout
+    wait_for(lambda: np.linalg.norm(vehicle.state().velocity_ned_m_s) < 0.1, "the vehicle to stop")
+    vehicle.set_velocity_body(0.5, 0.0, 0.0, 0.0)  # the loop is back: its command flies
+    wait_for(lambda: peer.setpoints()[-1].velocity[0] == 0.5, "the fresh command")
+    assert any("resumed" in m.text for m in messages + vehicle.messages())
+
+
 def test_hold_from_offboard_is_zero_velocity_then_hold(airborne):
     vehicle, peer = airborne
     vehicle.start_offboard().result(timeout=TIMEOUT_S)
-    vehicle.set_velocity_body(1.0, 0.0, 0.0, 0.0)
-    wait_for(lambda: vehicle.state().velocity_ned_m_s[0] > 0.8, "moving forward")
+    # the command refreshed at every poll, as the control loop does (a stale one stops)
+    wait_for(
+        lambda: (
+            (vehicle.set_velocity_body(1.0, 0.0, 0.0, 0.0), vehicle.state())[1].velocity_ned_m_s[0]
+            > 0.8
+        ),
+        "moving forward",
+    )
     t_abort = time.monotonic()
     vehicle.hold().result(timeout=TIMEOUT_S)
 
@@ -173,8 +201,9 @@ def test_link_loss_mid_offboard_is_detected_and_reported(airborne):
     vehicle, peer = airborne
     port = int(vehicle.url.rsplit(":", 1)[1])
     vehicle.start_offboard().result(timeout=TIMEOUT_S)
-    vehicle.set_velocity_body(0.5, 0.0, 0.0, 0.0)
-    time.sleep(0.3)
+    for _ in range(6):  # the control loop commanding 0.5 m/s when the link dies
+        vehicle.set_velocity_body(0.5, 0.0, 0.0, 0.0)
+        time.sleep(0.05)
     vehicle.messages()
     peer.kill()  # the autopilot (or the radio) dies
     took = wait_for(lambda: not vehicle.state().link_ok, "link_ok to drop", timeout_s=2.0)

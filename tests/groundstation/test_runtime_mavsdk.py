@@ -116,7 +116,9 @@ def test_headless_maneuver_on_a_mavsdk_vehicle(capsys):
     """`groundstation maneuver --headless --connect URL --takeoff 2.5 --json` flies to done.
 
     With --oracle (analytic lines): this test is about the vehicle path, arming, takeoff,
-    offboard and the summary, not about the tracker."""
+    offboard and the summary, not about the tracker — so the simulated camera riding the peer is
+    a third of the DAVIS346's size: at full size it ran at 0.1× real time on a slow 2-core
+    machine, the link (rightly) zeroed the stale commands and the maneuver could not finish."""
     import json
 
     from groundstation.headless import main
@@ -135,6 +137,9 @@ def test_headless_maneuver_on_a_mavsdk_vehicle(capsys):
                 "3",
                 "--oracle",
                 "--json",
+                *("--set", "camera.width=116", "--set", "camera.height=87"),
+                *("--set", "camera.fx=73.3", "--set", "camera.fy=73.3"),
+                *("--set", "camera.cx=57.5", "--set", "camera.cy=43.0"),
             ]
         )
     finally:
