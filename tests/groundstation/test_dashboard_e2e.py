@@ -309,7 +309,8 @@ def test_launch_flies_to_done_while_the_gap_plots_fill(page, station):
     launch(page, station)
     time.sleep(1.2)
     page.shot("05_running")
-    wait_for(lambda: state(station) in ("done", "aborted"), timeout=40, what="the maneuver to end")
+    # Tg + settling = 6 s of sim time; a slow machine runs it at a fraction of real time
+    wait_for(lambda: state(station) in ("done", "aborted"), timeout=120, what="the maneuver to end")
     _, snap = station.runtime.latest.get()
     assert snap.maneuver_state == "done", snap.maneuver_reason
     assert len(snap.gap_history) > 100 and snap.gap_history[-1].t > station.runtime.guidance.Tg_s
