@@ -34,11 +34,10 @@ def pad_case(config: Any) -> dict[str, Any]:
     )
     from evtau.geometry.lines import hough_from_normalized, line_through_rotation
     from evtau.guidance.goal import lines_from_segments, planes_in_camera
+    from evtau.sim.patterns import load_pattern
 
     R_bc = np.asarray(config.mounting.R_body_cam, dtype=float)
-    half = 0.25  # a 0.5 m square on the ground (NED z = 0), as the landing pad
-    c = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0.0]])
-    segments = np.stack([c, np.roll(c, -1, axis=0)], axis=1)
+    segments = load_pattern("landing_pad").tracked_segments_m  # on the ground, NED z = 0
     ground = np.array([0.0, 0.0, 1.0, 0.0])
 
     def virtual_pose(pos: np.ndarray, yaw: float) -> np.ndarray:
@@ -58,7 +57,7 @@ def pad_case(config: Any) -> dict[str, Any]:
         "lines_px": lines_px,
         "R_vc": R_vc,
         "R_bc": R_bc,
-        "planes": planes_in_camera(np.broadcast_to(ground, (4, 4)), T_now),
+        "planes": planes_in_camera(np.broadcast_to(ground, (len(segments), 4)), T_now),
         "fx": fx,
         "fy": fy,
     }
@@ -110,7 +109,7 @@ def main(argv: list[str]) -> int:
 
     def kernel_command() -> tuple[np.ndarray, float]:
         lines = virtual_lines(case["lines_px"], case["fx"], case["fy"], case["R_vc"])
-        cmd = servo.command(t, lines, case["planes"], weights=np.ones(4))
+        cmd = servo.command(t, lines, case["planes"], weights=np.ones(len(lines)))
         return cmd.v_body, cmd.yaw_rate
 
     v_np, w_np = numpy_command(servo, case, t)
@@ -140,10 +139,10 @@ def main(argv: list[str]) -> int:
         "ratio_p50": float(np.percentile(n, 50) / np.percentile(k, 50)),
         "commands_per_s": float(1e6 / np.mean(k)),
         "numpy_commands_per_s": float(1e6 / np.mean(n)),
-        "lines": 4,
+        "lines": len(case["goal"]),
     }
     text = (
-        f"one command, 4 lines ({5 * args.repeats} each, interleaved):\n"
+        f"one command, {result['lines']} lines ({5 * args.repeats} each, interleaved):\n"
         f"  kernels: p50 {result['command_us_p50']:.1f} µs, p99 {result['command_us_p99']:.1f} µs"
         f" ({result['commands_per_s']:.0f} commands/s)\n"
         f"  numpy:   p50 {result['numpy_command_us_p50']:.1f} µs, "

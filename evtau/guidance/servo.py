@@ -19,7 +19,6 @@ from evtau.config import GuidanceConfig, LimitsConfig
 from evtau.geometry.lines import as_lines
 from evtau.guidance.gaps import gap_vector
 from evtau.guidance.ibvs import (
-    ServoError,
     check_servo_lines,
     refuse_unservoable,
     saturate,
@@ -142,10 +141,8 @@ class TauServo:
         )
         n_on = int(np.count_nonzero(w))  # w is checked by servo_solve
         cond = np.nan
-        if check:
+        if check or n_on < 3:  # fewer than three steering lines are refused either way
             cond = refuse_unservoable(n_on, sv_lines, sv_J, self.guidance.max_condition)
-        elif n_on < 3:
-            raise ServoError(f"need at least 3 lines to servo, got {n_on}")
         v_body = self.R_body_cam @ nu[:3]
         sat = saturate(
             v_body, nu[3], self.limits.max_speed_m_s, np.radians(self.limits.max_yaw_rate_deg_s)

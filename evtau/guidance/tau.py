@@ -23,6 +23,11 @@ import numpy as np
 __all__ = ["CoupledGaps", "TauProfile", "peak_speed", "shortest_tg"]
 
 
+def _where(cond, a, b):
+    """np.where, or a plain choice when ``cond`` is a Python bool (a scalar t)."""
+    return (a if cond else b) if isinstance(cond, bool) else np.where(cond, a, b)
+
+
 def _check_k(k: float) -> None:
     if not 0.0 < k <= 0.5:
         raise ValueError(f"k must be in (0, 0.5], got {k}")
@@ -40,32 +45,26 @@ class TauProfile:
             raise ValueError(f"Tg must be > 0 s, got {self.Tg}")
         _check_k(self.k)
 
-    def _base(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    def _base(self, t: np.ndarray | float) -> tuple[np.ndarray | float, np.ndarray | float]:
+        """t clipped at 0 and q = (Tg² − t²)/Tg² in [0, 1] (zero from Tg on). A plain float stays
+        a float: the servo asks at every command, and the array path costs ~20 numpy calls."""
+        if isinstance(t, (int, float)):
+            t = max(float(t), 0.0)
+            return t, (1.0 - (t / self.Tg) ** 2 if t < self.Tg else 0.0)
         t = np.clip(np.asarray(t, dtype=float), 0.0, None)
-        inside = t < self.Tg
-        # (Tg² − t²)/Tg² in [0, 1]; zero after Tg
-        q = np.where(inside, 1.0 - (t / self.Tg) ** 2, 0.0)
+        q = np.where(t < self.Tg, 1.0 - (t / self.Tg) ** 2, 0.0)
         return t, q
-
-    # r, dr and closure_rate take a plain float on a path of their own: the servo asks for them at
-    # every command, and the array path costs ~20 numpy calls on a scalar
 
     def r(self, t: np.ndarray | float) -> np.ndarray | float:
         """χ(t)/χ(0): 1 at t ≤ 0, 0 at t ≥ Tg (Eq. 1)."""
-        if isinstance(t, (int, float)):
-            return max(0.0, 1.0 - (max(t, 0.0) / self.Tg) ** 2) ** (1.0 / self.k)
         _, q = self._base(t)
         return q ** (1.0 / self.k)
 
     def dr(self, t: np.ndarray | float) -> np.ndarray | float:
         """χ'(t)/χ(0) in 1/s (Eq. 1)."""
-        k, Tg = self.k, self.Tg
-        if isinstance(t, (int, float)):
-            t = max(float(t), 0.0)
-            q = 1.0 - (t / Tg) ** 2
-            return -2.0 * t / (k * Tg**2) * q ** (1.0 / k - 1.0) if t < Tg and q > 0.0 else 0.0
         t, q = self._base(t)
-        return np.where(q > 0.0, -2.0 * t / (k * Tg**2) * q ** (1.0 / k - 1.0), 0.0)
+        k, Tg = self.k, self.Tg
+        return _where(q > 0.0, -2.0 * t / (k * Tg**2) * q ** (1.0 / k - 1.0), 0.0)
 
     def ddr(self, t: np.ndarray | float) -> np.ndarray:
         """χ''(t)/χ(0) in 1/s² (Eq. 1). For k = 0.5 it is 2/Tg² at Tg⁻, not 0 (DESIGN.md)."""
@@ -78,14 +77,10 @@ class TauProfile:
     def closure_rate(self, t: np.ndarray | float) -> np.ndarray | float:
         """1/τ(t) = −χ'(t)/χ(t) = 2t / (k (Tg² − t²)), 1/s: how fast the gap closes relative to
         its size (Eq. 1); 0 at t = 0, growing without bound towards Tg (inf from Tg on)."""
-        if isinstance(t, (int, float)):
-            t = max(float(t), 0.0)
-            left = self.Tg**2 - t**2
-            return 2.0 * t / (self.k * left) if left > 0.0 else float("inf")
-        t = np.clip(np.asarray(t, dtype=float), 0.0, None)
+        t, _ = self._base(t)
         left = self.Tg**2 - t**2
-        safe = np.where(left > 0.0, left, 1.0)
-        return np.where(left > 0.0, 2.0 * t / (self.k * safe), np.inf)
+        safe = _where(left > 0.0, left, 1.0)
+        return _where(left > 0.0, 2.0 * t / (self.k * safe), np.inf)
 
     def t_peak(self) -> float:
         """Time of the largest |χ'|, where χ'' = 0: t = Tg √(k / (2 − k)) (Tg/√3 for k = 0.5)."""

@@ -17,8 +17,9 @@ Decisions written down here:
 - While offboard is active a task streams the newest command at ``setpoint_rate_hz``; MAVSDK
   additionally re-sends the last setpoint at 20 Hz by itself. A command older than
   ``command_timeout_s`` (the control loop stalled: it cannot zero the command itself) is streamed
-  as zero velocity, and the operator is told; a fresh command resumes the stream. ``start_offboard`` resets the command
-  to zero and sends it before ``start()``, as PX4 refuses offboard without a setpoint stream.
+  as zero velocity, and the operator is told; a fresh command resumes the stream.
+  ``start_offboard`` resets the command to zero and sends it before ``start()``, as PX4 refuses
+  offboard without a setpoint stream.
 - ``hold()`` while offboard is the abort path: zero velocity, then Hold (MAVSDK's ``Offboard.stop``).
 - MAVSDK's ``ActionError`` / ``OffboardError`` become :class:`VehicleError` with a readable reason
   and are logged; the vehicle is left safe (offboard refused → zero setpoint and Hold; offboard
@@ -447,7 +448,6 @@ class MavsdkVehicle:
         assert self._offboard is not None
         with self._lock:
             self._command = _ZERO
-            self._command_t = time.monotonic()  # the loop's first command is due from now
         try:
             await self._offboard.set_velocity_body(VelocityBodyYawspeed(*_ZERO))
             if self._streamer is None:
