@@ -29,7 +29,10 @@ B_l is small (20 events over 6 prototypes), the random mix of edges per prototyp
 atan(2w / half length) (±5° measured). When B_l holds both polarities, the fit therefore takes θ
 from the within-polarity scatter (each edge about its own mean) and ρ as the midpoint of the two
 edges' means: the stroke's centre line. With one polarity only (a step edge, or a thin line whose
-edges coincide) it is the pooled fit above.
+edges coincide) it is the pooled fit above; with one or two events of the other polarity (too few
+for the stroke fit) it is the majority polarity's alone, one edge: pooled, those strays — the
+first events of the far edge, a leak event inside a dark stroke — tilt θ by the same mechanism
+(0.3–1.7° measured on a slowing vehicle, where B_l renews slowly).
 
 Distances follow Algorithm 1 ("For efficiency, it uses the Manhattan distance"): |Δu| + |Δv|
 between an event and a prototype; the consistency test compares (θl, ρl) with (θl, ρe),
@@ -189,11 +192,12 @@ def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2, max_resid2=
     """Centroid of the event Hough space of B_l (module docstring): (θ, ρ, defined).
 
     ``sums_l``: the 6 pooled sums, optionally followed by the 6 sums of the OFF events; with
-    both polarities (at least 3 events each) the fit is the stroke's (module docstring).
+    both polarities (at least 3 events each) the fit is the stroke's (module docstring); with
+    one or two events of one polarity only, the fit is the other polarity's alone.
     θ is given in the representation closest to ``theta_ref``; ρ in centred pixels. The line is
-    defined when B_l holds at least ``min_events`` events spreading along it with variance at
-    least ``min_spread2`` and, across it, with variance at most ``max_resid2`` (the within-edge
-    scatter when both polarities are present, the pooled one otherwise): B_l is line-like.
+    defined when those events (at least ``min_events``) spread along it with variance at least
+    ``min_spread2`` and, across it, with variance at most ``max_resid2`` (the within-edge
+    scatter when both polarities are present): B_l is line-like.
     Clutter that crosses the consistency gate at an angle (the strands of a net, a ball's rim)
     fills the gate across its width, a line's own events do not.
     """
@@ -219,10 +223,37 @@ def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2, max_resid2=
         mu = 0.5 * (su0 / f0 + su1 / f1) - cx
         mv = 0.5 * (sv0 / f0 + sv1 / f1) - cy
     else:
+        suu = sums_l[3]
+        suv = sums_l[4]
+        svv = sums_l[5]
+        if n0 > 0 and n1 > 0:
+            # mixed, the minority polarity with fewer than 3 events: pooled, a stroke's two
+            # edges would tilt θ by the random mix (the minority on the far edge, a leak event
+            # inside the stroke); the fit is the majority's alone — one edge, whose ρ differs
+            # from the stroke's midpoint by its half width (a jump the caller takes for a
+            # re-anchoring, not a motion)
+            if n0 > n1:
+                n, su, sv, suu, suv, svv = (
+                    n0,
+                    sums_l[7],
+                    sums_l[8],
+                    sums_l[9],
+                    sums_l[10],
+                    sums_l[11],
+                )
+            else:
+                n = n1
+                su -= sums_l[7]
+                sv -= sums_l[8]
+                suu -= sums_l[9]
+                suv -= sums_l[10]
+                svv -= sums_l[11]
+            if n < max(min_events, 2):
+                return theta_ref, 0.0, False
         # n² × central second moments, exact in int64
-        cuu = float(n * sums_l[3] - su * su)
-        cuv = float(n * sums_l[4] - su * sv)
-        cvv = float(n * sums_l[5] - sv * sv)
+        cuu = float(n * suu - su * su)
+        cuv = float(n * suv - su * sv)
+        cvv = float(n * svv - sv * sv)
         nn = float(n) * float(n)
         mu = su / n - cx
         mv = sv / n - cy

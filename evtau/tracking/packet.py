@@ -84,7 +84,8 @@ H_SINGLES = 8  # frames with lone-edge support only while the width was unknown
 H_LOST_WHY = 9  # why the line was last lost (LOST_*)
 H_THIN = 10  # renewed buffers B_l in a row whose ON and OFF edges coincided (a thin line)
 H_THIN_READ = 11  # H_ACCEPTED when B_l was last read for that
-N_HEALTH = 12
+H_FIT_N = 12  # |B_l| at its last defined fit
+N_HEALTH = 13
 # per-line float health columns: support rate (Hz), tracked time (µs), age of newest event (µs),
 # silence while the scene moves (µs), running extent of its frame candidates (px), the last
 # confirmed line (θ, ρ) (the anchor a lost line returns to)
@@ -417,19 +418,24 @@ def process_packet(
             health[l, H_ACCEPTED] += 1
             health[l, H_PACKET_ACCEPTED] += 1
             # updateHoughSpace(e) happened in assign_event (the sums); its centroid:
-            # B_l must be line-like across the line: within-edge scatter (both polarities) at
-            # most max_resid, pooled scatter (the two edges of a stroke) at most max_resid + w
-            n_off = sums[l, 6]
-            both = n_off >= _MIN_PER_POLARITY and sums[l, 0] - n_off >= _MIN_PER_POLARITY
-            r_max = max_resid if both else max_resid + hw[l]
-            th, rh, ok = fit_buffer(sums[l], cx, cy, x[l, 0], spread2, min_fit, r_max * r_max)
+            # B_l must be line-like across the line: its scatter within each edge (both
+            # polarities) or within its one polarity at most max_resid — a stroke's two edges
+            # pooled, or an edge and the leak events inside the stroke, are not one line
+            th, rh, ok = fit_buffer(
+                sums[l], cx, cy, x[l, 0], spread2, min_fit, max_resid * max_resid
+            )
             dth = 0.0
             drh = 0.0
             # a jump of the centroid is a re-anchoring (B_l's composition changed: a prototype
-            # replaced, an edge's polarity class filled up), not a motion of the line
+            # replaced, an edge's polarity class filled up), not a motion of the line; so is
+            # any change after B_l shrank since its last fit: aging removed several entries at
+            # once (a slow or still camera), and the fit of the survivors differs from the last
+            # one by their sampling noise (0.3–0.7° for 10 events), not by a motion
+            n_now = sums[l, 0]
             if (
                 ok
                 and evalid[l]
+                and n_now >= health[l, H_FIT_N]
                 and abs(th - eline[l, 0]) <= max_step
                 and abs(rh - eline[l, 1]) <= max_step_rh
             ):
@@ -438,6 +444,7 @@ def process_packet(
             if ok:
                 eline[l, 0] = th
                 eline[l, 1] = rh
+                health[l, H_FIT_N] = n_now
             evalid[l] = 1 if ok else 0
             if lost[l]:
                 # a lost line holds its last estimate until an event frame re-acquires it there

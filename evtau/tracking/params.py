@@ -79,8 +79,8 @@ class TrackerConfig(Section):
     max_fit_residual_px: float = param(
         1.0,
         "B_l moves the EKF only while it is line-like: the std of its events across the line "
-        "(within each edge when it holds both polarities, plus the stroke half width when not) "
-        "at most this; clutter crossing the gate at an angle fills the gate's width",
+        "(within each edge when it holds both polarities, within its majority polarity when "
+        "not) at most this; clutter crossing the gate at an angle fills the gate's width",
         unit="px",
         gt=0.0,
     )

@@ -81,6 +81,25 @@ def test_aging_deletes_old_prototypes_and_buffer(rng, camera):
     assert st.buffer_len()[1] > 0
 
 
+def test_a_fit_after_aging_shrank_the_buffer_re_anchors_instead_of_moving_the_line(camera):
+    # a still camera: B_l ages out in bulk, and the fit of the survivors plus one new event
+    # differs from the last fit by sampling noise, not by a motion — the line must not move
+    tr = LineTracker(TrackerConfig(gamma_e=1.0, gamma_i=0.0), camera, [[math.pi / 2, 0.0]])
+    rng = np.random.default_rng(1)
+    u = np.rint(rng.uniform(-60, 60, 40) + camera.cx)
+    out = tr.process(make_events(np.arange(40) * 1000, u, np.full(40, round(camera.cy)), 1))
+    before = out.lines_px[0].copy()
+    n_before = int(tr._ev.sums[0, 0])
+    # 30 ms later one event 1 px off the line near one end: aging removes ~a third of B_l
+    ev = make_events([69_999], [round(camera.cx + 55)], [round(camera.cy) + 1], 1)
+    out = tr.process(ev)
+    assert 8 <= tr._ev.sums[0, 0] < n_before  # B_l shrank and its fit is defined …
+    assert tr._ev.valid[0] and abs(tr._ev.line[0, 0] - before[0]) > math.radians(0.05)
+    assert out.tracked[0]
+    assert abs(out.lines_px[0, 0] - before[0]) < 1e-12  # … the fused line did not follow it
+    assert abs(out.lines_px[0, 1] - before[1]) < 1e-12
+
+
 def test_centroid_is_baseline_weighted_mean_of_pair_lines(rng):
     # the Hough-space centroid of B_l (fit_buffer) equals the doubled-angle mean of the lines
     # through all pairs of events weighted by their squared baseline (module docstring)

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 from conftest import events_on_line
 
 from evtau.events.dtype import make_events
@@ -96,8 +97,16 @@ def test_a_thin_line_is_told_from_a_stroke_by_its_buffer_and_observed_at_once(rn
         out = tr.process(_mixed_polarity(rng, ev))
         t += 1000
     assert out.tracked[0] and abs(out.lines_px[0, 1]) < 0.5, out.lines_px
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_stroke_started_near_one_edge_goes_to_its_centre(seed, camera):
     # the same start near one edge of a stroke of half width 2 px (ON on one edge, OFF on the
-    # other): the edges are 4 px apart, not thin; the line goes to the centre, not onto an edge
+    # other): the edges are 4 px apart, not thin; the line goes to the centre, not onto an
+    # edge, and learns the width (several seeds: a frame's tilted lone-edge candidate accepted
+    # early can hold the line off the paired candidates for tens of frames)
+    rng = np.random.default_rng(seed)
+    cfg = TrackerConfig(frame_events=400, thin_line_frames=1000)
     tr = LineTracker(cfg, camera, [[math.pi / 2, 1.5]])
     t = 0
     for _ in range(40):
@@ -107,4 +116,5 @@ def test_a_thin_line_is_told_from_a_stroke_by_its_buffer_and_observed_at_once(rn
         out = tr.process(np.sort(np.concatenate([on, off]), order="t"))
         t += 1000
     assert out.tracked[0] and abs(out.lines_px[0, 1]) < 0.5, out.lines_px
+    assert abs(out.lines_px[0, 0] - math.pi / 2) < math.radians(1.0), out.lines_px
     assert math.isclose(tr.health()[0].half_width_px, 2.0, abs_tol=0.5)

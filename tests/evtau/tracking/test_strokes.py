@@ -50,6 +50,34 @@ def test_fit_of_a_stroke_is_its_centre_line_whatever_the_polarity_balance(rng):
     assert rh0 - centre < -1.0
 
 
+def test_fit_of_a_stroke_with_a_stray_polarity_is_its_majority_edge_not_tilted(rng):
+    # 14 ON events on the edge v = −3 and 2 OFF at one end of the edge v = +3 (fewer than the
+    # 3 per polarity the stroke fit needs): pooled, the two strays tilt θ; the fit is the ON
+    # edge's alone, untilted, at that edge's ρ
+    cy = 129.5
+    u_on = rng.integers(100, 240, 14)
+    u_off = np.array([235, 238])
+    v_on = np.full(14, round(cy - 3.5))
+    v_off = np.full(2, round(cy + 2.5))
+    u = np.concatenate([u_on, u_off])
+    v = np.concatenate([v_on, v_off])
+    pooled = [16, u.sum(), v.sum(), (u * u).sum(), (u * v).sum(), (v * v).sum()]
+    off = [2, u_off.sum(), v_off.sum(), (u_off**2).sum(), (u_off * v_off).sum(), (v_off**2).sum()]
+    th, rh, ok = fit_buffer(np.array(pooled + off), 172.5, cy, 1.5, 1.0)
+    assert ok and abs(th - math.pi / 2) < 1e-9
+    assert abs(rh - (v_on[0] - cy)) < 1e-9
+    th0, _, _ = fit_buffer(np.array(pooled + [0] * 6), 172.5, cy, 1.5, 1.0)
+    assert abs(th0 - math.pi / 2) > math.radians(0.5)  # what the pooled fit did
+    # leak events (ON) inside the stroke make the majority no line (its scatter > 1 px)
+    u_in = np.array([120, 160, 200, 230])
+    v_in = np.full(4, round(cy))
+    u2 = np.concatenate([u, u_in])
+    v2 = np.concatenate([v, v_in])
+    pooled2 = [20, u2.sum(), v2.sum(), (u2 * u2).sum(), (u2 * v2).sum(), (v2 * v2).sum()]
+    assert fit_buffer(np.array(pooled + off), 172.5, cy, 1.5, 1.0, 2, 1.0)[2]
+    assert not fit_buffer(np.array(pooled2 + off), 172.5, cy, 1.5, 1.0, 2, 1.0)[2]
+
+
 def test_event_tracker_sits_on_the_stroke_centre_not_on_an_edge(rng, camera):
     tr = LineTracker(EBE, camera, [[math.pi / 2, 10.5]])
     ev = _stroke_events(rng, camera, 10.5, 2.0, 300, 150)
