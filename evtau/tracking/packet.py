@@ -95,7 +95,8 @@ F_SUPPORT, F_TRACKED_US, F_AGE_US, F_SILENT_US, F_EXTENT, F_GOOD_TH, F_GOOD_RH =
 F_BUD_TH, F_BUD_RH, F_BUD_T, F_EXCESS, F_EXCESS_T = 7, 8, 9, 10, 11
 F_THETA0 = 12  # θ of the line at the start (the rigid-pattern reference)
 F_RHO0 = 13  # ρ of the line at the start
-N_FHEALTH = 14
+F_SCALE = 14  # the pattern's scale since the start, last fitted from ≥ 3 tracked lines
+N_FHEALTH = 15
 
 # reasons of a loss (H_LOST_WHY)
 LOST_NONE, LOST_MISSES, LOST_SILENT, LOST_COVARIANCE, LOST_MOTION, LOST_RIGID = 0, 1, 2, 3, 4, 5
@@ -224,21 +225,8 @@ def _det3(a):
 
 
 @njit(cache=True, nogil=True)
-def pattern_line(l, x, lost, fhealth):
-    """Where the rigid pattern puts line l now, from the other tracked lines: (θ, ρ, ok).
-
-    Seen from a camera above it, the pattern moves in the image by a similarity (the vehicle's
-    yaw φ, its height as a scale s, its horizontal motion as a shift t), up to the small
-    perspective of a tilt. A line (θ0, ρ0) at the start is then at θ = θ0 + φ,
-    ρ = s ρ0 + t · (cos θ, sin θ). φ is the median turn of the other tracked lines (as in
-    :func:`rigid_disagreement`); (s, t) their least-squares fit, which needs at least three of
-    them with normals not all parallel. ``ok`` is False when they do not determine it.
-    """
-    th_a, rh_a, th0, rh0, m = _other_lines(l, x, lost, fhealth)
-    if m < 3:
-        return math.nan, math.nan, False
-    phi = np.median(th_a[:m] - th0[:m])
-    # normal equations of rh_a = s ρ0 + tx cos θ + ty sin θ over the m lines
+def _similarity(th_a, rh_a, rh0, m):
+    """Least-squares (s, tx, ty) of rh_a = s ρ0 + tx cos θ + ty sin θ over m ≥ 3 lines, and ok."""
     a = np.zeros((3, 3))
     b = np.zeros(3)
     for k in range(m):
@@ -249,18 +237,67 @@ def pattern_line(l, x, lost, fhealth):
                 a[i, j] += r[i] * r[j]
     det = _det3(a)
     scale = a[0, 0] * a[1, 1] * a[2, 2]
+    sol = np.full(3, math.nan)
     if not (abs(det) > 1e-6 * scale) or scale <= 0.0:
-        return math.nan, math.nan, False
-    sol = np.empty(3)
+        return sol, False
     for c in range(3):  # Cramer's rule (3 × 3; numba's solve needs scipy)
         col = a[:, c].copy()
         a[:, c] = b
         sol[c] = _det3(a) / det
         a[:, c] = col
-    if not 0.5 < sol[0] < 2.0:
+    return sol, 0.5 < sol[0] < 2.0
+
+
+@njit(cache=True, nogil=True)
+def pattern_scale(x, lost, fhealth):
+    """The scale of the similarity that carries every tracked line from its start (NaN unless
+    at least three non-parallel lines are tracked); :func:`pattern_line` falls back on it."""
+    th_a, rh_a, _, rh0, m = _other_lines(-1, x, lost, fhealth)
+    if m < 3:
+        return math.nan
+    sol, ok = _similarity(th_a, rh_a, rh0, m)
+    return sol[0] if ok else math.nan
+
+
+_MIN_SIN_TWO_LINES = math.sin(math.radians(30.0))
+
+
+@njit(cache=True, nogil=True)
+def pattern_line(l, x, lost, fhealth):
+    """Where the rigid pattern puts line l now, from the other tracked lines: (θ, ρ, ok).
+
+    Seen from a camera above it, the pattern moves in the image by a similarity (the vehicle's
+    yaw φ, its height as a scale s, its horizontal motion as a shift t), up to the small
+    perspective of a tilt. A line (θ0, ρ0) at the start is then at θ = θ0 + φ,
+    ρ = s ρ0 + t · (cos θ, sin θ). φ is the median turn of the other tracked lines (as in
+    :func:`rigid_disagreement`); (s, t) their least-squares fit, which needs at least three of
+    them with normals not all parallel. With two (two lines of four lost at once, in clutter)
+    s is the last one fitted from three (``F_SCALE``: the height changes little while lines are
+    lost) and t is solved from the two, if they cross at 30° or more. ``ok`` is False when the
+    other lines do not determine it.
+    """
+    th_a, rh_a, th0, rh0, m = _other_lines(l, x, lost, fhealth)
+    if m < 2:
         return math.nan, math.nan, False
+    phi = np.median(th_a[:m] - th0[:m])
     th = fhealth[l, F_THETA0] + phi
-    rh = sol[0] * fhealth[l, F_RHO0] + sol[1] * math.cos(th) + sol[2] * math.sin(th)
+    if m >= 3:
+        sol, ok = _similarity(th_a, rh_a, rh0, m)
+        if not ok:
+            return math.nan, math.nan, False
+        s, tx, ty = sol[0], sol[1], sol[2]
+    else:
+        s = fhealth[l, F_SCALE]
+        c0, s0 = math.cos(th_a[0]), math.sin(th_a[0])
+        c1, s1 = math.cos(th_a[1]), math.sin(th_a[1])
+        det = c0 * s1 - s0 * c1
+        if not (s == s) or abs(det) < _MIN_SIN_TWO_LINES:
+            return math.nan, math.nan, False
+        r0 = rh_a[0] - s * rh0[0]
+        r1 = rh_a[1] - s * rh0[1]
+        tx = (r0 * s1 - s0 * r1) / det
+        ty = (c0 * r1 - r0 * c1) / det
+    rh = s * fhealth[l, F_RHO0] + tx * math.cos(th) + ty * math.sin(th)
     return th, rh, True
 
 
@@ -523,6 +560,11 @@ def process_packet(
                 fcount[3] += 1
                 fcount[4] = ti
                 counters[C_FRAMES] += 1
+                if rigid_tol > 0.0:
+                    s_now = pattern_scale(x, lost, fhealth)
+                    if s_now == s_now:
+                        for l in range(n_lines):
+                            fhealth[l, F_SCALE] = s_now
                 for l in range(n_lines):
                     if lost[l] and rigid_tol > 0.0:
                         # a lost line rides with its pattern: the frame looks for it where the

@@ -39,6 +39,7 @@ from evtau.tracking.packet import (
     F_GOOD_RH,
     F_GOOD_TH,
     F_RHO0,
+    F_SCALE,
     F_SUPPORT,
     F_THETA0,
     F_TRACKED_US,
@@ -325,6 +326,7 @@ class LineTracker:
         self._fh[:, F_GOOD_RH] = self._x[:, 1]
         self._fh[:, F_THETA0] = self._x[:, 0]
         self._fh[:, F_RHO0] = self._x[:, 1]
+        self._fh[:, F_SCALE] = 1.0  # the pattern at its start
         self._fh[:, F_BUD_T] = -1.0  # no event yet
         self._fh[:, F_BUD_TH] = self._x[:, 0]  # the rate-limited reference starts on the line
         self._fh[:, F_BUD_RH] = self._x[:, 1]

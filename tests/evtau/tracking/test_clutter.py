@@ -13,7 +13,15 @@ from evtau.tracking.frame_tracker import (
     FrameTrackerState,
     frame_candidates,
 )
-from evtau.tracking.packet import F_RHO0, F_THETA0, N_FHEALTH, pattern_line, rigid_disagreement
+from evtau.tracking.packet import (
+    F_RHO0,
+    F_SCALE,
+    F_THETA0,
+    N_FHEALTH,
+    pattern_line,
+    pattern_scale,
+    rigid_disagreement,
+)
 
 CX, CY = 172.5, 129.5
 
@@ -100,7 +108,7 @@ def test_pattern_line_puts_a_lost_line_where_the_other_lines_put_it():
     x[0, 1] += 2.0
     th, rh, ok = pattern_line(3, x, lost, fh)
     assert ok and abs(rh - now[3, 1]) < 2.5
-    # fewer than three other tracked lines: not determined
+    # two other tracked lines, both parallel (0 and 2): not determined
     lost[1] = 1
     assert not pattern_line(3, x, lost, fh)[2]
     # three parallel others do not tell the shift along them: not determined either
@@ -159,3 +167,37 @@ def test_stroke_pair_needs_opposite_polarities(rng):
     # both mixed (the motion reversed within the frame): pairs as a stroke
     c = _candidate((0.0, 0.0), rng)
     assert c[2] > 0 and abs(c[4] - 2.0) < 0.3
+
+
+def test_with_two_lines_left_the_pattern_uses_its_last_scale():
+    # two of the pad's four sides lost at once (clutter): the two left cross at 90°; the scale
+    # is the last one fitted while three or more were tracked (pattern_scale)
+    lines0 = np.array([[0.0, 40.0], [math.pi / 2, 35.0], [0.0, -45.0], [math.pi / 2, -38.0]])
+    fh = np.zeros((4, N_FHEALTH))
+    fh[:, F_THETA0], fh[:, F_RHO0] = lines0[:, 0], lines0[:, 1]
+    now = _moved(lines0, math.radians(-4.0), 1.3, (-5.0, 8.0))
+    all_tracked = np.zeros(4, dtype=np.int8)
+    assert math.isclose(pattern_scale(now, all_tracked, fh), 1.3)
+    fh[:, F_SCALE] = 1.3
+    x = now.copy()
+    x[2] = (1.0, -10.0)  # lost elsewhere
+    x[3] = (0.3, 99.0)
+    lost = np.array([0, 0, 1, 1], dtype=np.int8)
+    for l in (2, 3):
+        th, rh, ok = pattern_line(l, x, lost, fh)
+        assert ok and math.isclose(th, now[l, 0], abs_tol=1e-9)
+        assert math.isclose(rh, now[l, 1], abs_tol=1e-9)
+    # a scale off by Δs (the height changed since) moves the prediction by at most
+    # Δs (|ρ0| of this line + |ρ0| of the two it is placed from)
+    ds = 0.05 * 1.3
+    fh[:, F_SCALE] = 1.3 + ds
+    th, rh, ok = pattern_line(3, x, lost, fh)
+    assert ok and 0.0 < abs(rh - now[3, 1]) <= ds * (38.0 + 40.0 + 35.0)
+    # no scale fitted yet, or the two left nearly parallel: not determined
+    fh[:, F_SCALE] = math.nan
+    assert not pattern_line(3, x, lost, fh)[2]
+    fh[:, F_SCALE] = 1.3
+    x[1] = (x[0, 0] + math.radians(10.0), x[1, 1])
+    assert not pattern_line(3, x, lost, fh)[2]
+    # fewer than three tracked: no scale to fit
+    assert math.isnan(pattern_scale(x, lost, fh))
