@@ -30,6 +30,11 @@ def _stroke_events(rng, camera, rho, w, n_on, n_off, t0=0, dt=10, along=(-60, 60
     return make_events(t, np.rint(u[order]), np.rint(v[order]), p[order])
 
 
+def _sums(u, v) -> list:
+    """The six Hough-space moment sums of B_l (event_tracker) over pixels (u, v)."""
+    return [len(u), u.sum(), v.sum(), (u * u).sum(), (u * v).sum(), (v * v).sum()]
+
+
 def test_fit_of_a_stroke_is_its_centre_line_whatever_the_polarity_balance(rng):
     # 14 ON events on the edge v = −3, 6 OFF on v = +3 (about a centre at v = 0)
     u_on = rng.integers(100, 240, 14)
@@ -39,8 +44,8 @@ def test_fit_of_a_stroke_is_its_centre_line_whatever_the_polarity_balance(rng):
     v_off = np.full(6, round(cy + 2.5))
     u = np.concatenate([u_on, u_off])
     v = np.concatenate([v_on, v_off])
-    pooled = [20, u.sum(), v.sum(), (u * u).sum(), (u * v).sum(), (v * v).sum()]
-    off = [6, u_off.sum(), v_off.sum(), (u_off**2).sum(), (u_off * v_off).sum(), (v_off**2).sum()]
+    pooled = _sums(u, v)
+    off = _sums(u_off, v_off)
     th, rh, ok = fit_buffer(np.array(pooled + off), 172.5, cy, 1.5, 1.0)
     assert ok and abs(th - math.pi / 2) < 1e-9
     centre = 0.5 * (v_on[0] + v_off[0]) - cy
@@ -61,8 +66,8 @@ def test_fit_of_a_stroke_with_a_stray_polarity_is_its_majority_edge_not_tilted(r
     v_off = np.full(2, round(cy + 2.5))
     u = np.concatenate([u_on, u_off])
     v = np.concatenate([v_on, v_off])
-    pooled = [16, u.sum(), v.sum(), (u * u).sum(), (u * v).sum(), (v * v).sum()]
-    off = [2, u_off.sum(), v_off.sum(), (u_off**2).sum(), (u_off * v_off).sum(), (v_off**2).sum()]
+    pooled = _sums(u, v)
+    off = _sums(u_off, v_off)
     th, rh, ok = fit_buffer(np.array(pooled + off), 172.5, cy, 1.5, 1.0)
     assert ok and abs(th - math.pi / 2) < 1e-9
     assert abs(rh - (v_on[0] - cy)) < 1e-9
@@ -73,7 +78,7 @@ def test_fit_of_a_stroke_with_a_stray_polarity_is_its_majority_edge_not_tilted(r
     v_in = np.full(4, round(cy))
     u2 = np.concatenate([u, u_in])
     v2 = np.concatenate([v, v_in])
-    pooled2 = [20, u2.sum(), v2.sum(), (u2 * u2).sum(), (u2 * v2).sum(), (v2 * v2).sum()]
+    pooled2 = _sums(u2, v2)
     assert fit_buffer(np.array(pooled + off), 172.5, cy, 1.5, 1.0, 2, 1.0)[2]
     assert not fit_buffer(np.array(pooled2 + off), 172.5, cy, 1.5, 1.0, 2, 1.0)[2]
 
