@@ -356,7 +356,14 @@ def test_recording_from_the_dashboard_writes_a_replayable_file(page, station, tm
     page.click("Start recording")
     wait_for(lambda: station.runtime.recorder, what="the recording to start")
     page.page.get_by_text("recording session.h5").first.wait_for(timeout=5000)
-    time.sleep(1.0)
+    # a second of the loop's (sim) time: on a loaded machine the paced loop runs behind the
+    # wall clock (0.82 s of steps in one wall second, seen in CI)
+    t_start = station.runtime.vehicle.state().t_s
+    wait_for(
+        lambda: station.runtime.vehicle.state().t_s - t_start >= 1.0 or None,
+        timeout=30,
+        what="1 s of sim time while recording",
+    )
     page.click("Stop recording")
     wait_for(lambda: station.runtime.recorder is None or None, what="the recording to stop")
     wait_for(
