@@ -171,14 +171,12 @@ def test_a_command_the_loop_stops_refreshing_becomes_zero(airborne):
 def test_hold_from_offboard_is_zero_velocity_then_hold(airborne):
     vehicle, peer = airborne
     vehicle.start_offboard().result(timeout=TIMEOUT_S)
-    # the command refreshed at every poll, as the control loop does (a stale one stops)
-    wait_for(
-        lambda: (
-            (vehicle.set_velocity_body(1.0, 0.0, 0.0, 0.0), vehicle.state())[1].velocity_ned_m_s[0]
-            > 0.8
-        ),
-        "moving forward",
-    )
+
+    def forward_fast():  # the command refreshed at every poll, as the loop does (a stale one stops)
+        vehicle.set_velocity_body(1.0, 0.0, 0.0, 0.0)
+        return vehicle.state().velocity_ned_m_s[0] > 0.8
+
+    wait_for(forward_fast, "moving forward")
     t_abort = time.monotonic()
     vehicle.hold().result(timeout=TIMEOUT_S)
 
