@@ -36,9 +36,14 @@ def test_a_recording_replays_live_with_its_lines_tracked_and_its_vehicle_state(r
         rt.stop()
     assert out is not None and out.tracked.all()
     # the replayed tracker follows the lines the flight saw (the recording's, at that time)
+    # (the recording has line rows only for steps with events: hovering, they are 20 ms apart)
     L = rec.lines
-    near = L[np.abs(L["t"] - out.t_us * 1e-6) < 0.003][-4:]
-    assert np.abs(out.lines_px[:, 1] - near["rho"]).max() < 2.0
+    times = np.unique(L["t"])
+    t_near = times[np.argmin(np.abs(times - out.t_us * 1e-6))]
+    assert abs(t_near - out.t_us * 1e-6) < 0.05
+    near = L[L["t"] == t_near]
+    assert len(near) == len(out.lines_px)
+    assert np.abs(out.lines_px[:, 1] - near["rho"][np.argsort(near["line"])]).max() < 2.0
     # the vehicle state is the recorded one at the replay clock, and nothing can be commanded
     s = rec.steps[np.argmin(np.abs(rec.steps["t"] - t))]
     assert np.allclose(state.position_ned_m, s["position_ned"], atol=0.05)
