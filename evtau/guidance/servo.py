@@ -27,7 +27,7 @@ from evtau.guidance.ibvs import (
 from evtau.guidance.kernels import servo_solve
 from evtau.guidance.tau import CoupledGaps, TauProfile
 
-__all__ = ["ServoCommand", "TauServo"]
+__all__ = ["ServoCommand", "TauServo", "ibvs_gain"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,23 @@ class ServoCommand:
         return float(np.degrees(self.yaw_rate))
 
 
+def ibvs_gain(t: float, guidance: GuidanceConfig, profile: TauProfile) -> float:
+    """The IBVS gain K at ``t`` s (Eq. 3): ``settle_K`` after Tg; before, ``K``, or with
+    ``K_schedule = "tau"`` max(K, min(1/τ(t), settle_K)), τ the gaps' tau (Eq. 1–2).
+
+    The error is then removed at least as fast as the gaps close: a lag of the vehicle (or a
+    gust) near Tg is not left to the constant K's 1/K = 5 s, and the gain is continuous into
+    settling."""
+    g = guidance
+    if t > g.Tg_s:
+        return g.settle_K
+    if g.K_schedule == "constant":
+        return g.K
+    # coupled gaps close at 1/(κτ) (Eq. 2): the slower of the two rates
+    rate = float(profile.closure_rate(t)) / max(1.0, g.kappa)
+    return max(g.K, min(rate, g.settle_K))
+
+
 class TauServo:
     """Closes every line gap along its tau reference by IBVS (paper Section IV)."""
 
@@ -92,20 +109,8 @@ class TauServo:
         return self.references.main
 
     def gain(self, t: float) -> float:
-        """The IBVS gain K at ``t`` s (Eq. 3): ``settle_K`` after Tg; before, ``K``, or with
-        ``K_schedule = "tau"`` max(K, min(1/τ(t), settle_K)), τ the gaps' tau (Eq. 1–2).
-
-        The error is then removed at least as fast as the gaps close: a lag of the vehicle (or a
-        gust) near Tg is not left to the constant K's 1/K = 5 s, and the gain is continuous into
-        settling."""
-        g = self.guidance
-        if t > g.Tg_s:
-            return g.settle_K
-        if g.K_schedule == "constant":
-            return g.K
-        # coupled gaps close at 1/(κτ) (Eq. 2): the slower of the two rates
-        rate = float(self.references.profile.closure_rate(t)) / max(1.0, g.kappa)
-        return max(g.K, min(rate, g.settle_K))
+        """The IBVS gain K at ``t`` s (:func:`ibvs_gain`)."""
+        return ibvs_gain(t, self.guidance, self.references.profile)
 
     def command(
         self,

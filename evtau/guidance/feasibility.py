@@ -1,0 +1,131 @@
+"""Will the vehicle keep up? The tau profile flown on the vehicle model, before launch.
+
+The preflight's speed check (the profile's peak, Eq. 1, against ``limits.max_speed_m_s``) says
+whether a maneuver is *commandable*; it cannot say whether the vehicle follows. PX4's velocity
+controller lags and clamps (MPC_Z_VEL_MAX_DN, the slow vertical integral: shared/DESIGN.md "PX4
+facts"): on the SITL-fitted model a 1.5 m descent in Tg = 2 s, whose profile peaks at 1.15 m/s,
+is commanded at the 2 m/s bound for a second (the outer loop making up for the lag), PX4 clamps
+the descent at MPC_Z_VEL_MAX_DN = 1.5 m/s, the vehicle reaches 0.9 m/s and arrives 17 cm short.
+
+:func:`predict_approach` flies the maneuver on :class:`evtau.sim.vehicle.Quadrotor` in still air,
+commanded as the runtime commands it — the reference velocity of the profile, the IBVS feedback
+with the same gain schedule (:func:`evtau.guidance.servo.ibvs_gain`, on the position error: for a
+translation the gaps are locally linear in it), the outer velocity loop
+(:class:`evtau.guidance.compensation.VelocityCompensator`) and the speed bound — and returns the
+distance from the goal at Tg. :func:`shortest_reaching_tg` bisects for the shortest Tg within a
+tolerance. A model, not the vehicle: gusts, the tracker and the yaw are left out (the yaw turns
+the body frame, not the path).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from evtau.config import GuidanceConfig
+from evtau.guidance.compensation import VelocityCompensator
+from evtau.guidance.ibvs import saturate
+from evtau.guidance.servo import ibvs_gain
+from evtau.guidance.tau import TauProfile, shortest_tg
+from evtau.sim.params import VehicleConfig, WindConfig
+from evtau.sim.vehicle import Quadrotor, VelocityBodyYawspeed
+
+__all__ = ["ApproachPrediction", "predict_approach", "shortest_reaching_tg"]
+
+STEP_S = 0.02
+"""Integration and command step of the prediction: the model's largest (the shortfall stays
+within 1 cm of a 2 ms integration on the default vehicles; a prediction of Tg = 2 s takes
+~35 ms on a slow core, one of 10 s ~170 ms)."""
+
+
+_ALTITUDE_M = 1000.0
+
+
+@dataclass(frozen=True)
+class ApproachPrediction:
+    """The maneuver as the vehicle model flies it."""
+
+    shortfall_m: float
+    """Distance from the goal at Tg."""
+    peak_command_m_s: float
+    """Largest speed commanded (after the outer velocity loop and the bound)."""
+    saturated_s: float
+    """Time spent with the command at the speed bound."""
+
+
+def predict_approach(
+    vehicle: VehicleConfig,
+    displacement_m: np.ndarray,
+    guidance: GuidanceConfig,
+    max_speed_m_s: float,
+    *,
+    step_s: float = STEP_S,
+) -> ApproachPrediction:
+    """Fly ``displacement_m`` (forward, right, down in the yaw-aligned level frame, m) along the
+    tau profile of ``guidance`` (Tg, k, K, schedule, outer loop) on the model ``vehicle``."""
+    d = np.asarray(displacement_m, dtype=float).reshape(3)
+    if not np.all(np.isfinite(d)):
+        raise ValueError(f"displacement must be finite, got {d}")
+    prof = TauProfile(guidance.Tg_s, guidance.k)
+    p0 = np.array([0.0, 0.0, -_ALTITUDE_M])  # far above the ground: heights do not matter here
+    quad = Quadrotor(vehicle, WindConfig(gust_sigma_m_s=0.0), position_ned_m=tuple(p0))
+    comp = VelocityCompensator(guidance.velocity_kp, guidance.velocity_ki)
+    outer = guidance.velocity_kp > 0 or guidance.velocity_ki > 0
+    n = int(math.ceil(guidance.Tg_s / step_s))
+    peak, saturated = 0.0, 0
+    for i in range(n):
+        t = i * step_s
+        p_ref = d * (1.0 - prof.r(t))
+        v_ref = -d * prof.dr(t)
+        v = v_ref + ibvs_gain(t, guidance, prof) * (p_ref - (quad.p - p0))
+        if outer:
+            v = comp.update(t, v, quad.v)
+        sat = saturate(v, 0.0, max_speed_m_s, 1.0)
+        v = sat.v_body
+        saturated += sat.scale < 1.0
+        peak = max(peak, float(np.linalg.norm(v)))
+        quad.set_command(VelocityBodyYawspeed(float(v[0]), float(v[1]), float(v[2])))
+        quad.step(step_s)
+    return ApproachPrediction(
+        shortfall_m=float(np.linalg.norm(d - (quad.p - p0))),
+        peak_command_m_s=peak,
+        saturated_s=saturated * step_s,
+    )
+
+
+def shortest_reaching_tg(
+    vehicle: VehicleConfig,
+    displacement_m: np.ndarray,
+    guidance: GuidanceConfig,
+    max_speed_m_s: float,
+    tolerance_m: float,
+    *,
+    tg_max_s: float = 60.0,
+    resolution_s: float = 0.1,
+) -> float:
+    """The shortest Tg (to ``resolution_s``, rounded up) whose predicted shortfall is within
+    ``tolerance_m``; inf if not even ``tg_max_s`` is."""
+
+    def reaches(tg: float) -> bool:
+        g = replace(guidance, Tg_s=tg)
+        return predict_approach(vehicle, displacement_m, g, max_speed_m_s).shortfall_m <= (
+            tolerance_m
+        )
+
+    # below the speed bound's shortest Tg the profile is refused anyway (the peak-speed check)
+    d = float(np.linalg.norm(displacement_m))
+    lo = shortest_tg(d, max_speed_m_s, guidance.k) if d > 0.0 else 0.0
+    hi = max(guidance.Tg_s, lo + resolution_s)
+    while not reaches(hi):
+        if hi >= tg_max_s:
+            return math.inf
+        lo, hi = hi, min(1.5 * hi, tg_max_s)
+    while hi - lo > resolution_s:
+        mid = 0.5 * (lo + hi)
+        if reaches(mid):
+            hi = mid
+        else:
+            lo = mid
+    return round(math.ceil(hi / resolution_s - 1e-9) * resolution_s, 9)

@@ -1,0 +1,73 @@
+"""The tau profile flown on the vehicle model before launch: who keeps up, and the shortest Tg."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evtau.config import load_config
+from evtau.guidance.feasibility import predict_approach, shortest_reaching_tg
+
+F450 = str(Path(__file__).resolve().parents[3] / "config" / "vehicles" / "f450.toml")
+DESCENT = np.array([0.0, 0.0, 1.5])  # the paper's 1.5 m descent (forward, right, down)
+
+
+def guidance(cfg, Tg):
+    return replace(cfg.guidance, Tg_s=Tg)
+
+
+def test_the_sitl_fitted_vehicle_cannot_descend_1_5_m_in_2_s_but_can_in_4():
+    """Its profile peaks at 1.15 m/s (within the 2 m/s bound), but the vehicle lags: the outer loop
+    commands the bound for over a second, PX4 clamps it at 1.5 m/s, and the vehicle arrives well
+    short (README: 17 cm at Tg = 2 s in the closed loop with the tracker)."""
+    cfg = load_config()
+    at2 = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), cfg.limits.max_speed_m_s)
+    at4 = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 4.0), cfg.limits.max_speed_m_s)
+    assert 0.12 < at2.shortfall_m < 0.25, at2
+    assert at2.saturated_s > 0.5 and at2.peak_command_m_s == pytest.approx(2.0)
+    assert at4.shortfall_m < 0.05 and at4.saturated_s == 0.0, at4
+
+
+def test_a_lighter_vehicle_flies_the_2_s_descent():
+    cfg = load_config(F450)
+    at2 = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), cfg.limits.max_speed_m_s)
+    assert at2.shortfall_m < 0.06 and at2.saturated_s == 0.0, at2
+
+
+def test_the_prediction_step_is_fine_enough():
+    """10 ms steps predict what a 2 ms integration (the simulator's) does, within 1 cm."""
+    cfg = load_config()
+    for Tg in (2.0, 3.0, 6.0):
+        g = guidance(cfg, Tg)
+        coarse = predict_approach(cfg.sim.vehicle, DESCENT, g, 2.0).shortfall_m
+        fine = predict_approach(cfg.sim.vehicle, DESCENT, g, 2.0, step_s=0.002).shortfall_m
+        assert abs(coarse - fine) < 0.01, (Tg, coarse, fine)
+
+
+def test_the_2_s_shortfall_is_px4s_descent_limit():
+    """PX4 clamps descent setpoints at MPC_Z_VEL_MAX_DN (1.5 m/s): above it the outer loop's
+    extra command is lost. With the limit raised, the same profile arrives within 2 cm."""
+    cfg = load_config(overrides=["sim.vehicle.MPC_Z_VEL_MAX_DN=3.0"])
+    raised = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), 2.0)
+    assert raised.shortfall_m < 0.02, raised
+
+
+def test_the_shortest_reaching_tg_reaches_and_a_shorter_one_does_not():
+    cfg = load_config()
+    tol = 0.10
+    tg = shortest_reaching_tg(cfg.sim.vehicle, DESCENT, guidance(cfg, 3.0), 2.0, tol)
+    assert 2.0 < tg < 3.0
+    assert predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, tg), 2.0).shortfall_m <= tol
+    # (to the search's 0.1 s: the shortfall need not be monotonic within it)
+    shorter = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, tg - 0.2), 2.0)
+    assert shorter.shortfall_m > tol
+    # from a Tg that does not reach, the search goes up
+    assert shortest_reaching_tg(cfg.sim.vehicle, DESCENT, guidance(cfg, 1.0), 2.0, tol) == tg
+
+
+def test_no_motion_arrives_and_a_bad_displacement_is_refused():
+    cfg = load_config()
+    assert predict_approach(cfg.sim.vehicle, np.zeros(3), cfg.guidance, 2.0).shortfall_m < 1e-9
+    with pytest.raises(ValueError, match="displacement must be finite"):
+        predict_approach(cfg.sim.vehicle, [0.0, np.nan, 1.0], cfg.guidance, 2.0)
