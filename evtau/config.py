@@ -95,7 +95,7 @@ class MountingConfig(Section):
 class GuidanceConfig(Section):
     """Intrinsic-tau guidance and the IBVS law (paper Section IV)."""
 
-    Tg_s: float = param(2.0, "Maneuver duration Tg", unit="s", gt=0.0, le=120.0)
+    Tg_s: float = param(3.0, "Maneuver duration Tg", unit="s", gt=0.0, le=120.0)
     k: float = param(0.5, "Intrinsic-tau constant k of Eq. (1)", gt=0.0, le=0.5)
     kappa: float = param(1.0, "Tau coupling constant κ of Eq. (2)", gt=0.0, le=10.0)
     K: float = param(0.2, "Diagonal gain of the IBVS law, Eq. (3)", unit="1/s", gt=0.0, le=50.0)
@@ -162,6 +162,14 @@ class LimitsConfig(Section):
         unit="deg",
         gt=0.0,
         le=90.0,
+    )
+    max_arrival_error_m: float = param(
+        0.10,
+        "Largest distance from the goal at Tg that the vehicle model (sim.vehicle) may predict "
+        "for a launch: it flies the profile with the outer loop and the speed bound "
+        "(evtau/guidance/feasibility.py; 0: no prediction)",
+        unit="m",
+        ge=0.0,
     )
     watchdog_s: float = param(
         0.2, "Command becomes zero if the loop or the events stall longer", unit="s", gt=0.0

@@ -139,6 +139,7 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
         out["pose_error_tg_m"], out["yaw_error_tg_deg"] = d, y
     d, y = _pose_error(end, goal)
     out["pose_error_settled_m"], out["yaw_error_settled_deg"] = d, y
+    out["predicted_arrival_error_m"] = float(rt.summary.get("predicted_arrival_m", np.nan))
     out["peak_speed_m_s"] = float(rt.summary.get("peak_speed", 0.0))
     sim_dur = (t_end - rt.summary.get("t0", t_end)) if t_end is not None else float("nan")
     out["command_rate_hz"] = n_commands / sim_dur if sim_dur > 0 else 0.0
@@ -235,6 +236,7 @@ def fly_mavsdk(
         out["pose_error_settled_m"], out["yaw_error_settled_deg"] = _pose_error(
             vehicle.state(), rt.goal
         )
+        out["predicted_arrival_error_m"] = float(rt.summary.get("predicted_arrival_m", np.nan))
         out["peak_speed_m_s"] = float(rt.summary.get("peak_speed", 0.0))
         out["command_rate_hz"] = rt._rates.commands_hz
         out["latency_p99_ms"] = rt._rates.latency_p99_ms
@@ -246,11 +248,12 @@ def fly_mavsdk(
 
 
 def _table(rows: dict[float, dict[str, float]]) -> str:
-    head = f"{'Tg [s]':>7} {'runs':>5} {'pose err Tg [cm]':>17} {'± std':>7} {'settled [cm]':>13} {'ρ gap [px]':>11} {'θ gap [°]':>10} {'peak [m/s]':>11}"
+    head = f"{'Tg [s]':>7} {'runs':>5} {'pose err Tg [cm]':>17} {'± std':>7} {'model [cm]':>11} {'settled [cm]':>13} {'ρ gap [px]':>11} {'θ gap [°]':>10} {'peak [m/s]':>11}"
     lines = [head, "-" * len(head)]
     for Tg, r in rows.items():
         lines.append(
             f"{Tg:>7g} {r['runs']:>5d} {100 * r['pose_error_tg_m']:>17.1f} {100 * r['pose_error_tg_std_m']:>7.1f} "
+            f"{100 * r['predicted_arrival_error_m']:>11.1f} "
             f"{100 * r['pose_error_settled_m']:>13.1f} {r['gap_error_rho_px']:>11.2f} {r['gap_error_theta_deg']:>10.2f} "
             f"{r['peak_speed_m_s']:>11.2f}"
         )
@@ -351,6 +354,7 @@ def main(argv: list[str]) -> int:
             "gap_error_rho_px",
             "gap_error_theta_deg",
             "peak_speed_m_s",
+            "predicted_arrival_error_m",
         )
         row = {k: float(np.mean([r[k] for r in ok])) if ok else float("nan") for k in key}
         row["pose_error_tg_std_m"] = (
@@ -358,10 +362,20 @@ def main(argv: list[str]) -> int:
         )
         row["runs"] = len(ok)
         row["failed"] = len(runs) - len(ok)
+        refused = [r["error"] for r in runs if "error" in r]
+        if refused:  # not launched: the preflight's reason (the same for every seed, mostly)
+            row["refused"] = refused[0]
         rows[Tg] = row
         print(
             _table({Tg: row}).splitlines()[-1] if rows and len(rows) > 1 else _table({Tg: row}),
             flush=True,
         )
-    emit({str(k): v for k, v in rows.items()}, args.json, text="\n" + _table(rows))
+    notes = [f"Tg = {Tg:g} s not flown: {r['refused']}" for Tg, r in rows.items() if "refused" in r]
+    if notes:
+        notes.append("(fly it anyway: --set limits.max_arrival_error_m=0)")
+    emit(
+        {str(k): v for k, v in rows.items()},
+        args.json,
+        text="\n" + "\n".join([_table(rows), *notes]),
+    )
     return 0

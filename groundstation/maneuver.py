@@ -67,6 +67,10 @@ class Facts:
     """Straight-line distance from the current to the goal pose (estimate)."""
     rotation_to_goal_rad: float
     """Yaw rotation from the current to the goal pose (estimate)."""
+    arrival_error_m: float = float("nan")
+    """Distance from the goal at Tg the vehicle model predicts (NaN: not predicted)."""
+    reaching_tg_s: float = float("nan")
+    """The shortest Tg the model reaches within ``limits.max_arrival_error_m`` (NaN: not asked)."""
     R_body_cam: np.ndarray = field(default_factory=lambda: np.eye(3))
 
 
@@ -113,6 +117,8 @@ def preflight_checks(facts: Facts, guidance: GuidanceConfig, limits: LimitsConfi
         checks.append(Check("peak_speed", ok, detail))
     else:
         checks.append(Check("peak_speed", False, "distance to the goal unknown"))
+    if limits.max_arrival_error_m > 0.0 and np.isfinite(d):
+        checks.append(_arrival_check(facts, limits.max_arrival_error_m))
     rot = abs(facts.rotation_to_goal_rad)
     rmax = np.radians(limits.max_goal_rotation_deg)
     checks.append(
@@ -133,6 +139,25 @@ def preflight_checks(facts: Facts, guidance: GuidanceConfig, limits: LimitsConfi
         )
     )
     return checks
+
+
+def _arrival_check(facts: Facts, tolerance_m: float) -> Check:
+    e = facts.arrival_error_m
+    if not np.isfinite(e):
+        return Check("arrival", False, "the vehicle model's approach is not predicted yet")
+    detail = (
+        f"the vehicle model arrives {100 * e:.1f} cm from the goal at Tg "
+        f"(tolerance {100 * tolerance_m:g} cm)"
+    )
+    ok = e <= tolerance_m
+    if not ok:
+        r = facts.reaching_tg_s
+        detail += (
+            f"; the shortest Tg it reaches within is {r:.1f} s"
+            if np.isfinite(r)
+            else "; it does not reach the goal within any Tg up to 60 s"
+        )
+    return Check("arrival", ok, detail)
 
 
 class Action(enum.StrEnum):

@@ -41,6 +41,7 @@ from evtau.geometry.lines import (
     line_through_rotation,
 )
 from evtau.guidance.compensation import VelocityCompensator
+from evtau.guidance.feasibility import predict_approach, shortest_reaching_tg
 from evtau.guidance.goal import lines_from_segments, planes_in_camera
 from evtau.guidance.ibvs import ServoError, saturate
 from evtau.guidance.kernels import virtual_lines
@@ -206,6 +207,7 @@ class Runtime:
         self._behind_warned = -1e9
         self._t0 = 0.0
         self._pending_start: Future | None = None
+        self._arrival: tuple[Any, np.ndarray, float, float] | None = None
         self.summary: dict[str, Any] = {}
         self.on_command: Callable[[float, np.ndarray], None] | None = None
 
@@ -475,9 +477,13 @@ class Runtime:
             goal = self.goal_lines[mask]
             planes = self.planes(state)[mask]
         dist, rot = float("nan"), float("nan")
+        arrival, reaching = float("nan"), float("nan")
         if self.goal is not None:
             dist = float(np.linalg.norm(self.goal.position_ned_m - state.position_ned_m))
             rot = float((self.goal.yaw - state.yaw + np.pi) % (2 * np.pi) - np.pi)
+            d_level = rot_z(state.yaw).T @ (self.goal.position_ned_m - state.position_ned_m)
+            if np.all(np.isfinite(d_level)):
+                arrival, reaching = self._predicted_arrival(d_level)
         return Facts(
             link_ok=state.link_ok,
             armed=state.armed,
@@ -487,8 +493,32 @@ class Runtime:
             goal_lines=goal,
             distance_to_goal_m=dist,
             rotation_to_goal_rad=rot,
+            arrival_error_m=arrival,
+            reaching_tg_s=reaching,
             R_body_cam=self.R_body_cam,
         )
+
+    def _predicted_arrival(self, d_level: np.ndarray) -> tuple[float, float]:
+        """The vehicle model's distance from the goal at Tg and, if beyond the tolerance, the
+        shortest Tg within it (evtau/guidance/feasibility.py). A prediction costs 30–300 ms:
+        it is kept until the guidance, the bound or the goal changes, or the vehicle has moved
+        10 cm from where it was predicted (a hover's drift does not recompute it)."""
+        lim = self.config.limits
+        if lim.max_arrival_error_m <= 0.0:
+            return float("nan"), float("nan")
+        key = (self.guidance, lim.max_speed_m_s, lim.max_arrival_error_m)
+        cached = self._arrival
+        if cached is not None and cached[0] == key and np.linalg.norm(cached[1] - d_level) < 0.1:
+            return cached[2], cached[3]
+        vehicle = self.config.sim.vehicle
+        err = predict_approach(vehicle, d_level, self.guidance, lim.max_speed_m_s).shortfall_m
+        reaching = float("nan")
+        if err > lim.max_arrival_error_m:
+            reaching = shortest_reaching_tg(
+                vehicle, d_level, self.guidance, lim.max_speed_m_s, lim.max_arrival_error_m
+            )
+        self._arrival = (key, d_level.copy(), err, reaching)
+        return err, reaching
 
     def _evaluate(self, state: VehicleState) -> None:
         if self.maneuver.state in (ManeuverState.IDLE, ManeuverState.READY):
@@ -521,7 +551,11 @@ class Runtime:
         self.compensator = VelocityCompensator(self.guidance.velocity_kp, self.guidance.velocity_ki)
         self._gaps.clear()
         self._last_estimate_t = t
-        self.summary = {"t0": t, "position0": state.position_ned_m.copy()}
+        self.summary = {
+            "t0": t,
+            "position0": state.position_ned_m.copy(),
+            "predicted_arrival_m": self._arrival[2] if self._arrival else float("nan"),
+        }
         self.log.add("info", f"maneuver launched: Tg = {self.guidance.Tg_s:g} s")
 
     def _servo(self, t: float, state: VehicleState) -> None:

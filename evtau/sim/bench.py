@@ -1,7 +1,8 @@
 """``evtau bench sim``: simulator speed, simulated seconds per wall second.
 
-The flight is the paper's descent (Section V-B, Fig. 4): 1.5 m in Tg = 2 s over the landing pad at
-346×260, flown open loop with the vertical velocity of the intrinsic-tau gap (shared/DESIGN.md,
+The flight is the paper's descent (Section V-B, Fig. 4): 1.5 m in Tg (``guidance.Tg_s``: 3 s by
+default, the paper's 2 s with ``--set guidance.Tg_s=2``) over the landing pad at 346×260, flown open
+loop with the vertical velocity of the intrinsic-tau gap (shared/DESIGN.md,
 Eq. 1 with k = 0.5): χ'(t) = −2t χ(0) / (k Tg^(2/k)) · (Tg² − t²)^(1/k − 1), χ(0) = −1.5 m,
 commanded at 100 Hz. Run once in good light and once in the dark preset; the target is ≥ 1.0
 (faster than real time) on one core.

@@ -8,6 +8,7 @@ to it over viser's websocket like any operator's. Screenshots of the main states
 from __future__ import annotations
 
 import os
+import re
 import socket
 import time
 from pathlib import Path
@@ -321,6 +322,34 @@ def test_launch_flies_to_done_while_the_gap_plots_fill(page, station):
     assert np.abs(snap.gap_history[-1].gaps[snap.main_gap]) < 0.2 * g0
 
 
+def test_a_tg_the_vehicle_cannot_fly_keeps_launch_disabled_and_names_one_it_can(page, station):
+    set_goal_and_wait_ready(page, station)
+    before = station.runtime.guidance.Tg_s
+    field = page.field("Tg [s]")
+    try:
+        field.fill("2")
+        field.press("Enter")
+        page.click("Apply parameters")
+        wait_for(lambda: station.runtime.guidance.Tg_s == 2.0, what="Tg = 2 s applied")
+        wait_for(
+            lambda: "arrival" in why(station) and state(station) == "idle",
+            what="the arrival check to fail",
+            explain=lambda: why(station),
+        )
+        # the operator reads it, with a Tg the vehicle can fly (2.2-2.4 s, by where the hover
+        # has drifted to)
+        hint = page.page.get_by_text(re.compile(r"the shortest Tg it reaches within is 2\.\d s"))
+        hint.first.wait_for(timeout=10000)
+        assert page.page.get_by_role("button", name="Launch").is_disabled()
+        page.shot("07_arrival_refused")
+    finally:
+        field.fill(f"{before:g}")
+        field.press("Enter")
+        page.click("Apply parameters")
+        wait_for(lambda: station.runtime.guidance.Tg_s == before, what="Tg restored")
+    wait_for(lambda: state(station) == "ready", timeout=20, what="ready again")
+
+
 def test_abort_stops_the_vehicle(page, station):
     set_goal_and_wait_ready(page, station)
     launch(page, station)
@@ -350,7 +379,7 @@ def test_abort_stops_the_vehicle(page, station):
     v = float(np.mean(held))
     assert moving > 0.2 and v < 0.5 * moving, (moving, v)
     assert station.runtime.vehicle.state().flight_mode == "HOLD"
-    page.shot("07_aborted")
+    page.shot("08_aborted")
 
 
 def test_recording_from_the_dashboard_writes_a_replayable_file(page, station, tmp_path):

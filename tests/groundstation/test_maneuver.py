@@ -22,6 +22,7 @@ def facts(**kw):
         goal_lines=PAD * [1, 2],
         distance_to_goal_m=1.5,
         rotation_to_goal_rad=0.3,
+        arrival_error_m=0.02,
         R_body_cam=R_BODY_CAM,
     )
     base.update(kw)
@@ -35,9 +36,16 @@ def by_name(checks):
 def test_all_checks_pass_for_a_good_setup():
     checks = preflight_checks(facts(), CFG.guidance, CFG.limits)
     assert all(c.ok for c in checks), [c for c in checks if not c.ok]
-    assert {"link", "airborne", "lines", "goal", "geometry", "peak_speed", "rotation"} <= set(
-        by_name(checks)
-    )
+    assert {
+        "link",
+        "airborne",
+        "lines",
+        "goal",
+        "geometry",
+        "peak_speed",
+        "arrival",
+        "rotation",
+    } <= set(by_name(checks))
 
 
 @pytest.mark.parametrize(
@@ -53,7 +61,15 @@ def test_all_checks_pass_for_a_good_setup():
             "geometry",
             "degenerate",
         ),
-        ({"distance_to_goal_m": 3.0}, "peak_speed", "shortest Tg within the bound is 2.31 s"),
+        ({"distance_to_goal_m": 5.0}, "peak_speed", "shortest Tg within the bound is 3.85 s"),
+        (
+            {"arrival_error_m": 0.17, "reaching_tg_s": 2.2},
+            "arrival",
+            "arrives 17.0 cm from the goal at Tg (tolerance 10 cm); the shortest Tg it reaches "
+            "within is 2.2 s",
+        ),
+        ({"arrival_error_m": 0.4, "reaching_tg_s": np.inf}, "arrival", "does not reach"),
+        ({"arrival_error_m": np.nan}, "arrival", "not predicted yet"),
         ({"rotation_to_goal_rad": np.radians(50)}, "rotation", "must be < 45°"),
     ],
 )
@@ -65,6 +81,12 @@ def test_each_failing_check_is_named_with_its_reason(kw, name, words):
     assert not others or name in ("lines",), others
 
 
+def test_no_arrival_check_when_the_prediction_is_off():
+    limits = load_config(overrides=["limits.max_arrival_error_m=0"]).limits
+    checks = by_name(preflight_checks(facts(arrival_error_m=np.nan), CFG.guidance, limits))
+    assert "arrival" not in checks and all(c.ok for c in checks.values())
+
+
 def test_state_machine_runs_through_settling_to_done():
     m = Maneuver(CFG.guidance)
     m.evaluate(preflight_checks(facts(goal_lines=None), CFG.guidance, CFG.limits))
@@ -74,11 +96,12 @@ def test_state_machine_runs_through_settling_to_done():
     m.evaluate(preflight_checks(facts(), CFG.guidance, CFG.limits))
     assert m.state == ManeuverState.READY
     m.launch(10.0)
+    tg, settle = 10.0 + CFG.guidance.Tg_s, CFG.guidance.settle_s
     assert m.advance(10.5) == Action.COMMAND and m.state == ManeuverState.RUNNING
-    assert m.advance(12.0) == Action.COMMAND and m.state == ManeuverState.SETTLING
-    assert m.advance(13.9) == Action.COMMAND and m.state == ManeuverState.SETTLING
-    assert m.advance(14.0) == Action.STOP and m.state == ManeuverState.DONE
-    assert m.advance(15.0) == Action.NONE
+    assert m.advance(tg) == Action.COMMAND and m.state == ManeuverState.SETTLING
+    assert m.advance(tg + settle - 0.1) == Action.COMMAND and m.state == ManeuverState.SETTLING
+    assert m.advance(tg + settle) == Action.STOP and m.state == ManeuverState.DONE
+    assert m.advance(tg + settle + 1.0) == Action.NONE
 
 
 def test_fault_aborts_with_reason():
@@ -99,4 +122,4 @@ def test_no_settling_when_disabled():
     m = Maneuver(g)
     m.evaluate(preflight_checks(facts(), g, CFG.limits))
     m.launch(0.0)
-    assert m.advance(2.0) == Action.STOP and m.state == ManeuverState.DONE
+    assert m.advance(g.Tg_s) == Action.STOP and m.state == ManeuverState.DONE

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -53,6 +54,16 @@ def test_launch_without_a_goal_is_refused_naming_the_checks():
     assert rt.maneuver.state.value == "idle"
 
 
+def test_a_tg_the_vehicle_model_cannot_fly_is_refused_with_the_shortest_that_it_can():
+    """Tg = 2 s for the 1.5 m descent: within the speed bound, beyond the SITL-fitted vehicle."""
+    out = fly(load_config(overrides=["guidance.Tg_s=2.0"]), ManeuverSpec(), oracle=True)
+    assert out["state"] == "idle"
+    assert re.search(
+        r"arrival \(the vehicle model arrives 1[5-9]\.\d cm from the goal", out["error"]
+    )
+    assert "the shortest Tg it reaches within is 2.2 s" in out["error"]
+
+
 def test_oracle_maneuver_closes_the_gaps_and_reaches_the_goal():
     """Guidance + PX4-like vehicle on perfect lines: the vehicle ends at the goal."""
     cfg = load_config(overrides=["guidance.Tg_s=3.0", "sim.wind.gust_sigma_m_s=0"])
@@ -62,6 +73,8 @@ def test_oracle_maneuver_closes_the_gaps_and_reaches_the_goal():
     assert out["pose_error_settled_m"] < 0.03
     assert out["peak_speed_m_s"] <= cfg.limits.max_speed_m_s + 1e-9
     assert out["command_rate_hz"] >= 300
+    # the vehicle model's prediction at launch was within a few cm of what the vehicle did
+    assert abs(out["predicted_arrival_error_m"] - out["pose_error_tg_m"]) < 0.03, out
 
 
 def test_event_stall_mid_maneuver_stops_the_vehicle():
