@@ -260,6 +260,19 @@ def _table(rows: dict[float, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
+def _sweep_notes(rows: dict[float, dict[str, Any]]) -> list[str]:
+    """Lines under the sweep's table: the Tg rows whose runs the preflight refused, and why."""
+    notes = [
+        f"Tg = {Tg:g} s: {r['refused']} of {r['refused'] + r['runs'] + r['failed']} runs not "
+        f"launched: {r['refused_reason']}"
+        for Tg, r in rows.items()
+        if r.get("refused")
+    ]
+    if any("arrival (" in r.get("refused_reason", "") for r in rows.values()):
+        notes.append("(to fly a Tg the vehicle model misses: --set limits.max_arrival_error_m=0)")
+    return notes
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="groundstation maneuver", description=__doc__)
     add_common(p)
@@ -361,18 +374,17 @@ def main(argv: list[str]) -> int:
             float(np.std([r["pose_error_tg_m"] for r in ok])) if ok else float("nan")
         )
         row["runs"] = len(ok)
-        row["failed"] = len(runs) - len(ok)
         refused = [r["error"] for r in runs if "error" in r]
+        row["refused"] = len(refused)
+        row["failed"] = len(runs) - len(ok) - len(refused)
         if refused:  # not launched: the preflight's reason (the same for every seed, mostly)
-            row["refused"] = refused[0]
+            row["refused_reason"] = refused[0]
         rows[Tg] = row
         print(
             _table({Tg: row}).splitlines()[-1] if rows and len(rows) > 1 else _table({Tg: row}),
             flush=True,
         )
-    notes = [f"Tg = {Tg:g} s not flown: {r['refused']}" for Tg, r in rows.items() if "refused" in r]
-    if notes:
-        notes.append("(fly it anyway: --set limits.max_arrival_error_m=0)")
+    notes = _sweep_notes(rows)
     emit(
         {str(k): v for k, v in rows.items()},
         args.json,

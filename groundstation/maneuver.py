@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from evtau.config import GuidanceConfig, LimitsConfig
+from evtau.guidance.feasibility import TG_SEARCH_MAX_S
 from evtau.guidance.ibvs import (
     ServoError,
     check_servo_lines,
@@ -155,7 +156,7 @@ def _arrival_check(facts: Facts, tolerance_m: float) -> Check:
         detail += (
             f"; the shortest Tg it reaches within is {r:.1f} s"
             if np.isfinite(r)
-            else "; it does not reach the goal within any Tg up to 60 s"
+            else f"; it does not reach the goal at any Tg up to {TG_SEARCH_MAX_S:g} s"
         )
     return Check("arrival", ok, detail)
 

@@ -46,6 +46,7 @@ from evtau.guidance.goal import lines_from_segments, planes_in_camera
 from evtau.guidance.ibvs import ServoError, saturate
 from evtau.guidance.kernels import virtual_lines
 from evtau.guidance.servo import TauServo
+from evtau.guidance.tau import TauProfile
 from evtau.tracking.tracker import LineTracker, TrackerOutput
 from groundstation.maneuver import Action, Facts, Maneuver, ManeuverState, preflight_checks
 from groundstation.recorder import Recorder, gap_rows, line_rows, step_row
@@ -207,7 +208,8 @@ class Runtime:
         self._behind_warned = -1e9
         self._t0 = 0.0
         self._pending_start: Future | None = None
-        self._arrival: tuple[Any, np.ndarray, float, float] | None = None
+        self._arrival: tuple[Any, np.ndarray, float, float, float] | None = None
+        """The last arrival prediction: (key, displacement, error, reaching Tg, wall time)."""
         self.summary: dict[str, Any] = {}
         self.on_command: Callable[[float, np.ndarray], None] | None = None
 
@@ -482,7 +484,10 @@ class Runtime:
             dist = float(np.linalg.norm(self.goal.position_ned_m - state.position_ned_m))
             rot = float((self.goal.yaw - state.yaw + np.pi) % (2 * np.pi) - np.pi)
             d_level = rot_z(state.yaw).T @ (self.goal.position_ned_m - state.position_ned_m)
-            if np.all(np.isfinite(d_level)):
+            # only for a maneuver the other vehicle checks would launch (the prediction costs)
+            peak = dist * TauProfile(self.guidance.Tg_s, self.guidance.k).peak_rate()
+            flyable = state.link_ok and state.armed and state.in_air
+            if flyable and peak <= self.config.limits.max_speed_m_s and np.isfinite(peak):
                 arrival, reaching = self._predicted_arrival(d_level)
         return Facts(
             link_ok=state.link_ok,
@@ -500,16 +505,22 @@ class Runtime:
 
     def _predicted_arrival(self, d_level: np.ndarray) -> tuple[float, float]:
         """The vehicle model's distance from the goal at Tg and, if beyond the tolerance, the
-        shortest Tg within it (evtau/guidance/feasibility.py). A prediction costs 30–300 ms:
-        it is kept until the guidance, the bound or the goal changes, or the vehicle has moved
-        10 cm from where it was predicted (a hover's drift does not recompute it)."""
+        shortest Tg within it (evtau/guidance/feasibility.py), computed in the loop.
+
+        A prediction costs 35–170 ms on a slow core (Tg 2–10 s), the search for a shorter Tg
+        several of them. So a prediction is kept until the guidance, the bounds or the goal
+        change; a vehicle that moved more than 10 cm from where it was predicted (a climb, a
+        drift) is predicted again at most once a second."""
         lim = self.config.limits
         if lim.max_arrival_error_m <= 0.0:
             return float("nan"), float("nan")
-        key = (self.guidance, lim.max_speed_m_s, lim.max_arrival_error_m)
+        goal = tuple(np.round(self.goal.position_ned_m, 6)) if self.goal is not None else None
+        key = (self.guidance, lim.max_speed_m_s, lim.max_arrival_error_m, goal)
         cached = self._arrival
-        if cached is not None and cached[0] == key and np.linalg.norm(cached[1] - d_level) < 0.1:
-            return cached[2], cached[3]
+        if cached is not None and cached[0] == key:
+            moved = np.linalg.norm(cached[1] - d_level) >= 0.1
+            if not moved or time.monotonic() - cached[4] < 1.0:
+                return cached[2], cached[3]
         vehicle = self.config.sim.vehicle
         err = predict_approach(vehicle, d_level, self.guidance, lim.max_speed_m_s).shortfall_m
         reaching = float("nan")
@@ -517,7 +528,7 @@ class Runtime:
             reaching = shortest_reaching_tg(
                 vehicle, d_level, self.guidance, lim.max_speed_m_s, lim.max_arrival_error_m
             )
-        self._arrival = (key, d_level.copy(), err, reaching)
+        self._arrival = (key, d_level.copy(), err, reaching, time.monotonic())
         return err, reaching
 
     def _evaluate(self, state: VehicleState) -> None:

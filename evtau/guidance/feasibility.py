@@ -32,7 +32,10 @@ from evtau.guidance.tau import TauProfile, shortest_tg
 from evtau.sim.params import VehicleConfig, WindConfig
 from evtau.sim.vehicle import Quadrotor, VelocityBodyYawspeed
 
-__all__ = ["ApproachPrediction", "predict_approach", "shortest_reaching_tg"]
+__all__ = ["TG_SEARCH_MAX_S", "ApproachPrediction", "predict_approach", "shortest_reaching_tg"]
+
+TG_SEARCH_MAX_S = 60.0
+"""The longest Tg :func:`shortest_reaching_tg` tries (or the maneuver's own, if longer)."""
 
 STEP_S = 0.02
 """Integration and command step of the prediction: the model's largest (the shortfall stays
@@ -80,6 +83,7 @@ def predict_approach(
         p_ref = d * (1.0 - prof.r(t))
         v_ref = -d * prof.dr(t)
         v = v_ref + ibvs_gain(t, guidance, prof) * (p_ref - (quad.p - p0))
+        v = saturate(v, 0.0, max_speed_m_s, 1.0).v_body  # as TauServo bounds its command
         if outer:
             v = comp.update(t, v, quad.v)
         sat = saturate(v, 0.0, max_speed_m_s, 1.0)
@@ -102,30 +106,32 @@ def shortest_reaching_tg(
     max_speed_m_s: float,
     tolerance_m: float,
     *,
-    tg_max_s: float = 60.0,
+    tg_max_s: float = TG_SEARCH_MAX_S,
     resolution_s: float = 0.1,
 ) -> float:
-    """The shortest Tg (to ``resolution_s``, rounded up) whose predicted shortfall is within
-    ``tolerance_m``; inf if not even ``tg_max_s`` is."""
+    """A Tg on the ``resolution_s`` grid whose predicted shortfall is within ``tolerance_m``, found
+    by bisection between the speed bound's shortest Tg (below it the profile is refused anyway)
+    and the first reaching one of Tg, 1.5 Tg, …; inf if not even ``max(tg_max_s, Tg)`` reaches.
+    The shortest such Tg when the shortfall falls with Tg (it may rise again by a few cm just
+    past where the speed bound stops binding: the answer is then one that reaches, checked)."""
 
-    def reaches(tg: float) -> bool:
-        g = replace(guidance, Tg_s=tg)
-        return predict_approach(vehicle, displacement_m, g, max_speed_m_s).shortfall_m <= (
-            tolerance_m
-        )
+    def reaches(i: int) -> bool:
+        g = replace(guidance, Tg_s=i * resolution_s)
+        p = predict_approach(vehicle, displacement_m, g, max_speed_m_s)
+        return p.shortfall_m <= tolerance_m
 
-    # below the speed bound's shortest Tg the profile is refused anyway (the peak-speed check)
     d = float(np.linalg.norm(displacement_m))
-    lo = shortest_tg(d, max_speed_m_s, guidance.k) if d > 0.0 else 0.0
-    hi = max(guidance.Tg_s, lo + resolution_s)
-    while not reaches(hi):
-        if hi >= tg_max_s:
+    lo = int(math.floor(shortest_tg(d, max_speed_m_s, guidance.k) / resolution_s)) if d else 0
+    top = int(math.ceil(max(tg_max_s, guidance.Tg_s) / resolution_s))
+    hi = max(int(math.ceil(guidance.Tg_s / resolution_s)), lo + 1)
+    while not reaches(hi):  # lo: refused or not reaching; hi: reaching
+        if hi >= top:
             return math.inf
-        lo, hi = hi, min(1.5 * hi, tg_max_s)
-    while hi - lo > resolution_s:
-        mid = 0.5 * (lo + hi)
+        lo, hi = hi, min(int(math.ceil(1.5 * hi)), top)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
         if reaches(mid):
             hi = mid
         else:
             lo = mid
-    return round(math.ceil(hi / resolution_s - 1e-9) * resolution_s, 9)
+    return round(hi * resolution_s, 9)

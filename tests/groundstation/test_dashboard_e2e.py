@@ -150,7 +150,7 @@ def test_page_loads_without_console_errors_and_the_event_image_updates(page, sta
     clip = {"x": 350, "y": 220, "width": 600, "height": 420}
     first = page.page.screenshot(clip=clip)
     changed = False
-    for _ in range(8):
+    for _ in range(20):  # (a browser on a loaded machine can skip a few seconds of repaints)
         time.sleep(0.4)
         if page.page.screenshot(clip=clip) != first:
             changed = True
@@ -376,6 +376,7 @@ def test_abort_stops_the_vehicle(page, station):
         return s.t_s - t_abort >= 2.5
 
     wait_for(hold_second_sampled, timeout=30, what="2.5 s after the abort")
+    assert held, "no state sampled 1.5-2.5 s after the abort"
     v = float(np.mean(held))
     assert moving > 0.2 and v < 0.5 * moving, (moving, v)
     assert station.runtime.vehicle.state().flight_mode == "HOLD"

@@ -11,7 +11,7 @@ import pytest
 
 from evtau.config import load_config
 from evtau.events.dtype import EVENT_DTYPE
-from groundstation.headless import ManeuverSpec, fly
+from groundstation.headless import ManeuverSpec, _sweep_notes, fly
 from groundstation.oracle import OracleTracker
 from groundstation.runtime import Runtime
 from groundstation.vehicles.sim import SimWorld
@@ -61,7 +61,25 @@ def test_a_tg_the_vehicle_model_cannot_fly_is_refused_with_the_shortest_that_it_
     assert re.search(
         r"arrival \(the vehicle model arrives 1[5-9]\.\d cm from the goal", out["error"]
     )
-    assert "the shortest Tg it reaches within is 2.2 s" in out["error"]
+    assert re.search(r"the shortest Tg it reaches within is 2\.[1-3] s", out["error"])
+
+
+def test_the_sweep_says_which_tg_was_not_launched_and_why():
+    rows = {
+        2.0: {
+            "runs": 0,
+            "failed": 0,
+            "refused": 3,
+            "refused_reason": "failing checks: arrival (x)",
+        },
+        4.0: {"runs": 3, "failed": 0, "refused": 0},
+    }
+    notes = _sweep_notes(rows)
+    assert notes[0] == "Tg = 2 s: 3 of 3 runs not launched: failing checks: arrival (x)"
+    assert "limits.max_arrival_error_m=0" in notes[1] and len(notes) == 2
+    rows[2.0]["refused_reason"] = "failing checks: rotation (y)"
+    assert len(_sweep_notes(rows)) == 1  # the arrival's way out only for the arrival check
+    assert _sweep_notes({4.0: rows[4.0]}) == []
 
 
 def test_oracle_maneuver_closes_the_gaps_and_reaches_the_goal():

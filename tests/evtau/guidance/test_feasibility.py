@@ -36,7 +36,8 @@ def test_a_lighter_vehicle_flies_the_2_s_descent():
 
 
 def test_the_prediction_step_is_fine_enough():
-    """10 ms steps predict what a 2 ms integration (the simulator's) does, within 1 cm."""
+    """The prediction's 20 ms steps predict what a 2 ms integration (the simulator's) does,
+    within 1 cm."""
     cfg = load_config()
     for Tg in (2.0, 3.0, 6.0):
         g = guidance(cfg, Tg)
