@@ -26,7 +26,7 @@ import traceback
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, replace
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -46,7 +46,7 @@ from evtau.guidance.goal import lines_from_segments, planes_in_camera
 from evtau.guidance.ibvs import ServoError, saturate
 from evtau.guidance.kernels import virtual_lines
 from evtau.guidance.servo import TauServo
-from evtau.guidance.tau import TauProfile
+from evtau.guidance.tau import peak_speed
 from evtau.tracking.tracker import LineTracker, TrackerOutput
 from groundstation.maneuver import Action, Facts, Maneuver, ManeuverState, preflight_checks
 from groundstation.recorder import Recorder, gap_rows, line_rows, step_row
@@ -119,6 +119,16 @@ def merge_stroke_edges(
 
 def _percentile(values: collections.deque, q: float) -> float:
     return float(np.percentile(np.fromiter(values, float), q)) if values else float("nan")
+
+
+class _ArrivalPrediction(NamedTuple):
+    """The last arrival prediction and what it was made for (Runtime._predicted_arrival)."""
+
+    key: tuple
+    displacement_m: np.ndarray
+    error_m: float
+    reaching_tg_s: float
+    wall_s: float
 
 
 class _RateMeter:
@@ -208,8 +218,7 @@ class Runtime:
         self._behind_warned = -1e9
         self._t0 = 0.0
         self._pending_start: Future | None = None
-        self._arrival: tuple[Any, np.ndarray, float, float, float] | None = None
-        """The last arrival prediction: (key, displacement, error, reaching Tg, wall time)."""
+        self._arrival: _ArrivalPrediction | None = None
         self.summary: dict[str, Any] = {}
         self.on_command: Callable[[float, np.ndarray], None] | None = None
 
@@ -485,7 +494,7 @@ class Runtime:
             rot = float((self.goal.yaw - state.yaw + np.pi) % (2 * np.pi) - np.pi)
             d_level = rot_z(state.yaw).T @ (self.goal.position_ned_m - state.position_ned_m)
             # only for a maneuver the other vehicle checks would launch (the prediction costs)
-            peak = dist * TauProfile(self.guidance.Tg_s, self.guidance.k).peak_rate()
+            peak = peak_speed(dist, self.guidance.Tg_s, self.guidance.k)
             flyable = state.link_ok and state.armed and state.in_air
             if flyable and peak <= self.config.limits.max_speed_m_s and np.isfinite(peak):
                 arrival, reaching = self._predicted_arrival(d_level)
@@ -517,10 +526,10 @@ class Runtime:
         goal = tuple(np.round(self.goal.position_ned_m, 6)) if self.goal is not None else None
         key = (self.guidance, lim.max_speed_m_s, lim.max_arrival_error_m, goal)
         cached = self._arrival
-        if cached is not None and cached[0] == key:
-            moved = np.linalg.norm(cached[1] - d_level) >= 0.1
-            if not moved or time.monotonic() - cached[4] < 1.0:
-                return cached[2], cached[3]
+        if cached is not None and cached.key == key:
+            moved = np.linalg.norm(cached.displacement_m - d_level) >= 0.1
+            if not moved or time.monotonic() - cached.wall_s < 1.0:
+                return cached.error_m, cached.reaching_tg_s
         vehicle = self.config.sim.vehicle
         err = predict_approach(vehicle, d_level, self.guidance, lim.max_speed_m_s).shortfall_m
         reaching = float("nan")
@@ -528,7 +537,7 @@ class Runtime:
             reaching = shortest_reaching_tg(
                 vehicle, d_level, self.guidance, lim.max_speed_m_s, lim.max_arrival_error_m
             )
-        self._arrival = (key, d_level.copy(), err, reaching, time.monotonic())
+        self._arrival = _ArrivalPrediction(key, d_level.copy(), err, reaching, time.monotonic())
         return err, reaching
 
     def _evaluate(self, state: VehicleState) -> None:
@@ -565,7 +574,7 @@ class Runtime:
         self.summary = {
             "t0": t,
             "position0": state.position_ned_m.copy(),
-            "predicted_arrival_m": self._arrival[2] if self._arrival else float("nan"),
+            "predicted_arrival_m": self._arrival.error_m if self._arrival else float("nan"),
         }
         self.log.add("info", f"maneuver launched: Tg = {self.guidance.Tg_s:g} s")
 

@@ -30,6 +30,13 @@ def _stroke_events(rng, camera, rho, w, n_on, n_off, t0=0, dt=10, along=(-60, 60
     return make_events(t, np.rint(u[order]), np.rint(v[order]), p[order])
 
 
+def _edge_sums(u_on, v_on, u_off, v_off):
+    """The pixels of an ON and an OFF edge and B_l's sums over them: (u, v, pooled, OFF)."""
+    u = np.concatenate([u_on, u_off])
+    v = np.concatenate([v_on, v_off])
+    return u, v, _sums(u, v), _sums(u_off, v_off)
+
+
 def _sums(u, v) -> list:
     """The six Hough-space moment sums of B_l (event_tracker) over pixels (u, v)."""
     return [len(u), u.sum(), v.sum(), (u * u).sum(), (u * v).sum(), (v * v).sum()]
@@ -42,10 +49,7 @@ def test_fit_of_a_stroke_is_its_centre_line_whatever_the_polarity_balance(rng):
     cy = 129.5
     v_on = np.full(14, round(cy - 3.5))
     v_off = np.full(6, round(cy + 2.5))
-    u = np.concatenate([u_on, u_off])
-    v = np.concatenate([v_on, v_off])
-    pooled = _sums(u, v)
-    off = _sums(u_off, v_off)
+    _, _, pooled, off = _edge_sums(u_on, v_on, u_off, v_off)
     th, rh, ok = fit_buffer(np.array(pooled + off), 172.5, cy, 1.5, 1.0)
     assert ok and abs(th - math.pi / 2) < 1e-9
     centre = 0.5 * (v_on[0] + v_off[0]) - cy
@@ -64,10 +68,7 @@ def test_fit_of_a_stroke_with_a_stray_polarity_is_its_majority_edge_not_tilted(r
     u_off = np.array([235, 238])
     v_on = np.full(14, round(cy - 3.5))
     v_off = np.full(2, round(cy + 2.5))
-    u = np.concatenate([u_on, u_off])
-    v = np.concatenate([v_on, v_off])
-    pooled = _sums(u, v)
-    off = _sums(u_off, v_off)
+    u, v, pooled, off = _edge_sums(u_on, v_on, u_off, v_off)
     th, rh, ok = fit_buffer(np.array(pooled + off), 172.5, cy, 1.5, 1.0)
     assert ok and abs(th - math.pi / 2) < 1e-9
     assert abs(rh - (v_on[0] - cy)) < 1e-9
