@@ -143,6 +143,14 @@ class GuidanceConfig(Section):
         ge=0.0,
         le=20.0,
     )
+    velocity_lead_s: float = param(
+        0.1,
+        "Eq. 3's feedforward takes the reference closure velocity this far ahead, ṡ*(t + lead): "
+        "the command leads the vehicle's velocity lag (a per-airframe value; 0: off)",
+        unit="s",
+        ge=0.0,
+        le=1.0,
+    )
     max_condition: float = param(
         200.0, "Largest condition number of J accepted before launch", gt=1.0
     )

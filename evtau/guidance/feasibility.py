@@ -8,7 +8,8 @@ is commanded at the 2 m/s bound for a second (the outer loop making up for the l
 the descent at MPC_Z_VEL_MAX_DN = 1.5 m/s, the vehicle reaches 0.9 m/s and arrives 17 cm short.
 
 :func:`predict_approach` flies the maneuver on :class:`evtau.sim.vehicle.Quadrotor` in still air,
-commanded as the runtime commands it — the reference velocity of the profile, the IBVS feedback
+commanded as the runtime commands it — the reference velocity of the profile (led by
+``guidance.velocity_lead_s``), the IBVS feedback
 with the same gain schedule (:func:`evtau.guidance.servo.ibvs_gain`, on the position error: for a
 translation the gaps are locally linear in it), the outer velocity loop
 (:class:`evtau.guidance.compensation.VelocityCompensator`) and the speed bound — and returns the
@@ -81,7 +82,7 @@ def predict_approach(
     for i in range(n):
         t = i * step_s
         p_ref = d * (1.0 - prof.r(t))
-        v_ref = -d * prof.dr(t)
+        v_ref = -d * prof.dr(t + guidance.velocity_lead_s)  # as TauServo leads the feedforward
         v = v_ref + ibvs_gain(t, guidance, prof) * (p_ref - (quad.p - p0))
         v = saturate(v, 0.0, max_speed_m_s, 1.0).v_body  # as TauServo bounds its command
         if outer:

@@ -47,7 +47,8 @@ class ServoCommand:
     ref_gaps: np.ndarray
     """Reference gaps of Eq. (1)–(2) at t, shape (2N,)."""
     ref_rates: np.ndarray
-    """Reference gap closure velocities, 1/s, shape (2N,)."""
+    """Reference gap closure velocities at t, 1/s, shape (2N,) (the feedforward law commands
+    them ``guidance.velocity_lead_s`` ahead)."""
     condition: float
     """Condition number of the 4-column J."""
 
@@ -124,6 +125,10 @@ class TauServo:
     ) -> ServoCommand:
         """The command at ``t`` s for tracked ``lines`` (N, 2) on planes (N, 4) or (4,).
 
+        The ``feedforward`` law feeds forward the reference rates ``guidance.velocity_lead_s``
+        ahead of ``t``: a vehicle whose velocity lags its command by about that much then flies the
+        reference (with lead 0 it arrives late, overshooting by 2–4 cm at Tg = 3–4 s on the
+        SITL-fitted model; the lead rates are 0 after Tg − lead, so the command ends at rest).
         ``gap_rates`` (2N,), the measured gap velocities, is needed by the ``derivative`` law only.
         ``weights`` (N,) in [0, 1]: how much each line steers (weighted least squares of Eq. 3;
         a lost line's held estimate fades out); all 1 when None. Lines of weight 0 only report
@@ -135,8 +140,9 @@ class TauServo:
         n = lines.shape[0]
         ref, rate = self.references.reference(t)
         w = np.ones(n) if weights is None else weights
-        if self.guidance.law == "feedforward":  # Eq. 3: ν = J⁺(ṡ* − K e)
-            rate_term = rate
+        if self.guidance.law == "feedforward":  # Eq. 3: ν = J⁺(ṡ*(t + lead) − K e)
+            lead = self.guidance.velocity_lead_s
+            rate_term = self.references.reference(t + lead)[1] if lead > 0.0 else rate
         elif gap_rates is None:
             raise ValueError("law 'derivative' needs gap_rates")
         else:  # the paper's printed form: ν = −K J⁺ e + J⁺ ė

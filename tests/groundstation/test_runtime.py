@@ -307,6 +307,26 @@ def test_tau_gain_schedule_removes_the_vehicle_lag_at_tg():
     assert out["tau"]["gap_error_rho_px"] < 0.5 * out["constant"]["gap_error_rho_px"], out
 
 
+def test_leading_the_feedforward_meets_the_papers_gap_error_in_still_air():
+    """The SITL-fitted vehicle lags its velocity command: fed the reference rates at t it arrives
+    late and overshoots (1.5 px at Tg = 4 s); fed them 0.1 s ahead (guidance.velocity_lead_s) the
+    ρ gap at Tg is within the paper's 0.32 px."""
+    out = {}
+    for lead in (0.0, 0.1):
+        cfg = load_config(
+            overrides=[
+                f"guidance.velocity_lead_s={lead}",
+                "guidance.Tg_s=4",
+                "sim.wind.gust_sigma_m_s=0",
+            ]
+        )
+        out[lead] = fly(cfg, ManeuverSpec(), oracle=True)
+        assert out[lead]["state"] == "done", out[lead]
+    assert out[0.1]["gap_error_rho_px"] < 0.32, out
+    assert out[0.1]["gap_error_rho_px"] < 0.3 * out[0.0]["gap_error_rho_px"], out
+    assert out[0.1]["gap_error_theta_deg"] < 0.5 * out[0.0]["gap_error_theta_deg"], out
+
+
 @pytest.mark.parametrize("vehicle", [None, F450], ids=["sitl-fitted", "f450"])
 def test_settling_holds_the_goal_in_gusts(vehicle):
     """After Tg the IBVS hold (settle_K, with the outer velocity loop) converges and rejects the

@@ -50,7 +50,8 @@ def test_gaps_follow_tau_and_camera_reaches_goal(Tg):
     p, yaw = np.array([0.25, 0.15, -2.5]), goal_yaw + np.radians(30.0)  # 1.5 m above the goal
     goal = lines_from_segments(seg, T_world_cam(goal_p, goal_yaw))
     lines0 = lines_from_segments(seg, T_world_cam(p, yaw))
-    guidance = CFG.guidance.__class__(Tg_s=Tg)
+    # an ideal camera flies its command at once: nothing to lead
+    guidance = CFG.guidance.__class__(Tg_s=Tg, velocity_lead_s=0.0)
     servo = TauServo(goal, lines0, guidance, CFG.limits, R_BODY_CAM)
     dt = 1e-3
     max_dev = np.zeros(8)

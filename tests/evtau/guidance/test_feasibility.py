@@ -37,21 +37,35 @@ def test_a_lighter_vehicle_flies_the_2_s_descent():
 
 def test_the_prediction_step_is_fine_enough():
     """The prediction's 20 ms steps predict what a 2 ms integration (the simulator's) does,
-    within 1 cm."""
+    within 1 cm (within 10 % where the vehicle is 19 cm short)."""
     cfg = load_config()
     for Tg in (2.0, 3.0, 6.0):
         g = guidance(cfg, Tg)
         coarse = predict_approach(cfg.sim.vehicle, DESCENT, g, 2.0).shortfall_m
         fine = predict_approach(cfg.sim.vehicle, DESCENT, g, 2.0, step_s=0.002).shortfall_m
-        assert abs(coarse - fine) < 0.01, (Tg, coarse, fine)
+        assert abs(coarse - fine) < max(0.01, 0.1 * fine), (Tg, coarse, fine)
+
+
+def test_leading_the_feedforward_removes_the_vehicles_lag_at_tg():
+    """Without the lead the SITL-fitted vehicle flies the profile late and overshoots the goal by
+    1.3–3.7 cm at Tg = 3–6 s; with the configured 0.1 s lead it arrives within 3 mm."""
+    cfg = load_config()
+    assert cfg.guidance.velocity_lead_s == pytest.approx(0.1)
+    for Tg in (3.0, 4.0, 6.0):
+        led = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, Tg), 2.0)
+        g0 = replace(cfg.guidance, Tg_s=Tg, velocity_lead_s=0.0)
+        late = predict_approach(cfg.sim.vehicle, DESCENT, g0, 2.0)
+        assert led.shortfall_m < 0.003, (Tg, led)
+        assert late.shortfall_m > 0.012, (Tg, late)
 
 
 def test_the_2_s_shortfall_is_px4s_descent_limit():
     """PX4 clamps descent setpoints at MPC_Z_VEL_MAX_DN (1.5 m/s): above it the outer loop's
-    extra command is lost. With the limit raised, the same profile arrives within 2 cm."""
+    extra command is lost. With the limit raised, the same profile arrives within 6 cm (the 2 m/s
+    bound still binds for half a second)."""
     cfg = load_config(overrides=["sim.vehicle.MPC_Z_VEL_MAX_DN=3.0"])
     raised = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), 2.0)
-    assert raised.shortfall_m < 0.02, raised
+    assert raised.shortfall_m < 0.06, raised
 
 
 def test_the_shortest_reaching_tg_reaches_and_a_shorter_one_does_not():
