@@ -182,6 +182,15 @@ class LimitsConfig(Section):
     watchdog_s: float = param(
         0.2, "Command becomes zero if the loop or the events stall longer", unit="s", gt=0.0
     )
+    telemetry_timeout_s: float = param(
+        0.3,
+        "The vehicle's state (position/velocity and attitude telemetry) older than this refuses a "
+        "launch and stops a running maneuver: the outer velocity loop and the virtual image plane "
+        "(Eq. 6–7) would act on a stale state (the loop oscillates beyond ~0.15 s)",
+        unit="s",
+        gt=0.0,
+        le=5.0,
+    )
     launch_line_age_s: float = param(
         0.5,
         "A line counts as healthy for launch if an event supported it this recently",

@@ -73,12 +73,28 @@ class Facts:
     reaching_tg_s: float = float("nan")
     """The shortest Tg the model reaches within ``limits.max_arrival_error_m`` (NaN: not asked)."""
     R_body_cam: np.ndarray = field(default_factory=lambda: np.eye(3))
+    telemetry_age_s: float = 0.0
+    """Age of the vehicle's state (the older of position/velocity and attitude)."""
+
+
+def _link_check(facts: Facts, limits: LimitsConfig) -> Check:
+    if not facts.link_ok:
+        return Check("link", False, "no vehicle link")
+    age, limit = facts.telemetry_age_s, limits.telemetry_timeout_s
+    if not age <= limit:
+        return Check(
+            "link",
+            False,
+            f"vehicle state {age * 1e3:.0f} ms old (limits.telemetry_timeout_s "
+            f"{limit * 1e3:.0f} ms): position/velocity or attitude telemetry is not arriving",
+        )
+    return Check("link", True, "vehicle link up")
 
 
 def preflight_checks(facts: Facts, guidance: GuidanceConfig, limits: LimitsConfig) -> list[Check]:
     """Every check of DESIGN.md "Safety", each named, in the order the operator reads them."""
-    checks = [
-        Check("link", facts.link_ok, "vehicle link up" if facts.link_ok else "no vehicle link"),
+    checks = [_link_check(facts, limits)]
+    checks += [
         Check(
             "airborne",
             facts.armed and facts.in_air,

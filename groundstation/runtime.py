@@ -427,6 +427,9 @@ class Runtime:
         wd = self.config.limits.watchdog_s
         if not state.link_ok:
             return "vehicle link lost"
+        age, limit = state.telemetry_age_s, self.config.limits.telemetry_timeout_s
+        if not age <= limit:
+            return f"vehicle telemetry stale: state {age * 1e3:.0f} ms old (limit {limit * 1e3:.0f} ms)"
         if not t - self._last_event_t <= wd:
             return f"event stream stalled for more than {wd * 1e3:.0f} ms"
         if not t - self._last_estimate_t <= wd:
@@ -510,6 +513,7 @@ class Runtime:
             arrival_error_m=arrival,
             reaching_tg_s=reaching,
             R_body_cam=self.R_body_cam,
+            telemetry_age_s=state.telemetry_age_s,
         )
 
     def _predicted_arrival(self, d_level: np.ndarray) -> tuple[float, float]:

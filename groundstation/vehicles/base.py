@@ -64,7 +64,8 @@ class VehicleState:
     offboard: bool = False
     """Whether offboard velocity control is active."""
     telemetry_age_s: float = float("inf")
-    """Wall-clock seconds since the newest telemetry arrived."""
+    """Wall-clock seconds since the vehicle's state last arrived: the older of the newest
+    position/velocity and the newest attitude sample (the control loop uses both)."""
 
 
 @dataclass(frozen=True)

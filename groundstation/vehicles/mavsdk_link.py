@@ -11,9 +11,13 @@ Decisions written down here:
 - Telemetry streams are consumed by one task each that keeps only the newest sample, so nothing
   queues up while nobody reads. Angular velocity comes from ATTITUDE (the attitude stream), height
   above ground from ALTITUDE's bottom clearance, else from the altitude above home.
-- The link is "up" while telemetry is younger than ``link_timeout_s``. When it goes down the stored
-  velocity command becomes zero (a link that comes back never resumes a stale command) and the
-  operator is told; MAVSDK and PX4's own offboard-loss failsafe take it from there.
+- The link is "up" while any telemetry is younger than ``link_timeout_s``. The state's
+  ``telemetry_age_s`` is the age of the older of the newest position/velocity and attitude samples:
+  a link that still delivers the battery or the flight mode but no position is up, with a stale
+  state (the runtime refuses to launch or fly on one, ``limits.telemetry_timeout_s``).
+- When the link goes down the stored velocity command becomes zero (a link that comes back never
+  resumes a stale command) and the operator is told; MAVSDK and PX4's own offboard-loss failsafe
+  take it from there.
 - While offboard is active a task streams the newest command at ``setpoint_rate_hz``; MAVSDK
   additionally re-sends the last setpoint at 20 Hz by itself. A command older than
   ``command_timeout_s`` (the control loop stalled: it cannot zero the command itself) is streamed
@@ -72,6 +76,8 @@ _REASONS = {
 # MAVSDK FlightMode names are used as they are (HOLD, OFFBOARD, TAKEOFF, LAND, POSCTL, ...), except
 # where the simulated vehicle already names the same mode otherwise.
 _MODE_NAMES = {"RETURN_TO_LAUNCH": "RTL"}
+_STATE_STREAMS = ("position_velocity_ned", "attitude_euler")
+"""The telemetry the vehicle's state is made of (its ``telemetry_age_s`` is theirs)."""
 
 _SEVERITY = {
     StatusTextType.DEBUG: "info",
@@ -128,6 +134,7 @@ class MavsdkVehicle:
         self._command_t = time.monotonic()  # when the stored command was set
         self._samples: dict[str, Any] = {}
         self._last_rx_s: float | None = None
+        self._rx_s: dict[str, float] = {}  # when each stream's newest sample arrived
         self._offboard_active = False
         self._offboard_seen = False  # telemetry has shown OFFBOARD since offboard started
         self._closed = False
@@ -151,6 +158,7 @@ class MavsdkVehicle:
         now = time.monotonic()
         with self._lock:
             s, last, offboard = dict(self._samples), self._last_rx_s, self._offboard_active
+            state_rx = min(self._rx_s.get(k, -math.inf) for k in _STATE_STREAMS)
         age = now - last if last is not None else math.inf
         pv, euler, rates = s.get("position_velocity_ned"), s.get("attitude_euler"), s.get("rates")
         position = (
@@ -192,7 +200,7 @@ class MavsdkVehicle:
             health_ok=bool(s.get("health_all_ok", False)),
             link_ok=age <= self._link_timeout_s,
             offboard=offboard,
-            telemetry_age_s=age,
+            telemetry_age_s=now - state_rx,
         )
 
     def set_velocity_body(
@@ -348,7 +356,7 @@ class MavsdkVehicle:
         async for sample in stream:
             with self._lock:
                 self._samples[key] = sample
-                self._last_rx_s = time.monotonic()
+                self._last_rx_s = self._rx_s[key] = time.monotonic()
 
     async def _status_texts(self, telemetry: TelemetryAsync) -> None:
         async for status in telemetry.subscribe_status_text():

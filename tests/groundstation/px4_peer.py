@@ -248,6 +248,12 @@ class Px4Peer:
         with self._lock:
             self.yaw = yaw_rad
 
+    def stop_stream(self, msg_id: int) -> None:
+        """Stop sending one stream, e.g. LOCAL_POSITION_NED as PX4 does without a local
+        position estimate (the other streams go on)."""
+        with self._lock:
+            self._intervals[msg_id] = 0.0
+
     def param(self, name: str) -> float:
         with self._lock:
             return self.params[name]
@@ -661,6 +667,9 @@ class Px4PeerProcess:
 
     def param(self, name: str) -> float:
         return self._call("param", name)
+
+    def stop_stream(self, msg_id: int) -> None:
+        self._call("stop_stream", msg_id)
 
     def kill(self) -> None:
         """SIGKILL: the peer stops mid-stream without a word."""

@@ -52,6 +52,7 @@ def test_all_checks_pass_for_a_good_setup():
     "kw, name, words",
     [
         ({"link_ok": False}, "link", "no vehicle link"),
+        ({"telemetry_age_s": 0.45}, "link", "vehicle state 450 ms old"),
         ({"armed": False}, "airborne", "not armed"),
         ({"in_air": False}, "airborne", "take off"),
         ({"healthy_lines": PAD[:2]}, "lines", "2 healthy lines"),

@@ -220,6 +220,16 @@ def test_link_loss_mid_offboard_is_detected_and_reported(airborne):
         assert all(sp.velocity == (0.0, 0.0, 0.0) for sp in again.setpoints())
 
 
+def test_a_link_without_position_telemetry_is_up_with_a_stale_state(airborne):
+    """PX4 stops LOCAL_POSITION_NED when it has no local position estimate: the link stays up
+    (attitude, battery, modes arrive), the state's age grows (the runtime refuses to fly on it)."""
+    vehicle, peer = airborne
+    assert vehicle.state().telemetry_age_s < 0.2
+    peer.stop_stream(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    wait_for(lambda: vehicle.state().telemetry_age_s > 0.4, "the state to age", timeout_s=2.0)
+    assert vehicle.state().link_ok
+
+
 def test_refused_arm_is_a_clear_vehicle_error(link):
     vehicle, peer = link
     peer.refuse(

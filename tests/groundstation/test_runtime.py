@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -139,6 +140,28 @@ def test_tracker_loss_mid_maneuver_stops_the_vehicle():
     t = run(rt, 0.5 * grace + 0.03, t)
     assert rt.maneuver.state.value == "aborted" and "tracker lost" in rt.maneuver.reason
     assert np.all(rt.command == 0.0) and world.state().flight_mode == "HOLD"
+
+
+def test_stale_vehicle_telemetry_mid_maneuver_stops_the_vehicle():
+    """Position/velocity or attitude older than limits.telemetry_timeout_s: the outer velocity
+    loop and the virtual image plane would act on a stale state, so the maneuver stops."""
+    rt, world = station()
+    t = ready(rt, world, 0.0)
+    t = run(rt, 0.3, t)
+    real_state = world.state
+    age = {"s": 0.25}  # within the 0.3 s limit: flies on
+    world.state = lambda: replace(real_state(), telemetry_age_s=age["s"])
+    t = run(rt, 0.05, t)
+    assert rt.maneuver.state.value == "running", rt.maneuver.reason
+    age["s"] = 0.35
+    t = run(rt, 2 * rt.packet_s, t)
+    assert rt.maneuver.state.value == "aborted", rt.maneuver.reason
+    assert "telemetry stale: state 350 ms old (limit 300 ms)" in rt.maneuver.reason
+    assert np.all(rt.command == 0.0) and world.state().flight_mode == "HOLD"
+    # and no new maneuver launches on it
+    with pytest.raises(ValueError, match=r"link \(vehicle state 350 ms old"):
+        rt._evaluate(world.state())
+        rt.launch().result()
 
 
 def test_abort_zeroes_the_command_then_holds():
