@@ -23,6 +23,7 @@ __all__ = [
     "ConfigError",
     "GuidanceConfig",
     "LimitsConfig",
+    "LoopConfig",
     "MountingConfig",
     "config_dir",
     "load_config",
@@ -209,6 +210,20 @@ class LimitsConfig(Section):
 
 
 @dataclass(frozen=True)
+class LoopConfig(Section):
+    """The ground station's control loop."""
+
+    packet_ms: float = param(
+        2.0,
+        "The loop reads the events of this much stream time, runs the tracker and computes one "
+        "velocity command per packet: 2 ms gives 500 commands/s, 1 ms 1 kHz (about 20 % more CPU)",
+        unit="ms",
+        ge=0.25,
+        le=20.0,
+    )
+
+
+@dataclass(frozen=True)
 class Config(Section):
     """Everything evtau and the ground station read from config/."""
 
@@ -218,6 +233,7 @@ class Config(Section):
     ekf: EkfConfig = field(default_factory=EkfConfig)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
     sim: SimConfig = field(default_factory=SimConfig)
 
 

@@ -1,7 +1,8 @@
 """``groundstation maneuver --headless``: fly one maneuver (or a Tg sweep) and print a summary.
 
 On the simulated vehicle the runtime runs lockstep, as fast as the CPU allows: sim time advances
-1 ms per packet whatever the wall clock does, so results are deterministic given the seed.
+one packet (``loop.packet_ms``) per step whatever the wall clock does, so results are
+deterministic given the seed.
 """
 
 from __future__ import annotations

@@ -163,7 +163,7 @@ class Runtime:
         vehicle: Vehicle,
         *,
         paced: bool = True,
-        packet_s: float = 2e-3,
+        packet_s: float | None = None,
         snapshot_hz: float = 30.0,
         recent_events: int = 30_000,
     ) -> None:
@@ -172,7 +172,7 @@ class Runtime:
         self.vehicle = vehicle
         self.camera = source.camera
         self.paced = paced
-        self.packet_s = packet_s
+        self.packet_s = packet_s if packet_s is not None else config.loop.packet_ms * 1e-3
         self.snapshot_period = 1.0 / snapshot_hz
         self.R_body_cam = np.asarray(config.mounting.R_body_cam, dtype=float)
         self.guidance: GuidanceConfig = config.guidance

@@ -96,6 +96,15 @@ def test_oracle_maneuver_closes_the_gaps_and_reaches_the_goal():
     assert abs(out["predicted_arrival_error_m"] - out["pose_error_tg_m"]) < 0.03, out
 
 
+def test_the_loop_packet_sets_the_command_rate():
+    """One command per packet: 1 ms packets command at 1 kHz (the issue's aim), and fly as well."""
+    cfg = load_config(overrides=["loop.packet_ms=1.0", "sim.wind.gust_sigma_m_s=0"])
+    out = fly(cfg, ManeuverSpec(), oracle=True)
+    assert out["state"] == "done", out
+    assert out["command_rate_hz"] == pytest.approx(1000.0, rel=0.01)
+    assert out["pose_error_tg_m"] < 0.01, out
+
+
 def test_event_stall_mid_maneuver_stops_the_vehicle():
     rt, world = station()
     t = ready(rt, world, 0.0)
