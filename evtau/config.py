@@ -147,10 +147,11 @@ class GuidanceConfig(Section):
     velocity_lead_s: float = param(
         0.1,
         "Eq. 3's feedforward takes the reference closure velocity this far ahead, ṡ*(t + lead): "
-        "the command leads the vehicle's velocity lag (a per-airframe value; 0: off)",
+        "the command leads the vehicle's velocity lag (a per-airframe value, tuned with "
+        "velocity_kp/velocity_ki; keep it well below Tg, the arrival check flies it; 0: off)",
         unit="s",
         ge=0.0,
-        le=1.0,
+        le=0.5,
     )
     max_condition: float = param(
         200.0, "Largest condition number of J accepted before launch", gt=1.0
@@ -185,9 +186,11 @@ class LimitsConfig(Section):
     )
     telemetry_timeout_s: float = param(
         0.3,
-        "The vehicle's state (position/velocity and attitude telemetry) older than this refuses a "
-        "launch and stops a running maneuver: the outer velocity loop and the virtual image plane "
-        "(Eq. 6–7) would act on a stale state (the loop oscillates beyond ~0.15 s)",
+        "A telemetry dropout: the vehicle's state (position/velocity and attitude) older than "
+        "this refuses a launch and stops a running maneuver, as the outer velocity loop and the "
+        "virtual image plane (Eq. 6–7) would act on a stale state. The age is counted from the "
+        "sample's arrival: a steady link latency is not seen here (the outer loop tolerates "
+        "~0.1 s of it on the vehicle model)",
         unit="s",
         gt=0.0,
         le=5.0,
@@ -215,8 +218,9 @@ class LoopConfig(Section):
 
     packet_ms: float = param(
         2.0,
-        "The loop reads the events of this much stream time, runs the tracker and computes one "
-        "velocity command per packet: 2 ms gives 500 commands/s, 1 ms 1 kHz (about 20 % more CPU)",
+        "The loop reads the events of this much stream time, runs the tracker and computes a "
+        "velocity command for each packet that brought a line estimate: 2 ms gives up to 500 "
+        "commands/s, 1 ms 1 kHz (about 20 % more CPU)",
         unit="ms",
         ge=0.25,
         le=20.0,

@@ -1,6 +1,7 @@
 """``groundstation bench ui``: the control loop's rate with 0 and 3 browsers, and the image fps.
 
-The runtime runs paced (500 steps/s of 2 ms packets) over the simulated hover; the loop rate is
+The runtime runs paced (500 steps/s of the default 2 ms packets, ``loop.packet_ms``) over the
+simulated hover; the loop rate is
 its steps per second and, since a loop that fell behind catches up in a burst, the lateness of
 the steps against their schedule is reported beside it. The dashboard refreshes at 30 fps
 (``image_fps`` from the intervals of the frames sent). The rate is measured first with no
@@ -59,7 +60,7 @@ def _loop_rate(rt, seconds: float) -> dict[str, float]:
     """Steps per second over ``seconds``, and how late the steps finished (p50/p99, ms).
 
     The paced loop catches up after a stall (up to 0.5 s behind) with a burst of steps, so the
-    plain rate alone can exceed the nominal 500 Hz; the lateness shows the stalls. ``on_time``
+    plain rate alone can exceed the nominal 1/packet rate; the lateness shows the stalls. ``on_time``
     is the share of steps that finished within 10 ms of schedule (half the 50 Hz period at
     which the setpoints stream to PX4).
     """

@@ -6,7 +6,8 @@ Tg, which the paper suggests to reduce the residual) → ``done``, or ``aborted`
 - ``idle``: no goal, or a goal whose preflight checks do not all pass.
 - ``ready``: a goal is set and every check passes; :meth:`Maneuver.launch` is allowed.
 - ``running``/``settling``: the runtime computes a command at every line estimate. Tracker loss
-  (< 3 healthy lines), an event or loop stall, link loss or a servo error abort the maneuver.
+  (< 3 healthy lines), an event or loop stall, a stale vehicle state, link loss or a servo error
+  abort the maneuver.
 - ``done``/``aborted``: the command is zero and the vehicle is asked to hold.
 
 The machine holds no threads and does no I/O: the runtime calls :meth:`update` with the newest
@@ -30,7 +31,7 @@ from evtau.guidance.ibvs import (
 )
 from evtau.guidance.tau import TauProfile, shortest_tg
 
-__all__ = ["Check", "Facts", "Maneuver", "ManeuverState", "preflight_checks"]
+__all__ = ["Check", "Facts", "Maneuver", "ManeuverState", "preflight_checks", "stale_state"]
 
 
 class ManeuverState(enum.StrEnum):
@@ -73,21 +74,28 @@ class Facts:
     reaching_tg_s: float = float("nan")
     """The shortest Tg the model reaches within ``limits.max_arrival_error_m`` (NaN: not asked)."""
     R_body_cam: np.ndarray = field(default_factory=lambda: np.eye(3))
-    telemetry_age_s: float = 0.0
-    """Age of the vehicle's state (the older of position/velocity and attitude)."""
+    telemetry_age_s: float = float("inf")
+    """Age of the vehicle's state (the older of position/velocity and attitude; inf: none yet)."""
+
+
+def stale_state(age_s: float, limit_s: float) -> str:
+    """Why a vehicle state of age ``age_s`` is not flown on, or "" if it is fresh enough."""
+    if age_s <= limit_s:
+        return ""
+    if not np.isfinite(age_s):
+        return "no vehicle position/velocity or attitude received yet"
+    return (
+        f"vehicle state {age_s * 1e3:.0f} ms old (limits.telemetry_timeout_s "
+        f"{limit_s * 1e3:.0f} ms): position/velocity or attitude telemetry stopped (the link, or "
+        "the autopilot's estimator)"
+    )
 
 
 def _link_check(facts: Facts, limits: LimitsConfig) -> Check:
     if not facts.link_ok:
         return Check("link", False, "no vehicle link")
-    age, limit = facts.telemetry_age_s, limits.telemetry_timeout_s
-    if not age <= limit:
-        return Check(
-            "link",
-            False,
-            f"vehicle state {age * 1e3:.0f} ms old (limits.telemetry_timeout_s "
-            f"{limit * 1e3:.0f} ms): position/velocity or attitude telemetry is not arriving",
-        )
+    if why := stale_state(facts.telemetry_age_s, limits.telemetry_timeout_s):
+        return Check("link", False, why)
     return Check("link", True, "vehicle link up")
 
 

@@ -9,7 +9,8 @@ all runtime state is touched by one thread only.
 
 Safety (DESIGN.md): every command is saturated by the servo; a maneuver launches only when every
 preflight check passes; abort, done, tracker loss (< 3 healthy lines), an event stall longer than
-``limits.watchdog_s`` or link loss set the command to zero and ask the vehicle to hold. An
+``limits.watchdog_s``, a vehicle state older than ``limits.telemetry_timeout_s`` or link loss
+set the command to zero and ask the vehicle to hold. An
 exception in one step is reported to the operator and the loop goes on with a zero command.
 """
 
@@ -48,7 +49,14 @@ from evtau.guidance.kernels import virtual_lines
 from evtau.guidance.servo import TauServo
 from evtau.guidance.tau import peak_speed
 from evtau.tracking.tracker import LineTracker, TrackerOutput
-from groundstation.maneuver import Action, Facts, Maneuver, ManeuverState, preflight_checks
+from groundstation.maneuver import (
+    Action,
+    Facts,
+    Maneuver,
+    ManeuverState,
+    preflight_checks,
+    stale_state,
+)
 from groundstation.recorder import Recorder, gap_rows, line_rows, step_row
 from groundstation.snapshots import GapSample, Latest, LineView, Rates, Snapshot
 from groundstation.vehicles.base import MessageLog, Vehicle, VehicleState
@@ -414,7 +422,7 @@ class Runtime:
             )
         now = time.monotonic()
         if now >= self._next_snapshot_wall:
-            # on a fixed schedule: "period since the last" would round up to whole 2 ms steps
+            # on a fixed schedule: "period since the last" would round up to whole packets
             # (30 Hz → 29.4 Hz) and beat against a 30 fps display
             self._next_snapshot_wall = max(
                 self._next_snapshot_wall + self.snapshot_period, now - self.snapshot_period
@@ -427,9 +435,8 @@ class Runtime:
         wd = self.config.limits.watchdog_s
         if not state.link_ok:
             return "vehicle link lost"
-        age, limit = state.telemetry_age_s, self.config.limits.telemetry_timeout_s
-        if not age <= limit:
-            return f"vehicle telemetry stale: state {age * 1e3:.0f} ms old (limit {limit * 1e3:.0f} ms)"
+        if why := stale_state(state.telemetry_age_s, self.config.limits.telemetry_timeout_s):
+            return why
         if not t - self._last_event_t <= wd:
             return f"event stream stalled for more than {wd * 1e3:.0f} ms"
         if not t - self._last_estimate_t <= wd:

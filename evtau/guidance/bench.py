@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -79,6 +80,9 @@ def numpy_command(servo: Any, case: dict[str, Any], t: float) -> tuple[np.ndarra
     s = features_near_goal(lines, servo.goal)
     gaps = (s - servo.goal).reshape(-1)
     ref, rate = servo.references.reference(t)
+    lead = servo.guidance.velocity_lead_s
+    if servo.guidance.law == "feedforward" and lead > 0.0:  # Eq. 3 led by the vehicle's lag
+        rate = servo.references.reference(t + lead)[1]
     J4 = reduced_interaction_matrix(interaction_matrix(s, case["planes"]), case["R_bc"])
     sv = np.linalg.svd(homogeneous_from_line(s), compute_uv=False)
     sj = np.linalg.svd(J4, compute_uv=False)
@@ -107,15 +111,19 @@ def main(argv: list[str]) -> int:
     servo = TauServo(case["goal"], case["lines0"], config.guidance, config.limits, case["R_bc"])
     t = 0.5 * config.guidance.Tg_s
 
-    def kernel_command() -> tuple[np.ndarray, float]:
+    def kernel_command(srv: Any = servo) -> tuple[np.ndarray, float]:
         lines = virtual_lines(case["lines_px"], case["fx"], case["fy"], case["R_vc"])
-        cmd = servo.command(t, lines, case["planes"], weights=np.ones(len(lines)))
+        cmd = srv.command(t, lines, case["planes"], weights=np.ones(len(lines)))
         return cmd.v_body, cmd.yaw_rate
 
-    v_np, w_np = numpy_command(servo, case, t)
-    v_k, w_k = kernel_command()  # also loads the compiled kernels before the timing
-    if not (np.allclose(v_np, v_k, atol=1e-9) and abs(w_np - w_k) < 1e-9):
-        fail(f"kernel and numpy commands differ: {v_k}, {w_k} vs {v_np}, {w_np}")
+    # the same command, also unsaturated (the bound would hide a difference in magnitude)
+    unbounded = replace(config.limits, max_speed_m_s=20.0, max_yaw_rate_deg_s=360.0)
+    loose = TauServo(case["goal"], case["lines0"], config.guidance, unbounded, case["R_bc"])
+    for srv in (servo, loose):
+        v_np, w_np = numpy_command(srv, case, t)
+        v_k, w_k = kernel_command(srv)  # also loads the compiled kernels before the timing
+        if not (np.allclose(v_np, v_k, atol=1e-9) and abs(w_np - w_k) < 1e-9):
+            fail(f"kernel and numpy commands differ: {v_k}, {w_k} vs {v_np}, {w_np}")
 
     def per_command_us(fn: Any) -> np.ndarray:
         out = np.empty(args.repeats)

@@ -5,7 +5,7 @@ whether a maneuver is *commandable*; it cannot say whether the vehicle follows. 
 controller lags and clamps (MPC_Z_VEL_MAX_DN, the slow vertical integral: shared/DESIGN.md "PX4
 facts"): on the SITL-fitted model a 1.5 m descent in Tg = 2 s, whose profile peaks at 1.15 m/s,
 is commanded at the 2 m/s bound for a second (the outer loop making up for the lag), PX4 clamps
-the descent at MPC_Z_VEL_MAX_DN = 1.5 m/s, the vehicle reaches 0.9 m/s and arrives 17 cm short.
+the descent at MPC_Z_VEL_MAX_DN = 1.5 m/s, the vehicle reaches 0.9 m/s and arrives 18 cm short.
 
 :func:`predict_approach` flies the maneuver on :class:`evtau.sim.vehicle.Quadrotor` in still air,
 commanded as the runtime commands it — the reference velocity of the profile (led by
@@ -40,7 +40,8 @@ TG_SEARCH_MAX_S = 60.0
 
 STEP_S = 0.02
 """Integration and command step of the prediction: the model's largest (the shortfall stays
-within 1 cm of a 2 ms integration on the default vehicles; a prediction of Tg = 2 s takes
+within 1 cm of a 2 ms integration on the default vehicles where they arrive, 10 % where they
+fall far short; a prediction of Tg = 2 s takes
 ~35 ms on a slow core, one of 10 s ~170 ms)."""
 
 
@@ -78,11 +79,13 @@ def predict_approach(
     comp = VelocityCompensator(guidance.velocity_kp, guidance.velocity_ki)
     outer = guidance.velocity_kp > 0 or guidance.velocity_ki > 0
     n = int(math.ceil(guidance.Tg_s / step_s))
+    # as TauServo: the feedforward law leads the reference rates (the derivative law does not)
+    lead = guidance.velocity_lead_s if guidance.law == "feedforward" else 0.0
     peak, saturated = 0.0, 0
     for i in range(n):
         t = i * step_s
         p_ref = d * (1.0 - prof.r(t))
-        v_ref = -d * prof.dr(t + guidance.velocity_lead_s)  # as TauServo leads the feedforward
+        v_ref = -d * prof.dr(t + lead)
         v = v_ref + ibvs_gain(t, guidance, prof) * (p_ref - (quad.p - p0))
         v = saturate(v, 0.0, max_speed_m_s, 1.0).v_body  # as TauServo bounds its command
         if outer:

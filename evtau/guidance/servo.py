@@ -128,7 +128,8 @@ class TauServo:
         The ``feedforward`` law feeds forward the reference rates ``guidance.velocity_lead_s``
         ahead of ``t``: a vehicle whose velocity lags its command by about that much then flies the
         reference (with lead 0 it arrives late, overshooting by 2–4 cm at Tg = 3–4 s on the
-        SITL-fitted model; the lead rates are 0 after Tg − lead, so the command ends at rest).
+        SITL-fitted model; the lead rates are 0 after Tg − lead, so the command ends at rest; it
+        starts with the rate at ``lead``, 0.07 m/s for the 1.5 m descent in 3 s).
         ``gap_rates`` (2N,), the measured gap velocities, is needed by the ``derivative`` law only.
         ``weights`` (N,) in [0, 1]: how much each line steers (weighted least squares of Eq. 3;
         a lost line's held estimate fades out); all 1 when None. Lines of weight 0 only report

@@ -611,7 +611,7 @@ class Dashboard:
             self.checks_md.content = checks
         cmd = snap.command
         self.vehicle_md.content = (
-            f"**Vehicle** {'🟢 link' if v.link_ok else '🔴 no link'} (telemetry {v.telemetry_age_s * 1e3:.0f} ms) · "
+            f"**Vehicle** {self._link_text(v)} · "
             f"{v.flight_mode} · {'armed' if v.armed else 'disarmed'} · {'in air' if v.in_air else 'on ground'} · "
             f"battery {v.battery_percent:.0f} % · health {'ok' if v.health_ok else 'NOT OK'}\n\n"
             f"position NED {np.array2string(v.position_ned_m, precision=2)} m · yaw {np.degrees(v.yaw):.1f}° · "
@@ -637,6 +637,16 @@ class Dashboard:
             text = f"picked: {n} line{'s' if n != 1 else ''}"
             if c.handles["picked_md"].content != text:
                 c.handles["picked_md"].content = text
+
+    def _link_text(self, v) -> str:
+        """Link and state age: 🟢 fresh, 🟡 up but the state stale (no launch), 🔴 no link."""
+        age = v.telemetry_age_s
+        shown = f"state {age * 1e3:.0f} ms old" if np.isfinite(age) else "no state yet"
+        if not v.link_ok:
+            return f"🔴 no link ({shown})"
+        if age <= self.runtime.config.limits.telemetry_timeout_s:
+            return f"🟢 link ({shown})"
+        return f"🟡 link, {shown}: stale"
 
     def _update_plots(self, snap: Snapshot) -> None:
         hist = snap.gap_history

@@ -200,7 +200,7 @@ class MavsdkVehicle:
             health_ok=bool(s.get("health_all_ok", False)),
             link_ok=age <= self._link_timeout_s,
             offboard=offboard,
-            telemetry_age_s=now - state_rx,
+            telemetry_age_s=max(0.0, now - state_rx),
         )
 
     def set_velocity_body(

@@ -413,10 +413,13 @@ def test_recording_from_the_dashboard_writes_a_replayable_file(page, station, tm
         what="the file to be closed",
     )
     rec = read_recording(path)
-    # every loop step between start and stop (2 ms packets), for at least the second we waited
+    # every loop step between start and stop (one per packet), for at least the second we waited
     t = rec.steps["t"]
     span = t[-1] - t[0]
-    assert span >= 0.9 and len(t) == pytest.approx(span / 0.002 + 1, rel=0.01), (len(t), span)
+    assert span >= 0.9 and len(t) == pytest.approx(span / station.runtime.packet_s + 1, rel=0.01), (
+        len(t),
+        span,
+    )
     assert len(rec.events) > 1000 and np.all(np.diff(rec.events["t"]) >= 0)
     # the tracked lines of the tracker's outputs, each at a loop step
     assert len(rec.lines) >= 4 * 20 and np.isin(rec.lines["t"], rec.steps["t"]).all()

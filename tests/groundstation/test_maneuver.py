@@ -24,6 +24,7 @@ def facts(**kw):
         rotation_to_goal_rad=0.3,
         arrival_error_m=0.02,
         R_body_cam=R_BODY_CAM,
+        telemetry_age_s=0.02,
     )
     base.update(kw)
     return Facts(**base)
@@ -53,6 +54,8 @@ def test_all_checks_pass_for_a_good_setup():
     [
         ({"link_ok": False}, "link", "no vehicle link"),
         ({"telemetry_age_s": 0.45}, "link", "vehicle state 450 ms old"),
+        ({"telemetry_age_s": np.inf}, "link", "no vehicle position/velocity or attitude received"),
+        ({"telemetry_age_s": np.nan}, "link", "no vehicle position/velocity or attitude received"),
         ({"armed": False}, "airborne", "not armed"),
         ({"in_air": False}, "airborne", "take off"),
         ({"healthy_lines": PAD[:2]}, "lines", "2 healthy lines"),

@@ -165,11 +165,10 @@ def test_stale_vehicle_telemetry_mid_maneuver_stops_the_vehicle():
     age["s"] = 0.35
     t = run(rt, 2 * rt.packet_s, t)
     assert rt.maneuver.state.value == "aborted", rt.maneuver.reason
-    assert "telemetry stale: state 350 ms old (limit 300 ms)" in rt.maneuver.reason
+    assert "vehicle state 350 ms old (limits.telemetry_timeout_s 300 ms)" in rt.maneuver.reason
     assert np.all(rt.command == 0.0) and world.state().flight_mode == "HOLD"
     # and no new maneuver launches on it
     with pytest.raises(ValueError, match=r"link \(vehicle state 350 ms old"):
-        rt._evaluate(world.state())
         rt.launch().result()
 
 

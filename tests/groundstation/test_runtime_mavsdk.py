@@ -100,7 +100,7 @@ def test_link_killed_mid_maneuver_stops_it_and_tells_the_operator(flying):
     time.sleep(0.5)
     peer.kill()
     wait_for(lambda: rt.maneuver.state.value == "aborted", "the maneuver to stop", timeout_s=3.0)
-    assert any(w in rt.maneuver.reason for w in ("link", "stale", "stalled")), rt.maneuver.reason
+    assert "link" in rt.maneuver.reason or "stalled" in rt.maneuver.reason, rt.maneuver.reason
     assert np.all(rt.command == 0.0)
     time.sleep(0.2)
     _, snap = rt.latest.get()

@@ -120,3 +120,32 @@ def test_a_lost_line_held_somewhere_else_does_not_steer():
     assert 0.1 * d_full < np.linalg.norm(half.v_body - exact.v_body) < d_full
     with pytest.raises(ValueError, match="weights"):
         servo.command(1.0, lines, planes, weights=w[:3])
+
+
+def test_the_feedforward_leads_the_reference_rates_and_the_derivative_law_does_not():
+    """With the feedback off (K ≈ 0) the led command at t is the plain command at t + lead; it is
+    zero from Tg − lead on; the derivative law ignores the lead."""
+    seg = square_pad()
+    T0 = T_world_cam(np.array([0.25, 0.15, -2.5]), 0.4)
+    goal = lines_from_segments(seg, T_world_cam(np.array([0.0, 0.0, -1.0]), 0.1))
+    lines0 = lines_from_segments(seg, T0)
+    planes = planes_in_camera(GROUND, T0)[0]
+    limits = CFG.limits.__class__(max_speed_m_s=20.0, max_yaw_rate_deg_s=360.0)
+
+    def servo(lead, law="feedforward"):
+        g = CFG.guidance.__class__(
+            Tg_s=3.0, K=1e-9, K_schedule="constant", velocity_lead_s=lead, law=law
+        )
+        return TauServo(goal, lines0, g, limits, R_BODY_CAM)
+
+    led, plain = servo(0.1), servo(0.0)
+    for t in (0.0, 0.5, 1.7, 2.5):
+        a, b = led.command(t, lines0, planes), plain.command(t + 0.1, lines0, planes)
+        np.testing.assert_allclose(a.v_body, b.v_body, atol=1e-9)
+        assert a.yaw_rate == pytest.approx(b.yaw_rate, abs=1e-9)
+        assert np.linalg.norm(a.v_body) > 0.05
+    assert np.linalg.norm(led.command(2.95, lines0, planes).v_body) < 1e-6
+    rates = np.full(8, 0.01)
+    d_led = servo(0.1, "derivative").command(1.0, lines0, planes, gap_rates=rates)
+    d_plain = servo(0.0, "derivative").command(1.0, lines0, planes, gap_rates=rates)
+    np.testing.assert_allclose(d_led.v_body, d_plain.v_body, atol=1e-12)

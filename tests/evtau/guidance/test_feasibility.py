@@ -20,7 +20,7 @@ def guidance(cfg, Tg):
 def test_the_sitl_fitted_vehicle_cannot_descend_1_5_m_in_2_s_but_can_in_4():
     """Its profile peaks at 1.15 m/s (within the 2 m/s bound), but the vehicle lags: the outer loop
     commands the bound for over a second, PX4 clamps it at 1.5 m/s, and the vehicle arrives well
-    short (README: 17 cm at Tg = 2 s in the closed loop with the tracker)."""
+    short (18 cm at Tg = 2 s; the README's preflight refuses it)."""
     cfg = load_config()
     at2 = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), cfg.limits.max_speed_m_s)
     at4 = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 4.0), cfg.limits.max_speed_m_s)
@@ -61,11 +61,13 @@ def test_leading_the_feedforward_removes_the_vehicles_lag_at_tg():
 
 def test_the_2_s_shortfall_is_px4s_descent_limit():
     """PX4 clamps descent setpoints at MPC_Z_VEL_MAX_DN (1.5 m/s): above it the outer loop's
-    extra command is lost. With the limit raised, the same profile arrives within 6 cm (the 2 m/s
-    bound still binds for half a second)."""
+    extra command is lost. With the limit raised, the same profile arrives within a third of the
+    distance (the 2 m/s bound still binds for half a second)."""
+    cfg = load_config()
+    clamped = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), 2.0)
     cfg = load_config(overrides=["sim.vehicle.MPC_Z_VEL_MAX_DN=3.0"])
     raised = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), 2.0)
-    assert raised.shortfall_m < 0.06, raised
+    assert raised.shortfall_m < 0.35 * clamped.shortfall_m, (raised, clamped)
 
 
 def test_the_shortest_reaching_tg_reaches_and_a_shorter_one_does_not():
