@@ -92,7 +92,7 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
             center[2] - spec.goal_height_m,
         ]
     )
-    goal_yaw = world.state().yaw + np.radians(spec.yaw_offset_deg)
+    goal_yaw = world.true_state().yaw + np.radians(spec.yaw_offset_deg)
     rt.set_goal(goal_pos, goal_yaw, "headless").result()
     rt._evaluate(world.state())
     try:
@@ -115,7 +115,7 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
         st = rt.maneuver.state
         tm = rt.maneuver.elapsed(t)
         if state_at_tg is None and np.isfinite(tm) and tm >= Tg:
-            state_at_tg = world.state()
+            state_at_tg = world.true_state()
         if st in (ManeuverState.DONE, ManeuverState.ABORTED):
             t_end = t
             break
@@ -127,7 +127,7 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
             break
     wall = time.perf_counter() - wall0
     goal = rt.goal
-    end = world.state()
+    end = world.true_state()
     f = rt.camera.fx
     gaps = rt.summary.get("gaps_at_tg")
     out: dict[str, Any] = {"state": rt.maneuver.state.value, "reason": rt.maneuver.reason}

@@ -196,6 +196,18 @@ class SimConfig(Section):
         (0.0, 0.0, -2.5), "Start position, world NED (ground is z = 0)", unit="m"
     )
     start_yaw_deg: float = param(0.0, "Start heading (0 = north)", unit="deg", ge=-360, le=360)
+    telemetry_rate_hz: float = param(
+        50.0,
+        "The simulated vehicle's state reaches the ground station as MAVLink telemetry does: "
+        "sampled at this rate (position/velocity, attitude; the outer velocity loop and the "
+        "virtual image plane see the samples, not the truth)",
+        unit="Hz",
+        gt=0.0,
+        le=1000.0,
+    )
+    telemetry_latency_ms: float = param(
+        10.0, "… and this late (serial link, MAVSDK)", unit="ms", ge=0.0, le=1000.0
+    )
     event_camera: EventCameraConfig = field(default_factory=EventCameraConfig)
     presets: LightingPresets = field(default_factory=LightingPresets)
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)

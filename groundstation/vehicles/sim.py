@@ -8,10 +8,17 @@ TAKEOFF climbs to an altitude then holds; LAND descends at 0.5 m/s and disarms o
 RTL flies back above the start then lands; KILL disarms and zeroes the command (no fall is
 modelled).
 Like PX4, offboard can only start after a setpoint has been received.
+
+:meth:`SimWorld.state` is what a ground station hears: the kinematic state (position, velocity,
+attitude, rates) sampled at ``sim.telemetry_rate_hz`` in simulated time and delivered
+``sim.telemetry_latency_ms`` later, with its age in ``telemetry_age_s`` (the mode, armed and in-air
+flags are current). :meth:`SimWorld.true_state` is the simulator's truth, for scoring.
 """
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import threading
 from concurrent.futures import Future
 
@@ -57,6 +64,12 @@ class SimWorld:
         self._target_alt = 0.0
         self._frozen = False
         self._last_packet = None
+        self._tele_period_s = 1.0 / config.sim.telemetry_rate_hz
+        self._tele_latency_s = config.sim.telemetry_latency_ms * 1e-3
+        first = self.true_state()
+        self._tele_pending: collections.deque[VehicleState] = collections.deque()
+        self._tele_delivered = first  # the state at start is known (the vehicle waited for it)
+        self._tele_next_s = first.t_s + self._tele_period_s
 
     # ------------------------------------------------------------------ event source
     def now(self) -> float:
@@ -67,8 +80,16 @@ class SimWorld:
         with self._lock:
             self._apply_mode()
             packet = self.sim.step_until(t_until_s, render_at_end=False)
+            self._sample_telemetry()
         self._last_packet = packet
         return packet.events
+
+    def _sample_telemetry(self) -> None:
+        now = self.sim.t_s
+        if now + 1e-9 >= self._tele_next_s:
+            self._tele_pending.append(self.true_state())
+            # on schedule; a long step (a stall, a big lockstep packet) samples once, not a burst
+            self._tele_next_s = max(self._tele_next_s + self._tele_period_s, now)
 
     def _apply_mode(self) -> None:
         s = self.sim.state()
@@ -103,6 +124,28 @@ class SimWorld:
 
     # ------------------------------------------------------------------ vehicle
     def state(self) -> VehicleState:
+        """The state as telemetry brings it: the newest sample at least the latency old."""
+        now = self.sim.t_s
+        pending = self._tele_pending
+        while pending and pending[0].t_s <= now - self._tele_latency_s + 1e-9:
+            self._tele_delivered = pending.popleft()
+        heard = self._tele_delivered
+        flags = self.true_state()
+        return dataclasses.replace(
+            flags,
+            t_s=heard.t_s,
+            position_ned_m=heard.position_ned_m,
+            velocity_ned_m_s=heard.velocity_ned_m_s,
+            roll=heard.roll,
+            pitch=heard.pitch,
+            yaw=heard.yaw,
+            angular_velocity_body=heard.angular_velocity_body,
+            height_above_ground_m=heard.height_above_ground_m,
+            telemetry_age_s=max(0.0, now - heard.t_s),
+        )
+
+    def true_state(self) -> VehicleState:
+        """The simulator's state now (no telemetry sampling or latency)."""
         s = self.sim.state()
         roll, pitch, yaw = (float(a) for a in s.euler_rad)
         return VehicleState(

@@ -96,6 +96,28 @@ def test_oracle_maneuver_closes_the_gaps_and_reaches_the_goal():
     assert abs(out["predicted_arrival_error_m"] - out["pose_error_tg_m"]) < 0.03, out
 
 
+def test_the_simulated_vehicle_is_heard_as_telemetry():
+    """The station hears the simulated state as MAVLink telemetry: samples 20 ms apart (50 Hz),
+    10 ms late, their age said; the truth stays available for scoring."""
+    cfg = load_config(overrides=["sim.telemetry_rate_hz=50", "sim.telemetry_latency_ms=10"])
+    world = SimWorld(cfg)
+    world.set_velocity_body(0.0, 0.0, 0.5, 0.0)
+    world.start_offboard().result()
+    t, ages, lags = world.now(), [], []
+    for _ in range(500):
+        t += 0.002
+        world.read(t)
+        heard, truth = world.state(), world.true_state()
+        ages.append(heard.telemetry_age_s)
+        assert heard.t_s == pytest.approx(truth.t_s - heard.telemetry_age_s, abs=1e-9)
+        lags.append(truth.position_ned_m[2] - heard.position_ned_m[2])
+        assert heard.flight_mode == truth.flight_mode == "OFFBOARD"
+    ages = np.array(ages[50:])  # once the first samples are through
+    assert ages.min() >= 0.010 - 1e-9 and ages.max() <= 0.030 + 1e-9, (ages.min(), ages.max())
+    v = world.true_state().velocity_ned_m_s[2]
+    assert v > 0.1 and np.mean(lags[-100:]) == pytest.approx(v * np.mean(ages[-100:]), rel=0.2)
+
+
 def test_the_loop_packet_sets_the_command_rate():
     """One command per packet: 1 ms packets command at 1 kHz (the issue's aim), and fly as well."""
     cfg = load_config(overrides=["loop.packet_ms=1.0", "sim.wind.gust_sigma_m_s=0"])
