@@ -346,13 +346,19 @@ def test_a_line_silent_a_moment_still_counts_for_launch_but_not_one_silent_long(
 
 
 def test_tau_gain_schedule_removes_the_vehicle_lag_at_tg():
-    """Still air, perfect lines, the F450: the error closing with the gaps' tau halves the ρ gap
-    the PX4-like vehicle's lag leaves at Tg with the constant K = 0.2 (and meets the paper's)."""
+    """Still air, perfect lines, the F450 without the feedforward's lead (the schedule alone):
+    the error closing with the gaps' tau halves the ρ gap the PX4-like vehicle's lag leaves at Tg
+    with the constant K = 0.2 (and meets the paper's)."""
     out = {}
     for schedule in ("constant", "tau"):
         cfg = load_config(
             F450,
-            [f"guidance.K_schedule={schedule}", "guidance.Tg_s=4", "sim.wind.gust_sigma_m_s=0"],
+            [
+                f"guidance.K_schedule={schedule}",
+                "guidance.Tg_s=4",
+                "guidance.velocity_lead_s=0",
+                "sim.wind.gust_sigma_m_s=0",
+            ],
         )
         out[schedule] = fly(cfg, ManeuverSpec(), oracle=True)
         assert out[schedule]["state"] == "done", out[schedule]
