@@ -79,10 +79,10 @@ def numpy_command(servo: Any, case: dict[str, Any], t: float) -> tuple[np.ndarra
     )
     s = features_near_goal(lines, servo.goal)
     gaps = (s - servo.goal).reshape(-1)
-    ref, rate = servo.references.reference(t)
-    lead = servo.guidance.velocity_lead_s
-    if servo.guidance.law == "feedforward" and lead > 0.0:  # Eq. 3 led by the vehicle's lag
-        rate = servo.references.reference(t + lead)[1]
+    from evtau.guidance.servo import feedforward_lead
+
+    ref, _ = servo.references.reference(t)
+    rate = servo.references.reference(t + feedforward_lead(servo.guidance))[1]  # Eq. 3, led
     J4 = reduced_interaction_matrix(interaction_matrix(s, case["planes"]), case["R_bc"])
     sv = np.linalg.svd(homogeneous_from_line(s), compute_uv=False)
     sj = np.linalg.svd(J4, compute_uv=False)

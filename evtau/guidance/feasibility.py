@@ -28,7 +28,7 @@ import numpy as np
 from evtau.config import GuidanceConfig
 from evtau.guidance.compensation import VelocityCompensator
 from evtau.guidance.ibvs import saturate
-from evtau.guidance.servo import ibvs_gain
+from evtau.guidance.servo import feedforward_lead, ibvs_gain
 from evtau.guidance.tau import TauProfile, shortest_tg
 from evtau.sim.params import VehicleConfig, WindConfig
 from evtau.sim.vehicle import Quadrotor, VelocityBodyYawspeed
@@ -79,8 +79,7 @@ def predict_approach(
     comp = VelocityCompensator(guidance.velocity_kp, guidance.velocity_ki)
     outer = guidance.velocity_kp > 0 or guidance.velocity_ki > 0
     n = int(math.ceil(guidance.Tg_s / step_s))
-    # as TauServo: the feedforward law leads the reference rates (the derivative law does not)
-    lead = guidance.velocity_lead_s if guidance.law == "feedforward" else 0.0
+    lead = feedforward_lead(guidance)  # as TauServo leads the reference rates
     peak, saturated = 0.0, 0
     for i in range(n):
         t = i * step_s

@@ -27,7 +27,7 @@ from evtau.guidance.ibvs import (
 from evtau.guidance.kernels import servo_solve
 from evtau.guidance.tau import CoupledGaps, TauProfile
 
-__all__ = ["ServoCommand", "TauServo", "ibvs_gain"]
+__all__ = ["ServoCommand", "TauServo", "feedforward_lead", "ibvs_gain"]
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,12 @@ class ServoCommand:
     @property
     def yawspeed_deg_s(self) -> float:
         return float(np.degrees(self.yaw_rate))
+
+
+def feedforward_lead(guidance: GuidanceConfig) -> float:
+    """How far ahead (s) Eq. 3 takes the reference rates: ``velocity_lead_s`` for the feedforward
+    law, 0 for the derivative law (its rate term is the measured gap rate)."""
+    return guidance.velocity_lead_s if guidance.law == "feedforward" else 0.0
 
 
 def ibvs_gain(t: float, guidance: GuidanceConfig, profile: TauProfile) -> float:
@@ -142,7 +148,7 @@ class TauServo:
         ref, rate = self.references.reference(t)
         w = np.ones(n) if weights is None else weights
         if self.guidance.law == "feedforward":  # Eq. 3: ν = J⁺(ṡ*(t + lead) − K e)
-            lead = self.guidance.velocity_lead_s
+            lead = feedforward_lead(self.guidance)
             rate_term = self.references.reference(t + lead)[1] if lead > 0.0 else rate
         elif gap_rates is None:
             raise ValueError("law 'derivative' needs gap_rates")

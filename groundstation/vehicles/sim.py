@@ -67,7 +67,9 @@ class SimWorld:
         self._tele_period_s = 1.0 / config.sim.telemetry_rate_hz
         self._tele_latency_s = config.sim.telemetry_latency_ms * 1e-3
         first = self.true_state()
-        self._tele_pending: collections.deque[VehicleState] = collections.deque()
+        # samples not yet due, and one that is: older ones could never be delivered
+        due = int(np.ceil(self._tele_latency_s / self._tele_period_s)) + 2
+        self._tele_pending: collections.deque[VehicleState] = collections.deque(maxlen=due)
         self._tele_delivered = first  # the state at start is known (the vehicle waited for it)
         self._tele_next_s = first.t_s + self._tele_period_s
 
