@@ -302,6 +302,26 @@ def pattern_line(l, x, lost, fhealth):
 
 
 @njit(cache=True, nogil=True)
+def _held_by_pattern(l, x, lost, fhealth, gate_rho, gate_theta):
+    """Whether the other tracked lines put line l where it is (within the pattern gate).
+
+    A line the event frames miss for a few frames in a row, in clutter that buries its edges
+    (a net's strands), has not necessarily gone anywhere: while its own events still fill B_l
+    and the rest of its rigid pattern puts it where it is (ρ within the pattern gate, θ within
+    the rigid tolerance), it stays tracked. The misses keep counting: once it disagrees, it is
+    lost at the next miss. A silent line is lost on its misses as before (then it rides with the
+    pattern). False when the pattern check is disabled or the other lines do not determine it.
+    """
+    if gate_theta <= 0.0 or gate_rho <= 0.0:
+        return False
+    pth, prh, ok = pattern_line(l, x, lost, fhealth)
+    if not ok:
+        return False
+    d_th, d_rh = innovation(x[l, 0], x[l, 1], pth, prh)
+    return abs(d_rh) <= gate_rho and abs(d_th) <= gate_theta
+
+
+@njit(cache=True, nogil=True)
 def process_packet(
     t,
     u,
@@ -690,9 +710,17 @@ def process_packet(
                                 votes = 0.0
                     if votes == 0.0:
                         # structure but no association: a line that misses several frames in a row
-                        # is lost (a line the events still feed can run away unnoticed)
+                        # is lost (a line the events still feed can run away unnoticed), unless
+                        # its events still feed it and its pattern holds it where it is
                         health[l, H_MISSES] += 1
-                        if not lost[l] and health[l, H_MISSES] >= lost_miss:
+                        if (
+                            not lost[l]
+                            and health[l, H_MISSES] >= lost_miss
+                            and not (
+                                sums[l, 0] >= min_fit
+                                and _held_by_pattern(l, x, lost, fhealth, ride_rh, rigid_tol)
+                            )
+                        ):
                             _declare_lost(
                                 l,
                                 LOST_MISSES,

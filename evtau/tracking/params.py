@@ -177,7 +177,8 @@ class TrackerConfig(Section):
         2.5,
         "A lost line held where its rigid pattern puts it is re-acquired only on a candidate "
         "within this of there (in ρ; θ: rigid_tolerance_deg); 0: within the innovation gate "
-        "from the start",
+        "from the start. A tracked line within this of where its pattern puts it survives "
+        "missed event frames (lost_missed_frames)",
         unit="px",
         ge=0.0,
     )
@@ -232,7 +233,10 @@ class TrackerConfig(Section):
         5.0, "A line whose ρ standard deviation exceeds this is lost", unit="px", gt=0.0
     )
     lost_missed_frames: int = param(
-        5, "A line no event frame confirmed this many frames in a row is lost", ge=1
+        5,
+        "A line no event frame confirmed this many frames in a row is lost, unless its events "
+        "still fill B_l and its rigid pattern puts it where it is (within pattern_gate_px)",
+        ge=1,
     )
     thin_max_separation_px: float = param(
         1.0,

@@ -220,3 +220,37 @@ def test_lost_line_is_not_reacquired_on_clutter_beside_where_its_pattern_puts_it
     assert out.tracked.all() and err.max() < 1.0, err
     # re-acquired within the innovation gate alone, it follows the decoy twice as long
     assert _false_tracked_ms_with_a_decoy(TrackerConfig(pattern_gate_px=0.0))[0] >= 2 * bad
+
+
+def _decoy_while_side_is_sparse(cfg):
+    # a slowly moving square; for 0.2 s its side 3 shows a tenth of its events (an edge buried
+    # in a net's strands) and a parallel decoy 7 px beside it (a strand, a ball's rim) dominates
+    # the side's frame window: every event frame then misses the side (the decoy is outside its
+    # association gate, the side's own cluster under half the window's peak), while its events
+    # still feed Algorithm 1
+    motion = dict(omega_rad_s=0.02, amplitude_px=(2.0, 1.5), frequency_hz=0.5)
+    square = square_pattern(60.0)
+    scene = MovingSegments(square, **motion)
+    three = MovingSegments(square[:3], **motion).events(0.8, seed=1)
+    side_m = MovingSegments(square[3:], **motion)
+    side = side_m.events(0.8, noise_rate_hz=0.0, seed=2)
+    side = side[(side["t"] < 300_000) | (side["t"] >= 500_000)]
+    sparse = side_m.events(0.2, 10_000.0, noise_rate_hz=0.0, seed=4, t0_us=300_000)
+    decoy = MovingSegments(square[3:], center_px=(-7.0, 0.0), **motion)
+    decoy_ev = decoy.events(0.2, noise_rate_hz=0.0, seed=3, t0_us=300_000)
+    events = np.sort(np.concatenate([three, side, sparse, decoy_ev]), order="t")
+    lost_ms, worst = 0, 0.0
+    for out, err in _run_1ms(cfg, scene, events, 800_000):
+        if 300_000 <= out.t_us < 500_000:
+            lost_ms += int(not out.tracked[3])
+            worst = max(worst, float(err[3]))
+    return lost_ms, worst, out, err
+
+
+def test_a_line_the_frames_miss_stays_tracked_while_its_pattern_holds_it():
+    lost_ms, worst, out, err = _decoy_while_side_is_sparse(TrackerConfig())
+    assert lost_ms == 0 and worst < 2.0, (lost_ms, worst)
+    assert out.tracked.all() and err.max() < 1.5, err
+    # without the pattern's word the missed frames make it lost, and it is re-acquired on the decoy
+    lost_ms, worst, *_ = _decoy_while_side_is_sparse(TrackerConfig(pattern_gate_px=0.0))
+    assert lost_ms > 0 and worst > 5.0, (lost_ms, worst)
