@@ -175,9 +175,10 @@ class LimitsConfig(Section):
     )
     max_arrival_error_m: float = param(
         0.10,
-        "Largest distance from the goal at Tg that the vehicle model (sim.vehicle) may predict "
-        "for a launch: it flies the profile with the outer loop and the speed bound "
-        "(evtau/guidance/feasibility.py; 0: no prediction)",
+        "Largest distance from the goal at Tg, and in the second after it while settling (an "
+        "overshoot), that the vehicle model (sim.vehicle) may predict for a launch: it flies "
+        "the profile with the outer loop and the speed bound (evtau/guidance/feasibility.py; "
+        "0: no prediction)",
         unit="m",
         ge=0.0,
     )

@@ -171,8 +171,8 @@ def _arrival_check(facts: Facts, tolerance_m: float) -> Check:
     if not np.isfinite(e):
         return Check("arrival", False, "the vehicle model's approach is not predicted yet")
     detail = (
-        f"the vehicle model arrives {100 * e:.1f} cm from the goal at Tg "
-        f"(tolerance {100 * tolerance_m:g} cm)"
+        f"the vehicle model is up to {100 * e:.1f} cm from the goal at Tg and while it "
+        f"settles (tolerance {100 * tolerance_m:g} cm)"
     )
     ok = e <= tolerance_m
     if not ok:

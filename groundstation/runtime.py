@@ -524,8 +524,9 @@ class Runtime:
         )
 
     def _predicted_arrival(self, d_level: np.ndarray) -> tuple[float, float]:
-        """The vehicle model's distance from the goal at Tg and, if beyond the tolerance, the
-        shortest Tg within it (evtau/guidance/feasibility.py), computed in the loop.
+        """The vehicle model's largest distance from the goal at Tg and while it settles after
+        it and, if beyond the tolerance, the shortest Tg within it
+        (evtau/guidance/feasibility.py), computed in the loop.
 
         A prediction costs 35–170 ms on a slow core (Tg 2–10 s), the search for a shorter Tg
         several of them. So a prediction is kept until the guidance, the bounds or the goal
@@ -542,7 +543,7 @@ class Runtime:
             if not moved or time.monotonic() - cached.wall_s < 1.0:
                 return cached.error_m, cached.reaching_tg_s
         vehicle = self.config.sim.vehicle
-        err = predict_approach(vehicle, d_level, self.guidance, lim.max_speed_m_s).shortfall_m
+        err = predict_approach(vehicle, d_level, self.guidance, lim.max_speed_m_s).miss_m
         reaching = float("nan")
         if err > lim.max_arrival_error_m:
             reaching = shortest_reaching_tg(

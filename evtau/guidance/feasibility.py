@@ -13,9 +13,11 @@ commanded as the runtime commands it — the reference velocity of the profile (
 with the same gain schedule (:func:`evtau.guidance.servo.ibvs_gain`, on the position error: for a
 translation the gaps are locally linear in it), the outer velocity loop
 (:class:`evtau.guidance.compensation.VelocityCompensator`) and the speed bound — and returns the
-distance from the goal at Tg. :func:`shortest_reaching_tg` bisects for the shortest Tg within a
-tolerance. A model, not the vehicle: gusts, the tracker and the yaw are left out (the yaw turns
-the body frame, not the path).
+distance from the goal at Tg, and the largest distance while it settles in the ``SETTLE_S``
+after Tg (an overshoot: a vehicle that passes the goal height at speed, arriving "on time" by
+crossing it, is not arriving). :func:`shortest_reaching_tg` bisects for the shortest Tg within a
+tolerance. A model, not the vehicle: gusts, the tracker, the telemetry delay and the yaw are left
+out (the yaw turns the body frame, not the path).
 """
 
 from __future__ import annotations
@@ -33,7 +35,13 @@ from evtau.guidance.tau import TauProfile, shortest_tg
 from evtau.sim.params import VehicleConfig, WindConfig
 from evtau.sim.vehicle import Quadrotor, VelocityBodyYawspeed
 
-__all__ = ["TG_SEARCH_MAX_S", "ApproachPrediction", "predict_approach", "shortest_reaching_tg"]
+__all__ = [
+    "SETTLE_S",
+    "TG_SEARCH_MAX_S",
+    "ApproachPrediction",
+    "predict_approach",
+    "shortest_reaching_tg",
+]
 
 TG_SEARCH_MAX_S = 60.0
 """The longest Tg :func:`shortest_reaching_tg` tries (or the maneuver's own, if longer)."""
@@ -45,6 +53,11 @@ fall far short; a prediction of Tg = 2 s takes
 ~35 ms on a slow core, one of 10 s ~170 ms)."""
 
 
+SETTLE_S = 1.0
+"""How long after Tg the model keeps flying (the settle gain, no feedforward) to see whether the
+vehicle stays at the goal: the F450 at Tg = 1.6 s is 1 cm from it at Tg and 13 cm past it 0.3 s
+later (flown in the simulator: 0.9 and 14 cm)."""
+
 _ALTITUDE_M = 1000.0
 
 
@@ -54,10 +67,18 @@ class ApproachPrediction:
 
     shortfall_m: float
     """Distance from the goal at Tg."""
+    settle_miss_m: float
+    """Largest distance from the goal in the ``settle_s`` after Tg (an overshoot, or the rest of
+    a shortfall)."""
     peak_command_m_s: float
     """Largest speed commanded (after the outer velocity loop and the bound)."""
     saturated_s: float
     """Time spent with the command at the speed bound."""
+
+    @property
+    def miss_m(self) -> float:
+        """The larger of the two: how far from the goal the vehicle is at Tg or while settling."""
+        return max(self.shortfall_m, self.settle_miss_m)
 
 
 def predict_approach(
@@ -67,9 +88,11 @@ def predict_approach(
     max_speed_m_s: float,
     *,
     step_s: float = STEP_S,
+    settle_s: float = SETTLE_S,
 ) -> ApproachPrediction:
     """Fly ``displacement_m`` (forward, right, down in the yaw-aligned level frame, m) along the
-    tau profile of ``guidance`` (Tg, k, K, schedule, outer loop) on the model ``vehicle``."""
+    tau profile of ``guidance`` (Tg, k, K, schedule, outer loop) on the model ``vehicle``, then
+    ``settle_s`` on at the goal."""
     d = np.asarray(displacement_m, dtype=float).reshape(3)
     if not np.all(np.isfinite(d)):
         raise ValueError(f"displacement must be finite, got {d}")
@@ -79,11 +102,17 @@ def predict_approach(
     comp = VelocityCompensator(guidance.velocity_kp, guidance.velocity_ki)
     outer = guidance.velocity_kp > 0 or guidance.velocity_ki > 0
     n = int(math.ceil(guidance.Tg_s / step_s))
+    m = int(math.ceil(max(settle_s, 0.0) / step_s))
     lead = feedforward_lead(guidance)  # as TauServo leads the reference rates
     peak, saturated = 0.0, 0
-    for i in range(n):
+    shortfall, settle_miss = float(np.linalg.norm(d)), 0.0
+    for i in range(n + m):
+        if i >= n:  # at Tg, then settling: the reference is the goal
+            miss = float(np.linalg.norm(d - (quad.p - p0)))
+            shortfall = miss if i == n else shortfall
+            settle_miss = max(settle_miss, miss)
         t = i * step_s
-        p_ref = d * (1.0 - prof.r(t))
+        p_ref = d * (1.0 - prof.r(t))  # (r = 0 and ṙ = 0 from Tg on)
         v_ref = -d * prof.dr(t + lead)
         v = v_ref + ibvs_gain(t, guidance, prof) * (p_ref - (quad.p - p0))
         v = saturate(v, 0.0, max_speed_m_s, 1.0).v_body  # as TauServo bounds its command
@@ -95,8 +124,13 @@ def predict_approach(
         peak = max(peak, float(np.linalg.norm(v)))
         quad.set_command(VelocityBodyYawspeed(float(v[0]), float(v[1]), float(v[2])))
         quad.step(step_s)
+    end = float(np.linalg.norm(d - (quad.p - p0)))
+    if m == 0:
+        shortfall = end
+    settle_miss = max(settle_miss, end) if m else 0.0
     return ApproachPrediction(
-        shortfall_m=float(np.linalg.norm(d - (quad.p - p0))),
+        shortfall_m=shortfall,
+        settle_miss_m=settle_miss,
         peak_command_m_s=peak,
         saturated_s=saturated * step_s,
     )
@@ -112,7 +146,8 @@ def shortest_reaching_tg(
     tg_max_s: float = TG_SEARCH_MAX_S,
     resolution_s: float = 0.1,
 ) -> float:
-    """A Tg on the ``resolution_s`` grid whose predicted shortfall is within ``tolerance_m``, found
+    """A Tg on the ``resolution_s`` grid whose predicted miss (at Tg or settling) is within
+    ``tolerance_m``, found
     by bisection between the speed bound's shortest Tg (below it the profile is refused anyway)
     and the first reaching one of Tg, 1.5 Tg, …; inf if not even ``max(tg_max_s, Tg)`` reaches.
     The shortest such Tg when the shortfall falls with Tg (it may rise again by a few cm just
@@ -121,7 +156,7 @@ def shortest_reaching_tg(
     def reaches(i: int) -> bool:
         g = replace(guidance, Tg_s=i * resolution_s)
         p = predict_approach(vehicle, displacement_m, g, max_speed_m_s)
-        return p.shortfall_m <= tolerance_m
+        return p.miss_m <= tolerance_m
 
     d = float(np.linalg.norm(displacement_m))
     lo = int(math.floor(shortest_tg(d, max_speed_m_s, guidance.k) / resolution_s)) if d else 0

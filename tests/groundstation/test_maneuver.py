@@ -69,8 +69,8 @@ def test_all_checks_pass_for_a_good_setup():
         (
             {"arrival_error_m": 0.17, "reaching_tg_s": 2.2},
             "arrival",
-            "arrives 17.0 cm from the goal at Tg (tolerance 10 cm); the shortest Tg it reaches "
-            "within is 2.2 s",
+            "up to 17.0 cm from the goal at Tg and while it settles (tolerance 10 cm); the "
+            "shortest Tg it reaches within is 2.2 s",
         ),
         ({"arrival_error_m": 0.4, "reaching_tg_s": np.inf}, "arrival", "does not reach"),
         ({"arrival_error_m": np.nan}, "arrival", "not predicted yet"),

@@ -60,7 +60,7 @@ def test_a_tg_the_vehicle_model_cannot_fly_is_refused_with_the_shortest_that_it_
     out = fly(load_config(overrides=["guidance.Tg_s=2.0"]), ManeuverSpec(), oracle=True)
     assert out["state"] == "idle"
     assert re.search(
-        r"arrival \(the vehicle model arrives 1[5-9]\.\d cm from the goal", out["error"]
+        r"arrival \(the vehicle model is up to 1[5-9]\.\d cm from the goal", out["error"]
     )
     assert re.search(r"the shortest Tg it reaches within is 2\.[1-3] s", out["error"])
 

@@ -88,3 +88,24 @@ def test_no_motion_arrives_and_a_bad_displacement_is_refused():
     assert predict_approach(cfg.sim.vehicle, np.zeros(3), cfg.guidance, 2.0).shortfall_m < 1e-9
     with pytest.raises(ValueError, match="displacement must be finite"):
         predict_approach(cfg.sim.vehicle, [0.0, np.nan, 1.0], cfg.guidance, 2.0)
+
+
+def test_a_vehicle_that_crosses_the_goal_at_tg_is_not_arriving():
+    """The F450 at Tg = 1.6 s: 1 cm from the goal at Tg, passing it at speed, and 13 cm beyond it
+    0.3 s later (flown in the simulator, perfect lines: 0.9 cm at Tg, 14 cm past). The miss counts
+    the settling; at Tg = 2 s the F450 arrives and stays."""
+    cfg = load_config(F450)
+    crossing = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 1.6), 2.0)
+    assert crossing.shortfall_m < 0.03, crossing
+    assert crossing.settle_miss_m > 0.10 and crossing.miss_m == crossing.settle_miss_m, crossing
+    arriving = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), 2.0)
+    assert arriving.miss_m < 0.03, arriving
+    # without the settle window it would launch
+    blind = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 1.6), 2.0, settle_s=0.0)
+    assert blind.miss_m == blind.shortfall_m < 0.03, blind
+
+
+def test_a_vehicle_short_at_tg_keeps_its_shortfall_as_its_miss():
+    cfg = load_config()
+    short = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), 2.0)
+    assert short.miss_m == pytest.approx(short.shortfall_m), short  # it closes in afterwards
