@@ -528,7 +528,7 @@ class Runtime:
         it and, if beyond the tolerance, the shortest Tg within it
         (evtau/guidance/feasibility.py), computed in the loop.
 
-        A prediction costs 35–170 ms on a slow core (Tg 2–10 s), the search for a shorter Tg
+        A prediction costs 50–190 ms on a slow core (Tg 2–10 s), the search for a shorter Tg
         several of them. So a prediction is kept until the guidance, the bounds or the goal
         change; a vehicle that moved more than 10 cm from where it was predicted (a climb, a
         drift) is predicted again at most once a second."""

@@ -49,8 +49,8 @@ TG_SEARCH_MAX_S = 60.0
 STEP_S = 0.02
 """Integration and command step of the prediction: the model's largest (the shortfall stays
 within 1 cm of a 2 ms integration on the default vehicles where they arrive, 10 % where they
-fall far short; a prediction of Tg = 2 s takes
-~35 ms on a slow core, one of 10 s ~170 ms)."""
+fall far short; a prediction of Tg = 2 s with its 1 s of settling takes ~50 ms on a slow
+core, one of 10 s ~190 ms)."""
 
 
 SETTLE_S = 1.0
@@ -69,11 +69,11 @@ class ApproachPrediction:
     """Distance from the goal at Tg."""
     settle_miss_m: float
     """Largest distance from the goal in the ``settle_s`` after Tg (an overshoot, or the rest of
-    a shortfall)."""
+    a shortfall); 0 without a settle window."""
     peak_command_m_s: float
-    """Largest speed commanded (after the outer velocity loop and the bound)."""
+    """Largest speed commanded up to Tg (after the outer velocity loop and the bound)."""
     saturated_s: float
-    """Time spent with the command at the speed bound."""
+    """Time spent with the command at the speed bound up to Tg."""
 
     @property
     def miss_m(self) -> float:
@@ -88,11 +88,11 @@ def predict_approach(
     max_speed_m_s: float,
     *,
     step_s: float = STEP_S,
-    settle_s: float = SETTLE_S,
+    settle_s: float | None = None,
 ) -> ApproachPrediction:
     """Fly ``displacement_m`` (forward, right, down in the yaw-aligned level frame, m) along the
     tau profile of ``guidance`` (Tg, k, K, schedule, outer loop) on the model ``vehicle``, then
-    ``settle_s`` on at the goal."""
+    ``settle_s`` on at the goal (default: ``SETTLE_S``, or ``guidance.settle_s`` if shorter)."""
     d = np.asarray(displacement_m, dtype=float).reshape(3)
     if not np.all(np.isfinite(d)):
         raise ValueError(f"displacement must be finite, got {d}")
@@ -102,15 +102,20 @@ def predict_approach(
     comp = VelocityCompensator(guidance.velocity_kp, guidance.velocity_ki)
     outer = guidance.velocity_kp > 0 or guidance.velocity_ki > 0
     n = int(math.ceil(guidance.Tg_s / step_s))
+    if settle_s is None:  # the runtime settles for guidance.settle_s (0: it stops at Tg)
+        settle_s = min(SETTLE_S, guidance.settle_s)
     m = int(math.ceil(max(settle_s, 0.0) / step_s))
     lead = feedforward_lead(guidance)  # as TauServo leads the reference rates
     peak, saturated = 0.0, 0
-    shortfall, settle_miss = float(np.linalg.norm(d)), 0.0
-    for i in range(n + m):
-        if i >= n:  # at Tg, then settling: the reference is the goal
-            miss = float(np.linalg.norm(d - (quad.p - p0)))
-            shortfall = miss if i == n else shortfall
+    shortfall, settle_miss = math.nan, 0.0
+    for i in range(n + m + 1):
+        miss = float(np.linalg.norm(d - (quad.p - p0)))
+        if i == n:
+            shortfall = miss
+        elif i > n:  # settling: the reference is the goal
             settle_miss = max(settle_miss, miss)
+        if i == n + m:
+            break
         t = i * step_s
         p_ref = d * (1.0 - prof.r(t))  # (r = 0 and ṙ = 0 from Tg on)
         v_ref = -d * prof.dr(t + lead)
@@ -120,14 +125,11 @@ def predict_approach(
             v = comp.update(t, v, quad.v)
         sat = saturate(v, 0.0, max_speed_m_s, 1.0)
         v = sat.v_body
-        saturated += sat.scale < 1.0
-        peak = max(peak, float(np.linalg.norm(v)))
+        if i < n:  # (the profile's commands: settling does not count)
+            saturated += sat.scale < 1.0
+            peak = max(peak, float(np.linalg.norm(v)))
         quad.set_command(VelocityBodyYawspeed(float(v[0]), float(v[1]), float(v[2])))
         quad.step(step_s)
-    end = float(np.linalg.norm(d - (quad.p - p0)))
-    if m == 0:
-        shortfall = end
-    settle_miss = max(settle_miss, end) if m else 0.0
     return ApproachPrediction(
         shortfall_m=shortfall,
         settle_miss_m=settle_miss,
@@ -147,11 +149,11 @@ def shortest_reaching_tg(
     resolution_s: float = 0.1,
 ) -> float:
     """A Tg on the ``resolution_s`` grid whose predicted miss (at Tg or settling) is within
-    ``tolerance_m``, found
-    by bisection between the speed bound's shortest Tg (below it the profile is refused anyway)
-    and the first reaching one of Tg, 1.5 Tg, …; inf if not even ``max(tg_max_s, Tg)`` reaches.
-    The shortest such Tg when the shortfall falls with Tg (it may rise again by a few cm just
-    past where the speed bound stops binding: the answer is then one that reaches, checked)."""
+    ``tolerance_m``, found by bisection between the speed bound's shortest Tg (below it the
+    profile is refused anyway) and the first reaching one of Tg, 1.5 Tg, …; inf if not even
+    ``max(tg_max_s, Tg)`` reaches. The shortest such Tg when the miss falls with Tg; it need not
+    (just past where the speed bound stops binding, or where a vehicle that crosses the goal at
+    Tg overshoots): the answer is then one that reaches, checked, not necessarily the shortest."""
 
     def reaches(i: int) -> bool:
         g = replace(guidance, Tg_s=i * resolution_s)

@@ -306,11 +306,13 @@ def _held_by_pattern(l, x, lost, fhealth, gate_rho, gate_theta):
     """Whether the other tracked lines put line l where it is (within the pattern gate).
 
     A line the event frames miss for a few frames in a row, in clutter that buries its edges
-    (a net's strands), has not necessarily gone anywhere: while its own events still fill B_l
-    and the rest of its rigid pattern puts it where it is (ρ within the pattern gate, θ within
-    the rigid tolerance), it stays tracked. The misses keep counting: once it disagrees, it is
-    lost at the next miss. A silent line is lost on its misses as before (then it rides with the
-    pattern). False when the pattern check is disabled or the other lines do not determine it.
+    (a net's strands), has not necessarily gone anywhere: while B_l still holds events of it
+    (at least min_fit_events of the last aging_ms; the caller checks) and the rest of its rigid
+    pattern puts it where it is (ρ within the pattern gate, θ within the rigid tolerance), it
+    stays tracked. The misses keep counting: once it disagrees, it is lost at the next miss. A
+    line whose B_l emptied is lost on its misses as before (then it rides with the pattern).
+    False when the pattern check is disabled (pattern_gate_px or rigid_tolerance_deg 0) or the
+    other lines do not determine it.
     """
     if gate_theta <= 0.0 or gate_rho <= 0.0:
         return False

@@ -177,8 +177,9 @@ class TrackerConfig(Section):
         2.5,
         "A lost line held where its rigid pattern puts it is re-acquired only on a candidate "
         "within this of there (in ρ; θ: rigid_tolerance_deg); 0: within the innovation gate "
-        "from the start. A tracked line within this of where its pattern puts it survives "
-        "missed event frames (lost_missed_frames)",
+        "from the start. A tracked line whose B_l holds min_fit_events and that is within this "
+        "(and rigid_tolerance_deg) of where its pattern puts it survives missed event frames "
+        "(lost_missed_frames; 0 here or there: it does not)",
         unit="px",
         ge=0.0,
     )

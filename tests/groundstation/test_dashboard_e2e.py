@@ -147,9 +147,10 @@ def test_page_loads_without_console_errors_and_the_event_image_updates(page, sta
     rate = sent / (time.monotonic() - t0)
     # ~30 fps on an idle machine; the full suite on 2 loaded cores can halve it
     assert sent >= 10, f"the event view should refresh at ~30 fps, sent {sent} in 1.5 s"
-    # the status line's "display N fps" is measured from the frames sent, not the set rate
+    # the status line's "display N fps" is measured from the frames sent, not the set rate:
+    # it agrees with the count
     fps = station.delivered_fps(since=t0)
-    assert 0.8 * rate <= fps <= 31, (fps, rate)
+    assert abs(fps - rate) <= 0.35 * rate and fps <= 31, (fps, rate)
     # the event view fills the middle of the viewport: its pixels change as events arrive
     clip = {"x": 350, "y": 220, "width": 600, "height": 420}
     first = page.page.screenshot(clip=clip)

@@ -1,6 +1,7 @@
 """The kernel cache is dropped when a kernel it compiled in changed, wherever numba keeps it."""
 
 import os
+from pathlib import Path
 
 from numba.core import config
 
@@ -51,6 +52,12 @@ def test_fresh_entries_are_kept(tmp_path, monkeypatch):
     assert all(e.exists() for e in kept)
 
 
-def test_the_packet_kernel_is_looked_up_where_numba_caches_it():
-    # numba names the user cache dir after the source directory: the same rule here
-    assert any(d.name.startswith("tracking_") for d in cache_dirs(packet.__file__)[1:])
+def test_the_packet_kernel_is_looked_up_where_numba_caches_it(tmp_path, monkeypatch):
+    from numba.core.caching import UserProvidedCacheLocator, UserWideCacheLocator
+
+    f = packet.process_packet.py_func
+    src = packet.__file__
+    assert Path(packet.process_packet._cache._cache_path) in cache_dirs(src)  # where it is now
+    assert Path(UserWideCacheLocator(f, src).get_cache_path()) in cache_dirs(src)
+    monkeypatch.setattr(config, "CACHE_DIR", str(tmp_path))
+    assert Path(UserProvidedCacheLocator(f, src).get_cache_path()) in cache_dirs(src)
