@@ -73,14 +73,13 @@ def numpy_command(servo: Any, case: dict[str, Any], t: float) -> tuple[np.ndarra
     )
     from evtau.guidance.gaps import features_near_goal
     from evtau.guidance.ibvs import interaction_matrix, reduced_interaction_matrix, saturate
+    from evtau.guidance.servo import feedforward_lead
 
     lines = line_through_rotation(
         normalized_from_hough(case["lines_px"], case["fx"], case["fy"]), case["R_vc"]
     )
     s = features_near_goal(lines, servo.goal)
     gaps = (s - servo.goal).reshape(-1)
-    from evtau.guidance.servo import feedforward_lead
-
     ref, _ = servo.references.reference(t)
     rate = servo.references.reference(t + feedforward_lead(servo.guidance))[1]  # Eq. 3, led
     J4 = reduced_interaction_matrix(interaction_matrix(s, case["planes"]), case["R_bc"])

@@ -29,6 +29,7 @@ from evtau.config import ConfigError
 from groundstation.dashboard.overlay import draw_event_view
 from groundstation.dashboard.picking import PICK_RADIUS_PX, Screen, pick_line
 from groundstation.dashboard.scene3d import Scene3D
+from groundstation.maneuver import stale_state
 from groundstation.runtime import Runtime
 from groundstation.snapshots import Snapshot
 
@@ -644,7 +645,7 @@ class Dashboard:
         shown = f"state {age * 1e3:.0f} ms old" if np.isfinite(age) else "no state yet"
         if not v.link_ok:
             return f"🔴 no link ({shown})"
-        if age <= self.runtime.config.limits.telemetry_timeout_s:
+        if not stale_state(age, self.runtime.config.limits.telemetry_timeout_s):
             return f"🟢 link ({shown})"
         return f"🟡 link, {shown}: stale"
 
