@@ -475,6 +475,18 @@ class Runtime:
             line_through_rotation(lines, R_vc.T), self.camera.fx, self.camera.fy
         )
 
+    def pixel_segments(self, segments_world: np.ndarray, state: VehicleState) -> np.ndarray:
+        """World segments (N, 2, 3) → their endpoints in the real camera's pixels (N, 2, 2),
+        undistorted like the tracked lines; a row of NaN for a segment behind the camera."""
+        T = self.T_world_virtual(state)
+        R_vc = virtual_from_camera_rotation(state.roll, state.pitch, self.R_body_cam)
+        T[:3, :3] = T[:3, :3] @ R_vc  # R_world_cam = R_world_virtual R_virtual_cam
+        xy, front = self.camera.project_segments(segments_world, T)
+        cam = self.camera
+        uv = np.stack([cam.fx * xy[..., 0] + cam.cx, cam.fy * xy[..., 1] + cam.cy], axis=-1)
+        uv[~front] = np.nan
+        return uv
+
     def planes(self, state: VehicleState) -> np.ndarray:
         """Planes of the reference lines in the virtual camera frame, (N, 4)."""
         T = self.T_world_virtual(state)
@@ -753,15 +765,20 @@ class Runtime:
             state = self.vehicle.state()
             lines_v = lines_from_segments(segments_world, self.T_world_virtual(state))
             return self._set_reference_now(
-                segments_world, planes_world, self.pixel_lines_from_virtual(lines_v, state)
+                segments_world,
+                planes_world,
+                self.pixel_lines_from_virtual(lines_v, state),
+                self.pixel_segments(segments_world, state),
             )
 
         return self.call(apply)
 
-    def _set_reference_now(self, segments_world, planes_world, lines_px) -> int:
+    def _set_reference_now(self, segments_world, planes_world, lines_px, segments_px=None) -> int:
+        """Track ``lines_px``; ``segments_px`` their segments in the image when known (a
+        pattern's strokes; the lines picked on the image are edges of unknown extent)."""
         self.reference_segments = np.asarray(segments_world, dtype=float)
         self.reference_planes = np.asarray(planes_world, dtype=float)
-        self.tracker = LineTracker.from_config(self.config, lines_px)
+        self.tracker = LineTracker.from_config(self.config, lines_px, segments_px=segments_px)
         self.output = None
         self.goal = None
         self.goal_lines = None

@@ -111,7 +111,7 @@ def run_sim(
     sel = np.flatnonzero(gt0.tracked)
     if len(sel) == 0:
         raise ValueError(f"--scene {scene}: the pattern has no tracked lines")
-    tracker = LineTracker.from_config(cfg, gt0.hough_px[sel])
+    tracker = LineTracker.from_config(cfg, gt0.hough_px[sel], segments_px=gt0.endpoints_px[sel])
     prof = TauProfile(_TG_S, 0.5)
     st = sim.state()
     z0, yaw0 = float(st.position_ned_m[2]), float(st.euler_rad[2])

@@ -46,6 +46,8 @@ class FrameTrackerState:
         self.acc = np.zeros(acc_shape, dtype=np.int32)
         # θ, ρ, votes, distance, half width, kind (CAND_*), along-line extent (std, px)
         self.cand = np.zeros((n_lines, 7), dtype=np.float64)
+        # the along-line interval [lo, hi] (px) whose pixels vote for line l; lo ≥ hi: all
+        self.seg = np.zeros((n_lines, 2), dtype=np.float64)
 
     def clear(self) -> None:
         self.counters[:] = 0
@@ -63,6 +65,7 @@ class FrameTrackerState:
             self.pix_p,
             self.acc,
             self.cand,
+            self.seg,
         )
 
 
@@ -131,6 +134,7 @@ def frame_candidates(
     pol_min,
     acc,
     cand,
+    seg,
 ):
     """Windowed Hough of the frame around each tracked line; the associated candidate per line.
 
@@ -159,6 +163,13 @@ def frame_candidates(
     the same polarity are one edge split in two, a pure peak with a mixed one is an edge with
     a tilted chord across the stroke (or clutter), and the pair's width would be wrong.
     ``pol_min`` > 1 disables the test.
+
+    Segments: where line l is known to be a segment (a pattern's stroke, not an edge across the
+    whole image), only the pixels whose coordinate along the line lies in ``seg[l]`` = [lo, hi]
+    vote (lo ≥ hi: every pixel votes). The rest of the infinite line only adds clutter to its
+    Hough bins: under a net the pixels of the strands along the whole image width outvote a
+    stroke's edges when the vehicle barely moves (the peak is then wherever the clutter is).
+    Along-line coordinates are −x sin θ + y cos θ at the line's own θ.
     """
     n_lines = lines.shape[0]
     pk_t = np.empty(_MAX_PEAKS)
@@ -184,6 +195,9 @@ def frame_candidates(
         c_l = math.cos(th_l)
         s_l = math.sin(th_l)
         sin_g = math.sin(g_t) + d_theta
+        seg_lo = seg[l, 0]
+        seg_hi = seg[l, 1]
+        seg_on = seg_hi > seg_lo
         for j in range(nt):
             for k in range(nr):
                 acc[j, k] = 0
@@ -200,6 +214,8 @@ def frame_candidates(
             d = x * c_l + y * s_l - rh_l
             along = -x * s_l + y * c_l
             if abs(d) > reach + abs(along) * sin_g:
+                continue
+            if seg_on and (along < seg_lo or along > seg_hi):
                 continue
             for j in range(nt):
                 r = (x * cos_j[j] + y * sin_j[j] - rh_l) / d_rho
@@ -340,6 +356,8 @@ def frame_candidates(
             y = pix_y[i]
             if abs(x * c_c + y * s_c - cand[l, 1]) <= band:
                 a = -x * s_c + y * c_c
+                if seg_on and (a < seg_lo or a > seg_hi):
+                    continue
                 n_in += 1
                 s1 += a
                 s2 += a * a

@@ -36,6 +36,7 @@ from evtau.tracking.event_tracker import (
 from evtau.tracking.frame_tracker import (
     AMBIGUOUS,
     CAND_DIRECT,
+    CAND_EDGE,
     WIDTH_STROKE,
     WIDTH_THIN,
     WIDTH_UNKNOWN,
@@ -70,7 +71,8 @@ P_UNKHW, P_RATETH, P_RATERH, P_SLACKTH, P_SLACKRH, P_EXCESS = 39, 40, 41, 42, 43
 P_THINSEP, P_THINEVID, P_MAXRESID, P_INNOV2, P_INNOVFLOOR, P_RIGID = 45, 46, 47, 48, 49, 50
 P_PAIRPOL = 51
 P_RIDERH, P_RIDEHOLD = 52, 53
-N_PARAMS = 54
+P_SEGMARGIN = 54
+N_PARAMS = 55
 
 # counters (per packet)
 C_PRED, C_UPD, C_MULTI, C_NONE, C_SPUR, C_FRAMES, C_REACQ, C_EVENT, C_FRAME_EV = range(9)
@@ -96,7 +98,11 @@ F_BUD_TH, F_BUD_RH, F_BUD_T, F_EXCESS, F_EXCESS_T = 7, 8, 9, 10, 11
 F_THETA0 = 12  # θ of the line at the start (the rigid-pattern reference)
 F_RHO0 = 13  # ρ of the line at the start
 F_SCALE = 14  # the pattern's scale since the start, last fitted from ≥ 3 tracked lines
-N_FHEALTH = 15
+# the line's segment at the start (x1, y1, x2, y2, centred px; NaN: not a known segment)
+F_SEG = 15
+# the rest of the pattern's similarity since the start, with F_SCALE: turn φ (rad), shift (px)
+F_PHI, F_TX, F_TY = 19, 20, 21
+N_FHEALTH = 22
 
 # reasons of a loss (H_LOST_WHY)
 LOST_NONE, LOST_MISSES, LOST_SILENT, LOST_COVARIANCE, LOST_MOTION, LOST_RIGID = 0, 1, 2, 3, 4, 5
@@ -252,11 +258,61 @@ def _similarity(th_a, rh_a, rh0, m):
 def pattern_scale(x, lost, fhealth):
     """The scale of the similarity that carries every tracked line from its start (NaN unless
     at least three non-parallel lines are tracked); :func:`pattern_line` falls back on it."""
-    th_a, rh_a, _, rh0, m = _other_lines(-1, x, lost, fhealth)
+    return pattern_similarity(x, lost, fhealth)[1]
+
+
+@njit(cache=True, nogil=True)
+def pattern_similarity(x, lost, fhealth):
+    """The similarity that carries the pattern from its start to now: (φ, s, tx, ty, ok).
+
+    φ the median turn of the tracked lines, (s, tx, ty) their least-squares fit (see
+    :func:`pattern_line`); a point p0 of the start is at s R(φ) p0 + t now. ok is False unless
+    at least three non-parallel lines are tracked.
+    """
+    th_a, rh_a, th0, rh0, m = _other_lines(-1, x, lost, fhealth)
     if m < 3:
-        return math.nan
+        return math.nan, math.nan, math.nan, math.nan, False
     sol, ok = _similarity(th_a, rh_a, rh0, m)
-    return sol[0] if ok else math.nan
+    if not ok:
+        return math.nan, math.nan, math.nan, math.nan, False
+    return np.median(th_a[:m] - th0[:m]), sol[0], sol[1], sol[2], True
+
+
+@njit(cache=True, nogil=True)
+def segment_intervals(x, fhealth, margin, seg):
+    """Where each line's segment is now, along the line: ``seg[l]`` = [lo, hi] (px).
+
+    The segment of line l at the start (``F_SEG``, e.g. a pattern's stroke projected) is carried
+    by the pattern's last fitted similarity (``F_SCALE``, ``F_PHI``, ``F_TX``, ``F_TY``) and
+    widened by ``margin`` at both ends (perspective, the fit's error); lo = hi = 0 (every pixel
+    votes) for a line without a known segment or with ``margin`` ≤ 0.
+    """
+    n = x.shape[0]
+    for l in range(n):
+        seg[l, 0] = 0.0
+        seg[l, 1] = 0.0
+        if not (margin > 0.0) or not (fhealth[l, F_SEG] == fhealth[l, F_SEG]):
+            continue
+        s = fhealth[l, F_SCALE]
+        phi = fhealth[l, F_PHI]
+        if not (s == s and phi == phi):
+            continue
+        cp = math.cos(phi)
+        sp = math.sin(phi)
+        c = math.cos(x[l, 0])
+        sn = math.sin(x[l, 0])
+        lo = 1e300
+        hi = -1e300
+        for e in range(2):
+            x0 = fhealth[l, F_SEG + 2 * e]
+            y0 = fhealth[l, F_SEG + 2 * e + 1]
+            xe = s * (cp * x0 - sp * y0) + fhealth[l, F_TX]
+            ye = s * (sp * x0 + cp * y0) + fhealth[l, F_TY]
+            a = -xe * sn + ye * c
+            lo = min(lo, a)
+            hi = max(hi, a)
+        seg[l, 0] = lo - margin
+        seg[l, 1] = hi + margin
 
 
 _MIN_SIN_TWO_LINES = math.sin(math.radians(30.0))
@@ -362,6 +418,7 @@ def process_packet(
     pix_p,
     acc,
     cand,
+    seg,
     counters,
     t_prev,
     tau_us,
@@ -418,6 +475,7 @@ def process_packet(
     riding = np.zeros(n_lines, dtype=np.int8)  # a lost line placed by its pattern this frame
     ride_rh = prm[P_RIDERH]
     ride_hold = prm[P_RIDEHOLD]
+    seg_margin = prm[P_SEGMARGIN]
     gates = np.empty(n_lines)
     for l in range(n_lines):
         gates[l] = gate + hw[l]
@@ -583,10 +641,14 @@ def process_packet(
                 fcount[4] = ti
                 counters[C_FRAMES] += 1
                 if rigid_tol > 0.0:
-                    s_now = pattern_scale(x, lost, fhealth)
-                    if s_now == s_now:
+                    phi, s_now, tx, ty, sim_ok = pattern_similarity(x, lost, fhealth)
+                    if sim_ok:
                         for l in range(n_lines):
                             fhealth[l, F_SCALE] = s_now
+                            fhealth[l, F_PHI] = phi
+                            fhealth[l, F_TX] = tx
+                            fhealth[l, F_TY] = ty
+                    segment_intervals(x, fhealth, seg_margin, seg)
                 for l in range(n_lines):
                     if lost[l] and rigid_tol > 0.0:
                         # a lost line rides with its pattern: the frame looks for it where the
@@ -649,6 +711,7 @@ def process_packet(
                     prm[P_PAIRPOL],
                     acc,
                     cand,
+                    seg,
                 )
                 resolve_shared(cand, prm[P_DTH], prm[P_DRH])
                 for l in range(n_lines):
@@ -668,7 +731,16 @@ def process_packet(
                     if votes > 0.0 and lost[l] and wknown[l] == WIDTH_STROKE:
                         # re-acquire a stroke only on a pair of its width (a lone edge is
                         # ambiguous by the width; clutter edges are not pairs of this width)
-                        if cand[l, 5] != CAND_DIRECT or cand[l, 4] < 1.0:
+                        # ... or, while the pattern holds it and its segment is known, on a lone
+                        # edge there: only the segment's pixels voted, so a peak of min_votes
+                        # stands out of the clutter, and the pattern says which edge it is
+                        on_edge = (
+                            cand[l, 5] == CAND_EDGE
+                            and riding[l]
+                            and seg[l, 1] > seg[l, 0]
+                            and float(ti - health[l, H_LAST_UPDATE_T]) < ride_hold
+                        )
+                        if (cand[l, 5] != CAND_DIRECT or cand[l, 4] < 1.0) and not on_edge:
                             votes = 0.0
                     if votes > 0.0:
                         # innovation gate: a tracked line moves little between two frames (the

@@ -190,6 +190,21 @@ class TrackerConfig(Section):
         unit="ms",
         ge=0.0,
     )
+    segment_margin_px: float = param(
+        5.0,
+        "Where the lines' segments are known (a pattern's projection), only the pixels along a "
+        "line's segment, carried by the pattern's similarity and widened by this at both ends, "
+        "vote in its event-frame Hough, and a lost line held by its pattern may be re-acquired on "
+        "one edge of its stroke there (0: the whole line votes)",
+        unit="px",
+        ge=0.0,
+    )
+    segment_line_tolerance_px: float = param(
+        3.0,
+        "A given segment's endpoints must lie within this of their line",
+        unit="px",
+        gt=0.0,
+    )
     theta_scale_px: float = param(
         100.0, "Weight of θ in the Manhattan Hough distance |Δθ|·s + |Δρ|", unit="px/rad", gt=0.0
     )

@@ -38,11 +38,15 @@ from evtau.tracking.packet import (
     F_BUD_TH,
     F_GOOD_RH,
     F_GOOD_TH,
+    F_PHI,
     F_RHO0,
     F_SCALE,
+    F_SEG,
     F_SUPPORT,
     F_THETA0,
     F_TRACKED_US,
+    F_TX,
+    F_TY,
     H_ACCEPTED,
     H_LAST_T,
     H_LAST_UPDATE_T,
@@ -97,6 +101,7 @@ from evtau.tracking.packet import (
     P_RMINRH,
     P_RMINTH,
     P_SCALE,
+    P_SEGMARGIN,
     P_SLACKRH,
     P_SLACKTH,
     P_SPACING,
@@ -202,6 +207,11 @@ class LineTracker:
 
     ``initial_lines_px``: shape (N, 2) [θ, ρ] in centred pixels (the operator's pick or a
     pattern's projection). ``process`` takes time-ordered packets of EVENT_DTYPE.
+
+    ``segments_px`` (optional, (N, 2, 2) image pixels (u, v), a row of NaN for a line without
+    one): the segment of each line at the start, when the lines are the strokes of a known
+    pattern (its projection). The rigid pattern carries the segments as it moves, and only the
+    pixels along a line's segment vote in its event-frame Hough (see ``segment_margin_px``).
     """
 
     def __init__(
@@ -210,6 +220,8 @@ class LineTracker:
         camera: Camera,
         initial_lines_px: np.ndarray,
         ekf: EkfConfig | None = None,
+        *,
+        segments_px: np.ndarray | None = None,
     ) -> None:
         if not isinstance(config, TrackerConfig):
             raise TypeError(f"config: expected TrackerConfig, got {type(config).__name__}")
@@ -217,12 +229,21 @@ class LineTracker:
         self.ekf_config = ekf if ekf is not None else EkfConfig()
         self.camera = camera
         self._prm = self._params()
-        self._init_state(self._check_lines(initial_lines_px))
+        lines = self._check_lines(initial_lines_px)
+        self._init_state(lines, self._check_segments(segments_px, lines))
 
     @classmethod
-    def from_config(cls, cfg, initial_lines_px: np.ndarray) -> LineTracker:
+    def from_config(
+        cls, cfg, initial_lines_px: np.ndarray, *, segments_px: np.ndarray | None = None
+    ) -> LineTracker:
         """From an :class:`evtau.config.Config` (its tracker, ekf and camera sections)."""
-        return cls(cfg.tracker, Camera.from_config(cfg.camera), initial_lines_px, cfg.ekf)
+        return cls(
+            cfg.tracker,
+            Camera.from_config(cfg.camera),
+            initial_lines_px,
+            cfg.ekf,
+            segments_px=segments_px,
+        )
 
     # --- set-up --------------------------------------------------------------------------------
     @staticmethod
@@ -235,6 +256,39 @@ class LineTracker:
         if a.shape[0] == 0:
             raise ValueError("initial_lines_px: expected at least one line, got 0")
         return as_lines(a, "initial_lines_px")
+
+    def _check_segments(self, segments: np.ndarray | None, lines: np.ndarray) -> np.ndarray:
+        """Segments (N, 2, 2) in image pixels → centred (N, 4); NaN rows: no segment."""
+        n = lines.shape[0]
+        out = np.full((n, 4), np.nan)
+        if segments is None:
+            return out
+        a = np.asarray(segments, dtype=float)
+        if a.shape != (n, 2, 2):
+            raise ValueError(
+                f"segments_px: expected shape ({n}, 2, 2) (one pair of (u, v) endpoints per "
+                f"line), got {a.shape}"
+            )
+        cam, tol = self.camera, self.config.segment_line_tolerance_px
+        for k in range(n):
+            row = a[k]
+            if np.isnan(row).all():
+                continue
+            if not np.isfinite(row).all():
+                raise ValueError(
+                    f"segments_px[{k}]: expected finite endpoints or all NaN, got {row}"
+                )
+            xy = row - (cam.cx, cam.cy)
+            th, rh = lines[k]
+            d = np.abs(xy @ (math.cos(th), math.sin(th)) - rh)
+            if d.max() > tol:
+                raise ValueError(
+                    f"segments_px[{k}]: an endpoint is {d.max():.1f} px from line {k} "
+                    f"(θ {math.degrees(th):.1f}°, ρ {rh:.1f} px); allowed ≤ {tol:g} px "
+                    "(tracker.segment_line_tolerance_px)"
+                )
+            out[k] = xy.reshape(4)
+        return out
 
     def _params(self) -> np.ndarray:
         c, e, cam = self.config, self.ekf_config, self.camera
@@ -283,6 +337,7 @@ class LineTracker:
         p[P_PAIRPOL] = c.stroke_pair_polarity
         p[P_RIDERH] = c.pattern_gate_px
         p[P_RIDEHOLD] = c.pattern_hold_ms * 1000.0
+        p[P_SEGMARGIN] = c.segment_margin_px
         p[P_EDGEVAR] = c.edge_observation_std_px**2
         p[P_MINEXTENT] = c.min_extent_ratio
         p[P_EXTGAIN] = c.extent_gain
@@ -294,7 +349,7 @@ class LineTracker:
         p[P_EXCESS] = c.max_excess_px
         return p
 
-    def _init_state(self, lines: np.ndarray) -> None:
+    def _init_state(self, lines: np.ndarray, segments: np.ndarray) -> None:
         c, cam = self.config, self.camera
         n = lines.shape[0]
         self._x = lines.copy()
@@ -326,20 +381,25 @@ class LineTracker:
         self._fh[:, F_GOOD_RH] = self._x[:, 1]
         self._fh[:, F_THETA0] = self._x[:, 0]
         self._fh[:, F_RHO0] = self._x[:, 1]
-        self._fh[:, F_SCALE] = 1.0  # the pattern at its start
+        self._fh[:, F_SCALE] = 1.0  # the pattern at its start (the identity similarity)
+        self._fh[:, F_PHI] = 0.0
+        self._fh[:, F_TX] = 0.0
+        self._fh[:, F_TY] = 0.0
+        self._fh[:, F_SEG : F_SEG + 4] = segments
         self._fh[:, F_BUD_T] = -1.0  # no event yet
         self._fh[:, F_BUD_TH] = self._x[:, 0]  # the rate-limited reference starts on the line
         self._fh[:, F_BUD_RH] = self._x[:, 1]
         self._tau_us = self.config.support_window_ms * 1000.0
 
-    def reset(self, lines_px: np.ndarray) -> None:
+    def reset(self, lines_px: np.ndarray, *, segments_px: np.ndarray | None = None) -> None:
         """Restart tracking from the lines (N, 2) (the number of lines may change).
 
         The split's random stream and the stream clock carry on; everything else starts afresh.
         """
         lines = self._check_lines(lines_px)
+        segments = self._check_segments(segments_px, lines)
         splitter, t = self._splitter, self._t_us
-        self._init_state(lines)
+        self._init_state(lines, segments)
         self._splitter, self._t_us = splitter, t
 
     # --- processing ----------------------------------------------------------------------------
@@ -393,6 +453,7 @@ class LineTracker:
             fr.pix_p,
             fr.acc,
             fr.cand,
+            fr.seg,
             self._counters,
             t_prev,
             self._tau_us,
@@ -432,6 +493,12 @@ class LineTracker:
     def lines_px(self) -> np.ndarray:
         """Fused lines (N, 2), canonical [θ, ρ] in centred pixels."""
         return canonical_state(self._x, self._P)[0]
+
+    @property
+    def segments_px(self) -> np.ndarray:
+        """The lines' segments given at the start, (N, 2, 2) image pixels; NaN rows: none."""
+        seg = self._fh[:, F_SEG : F_SEG + 4].reshape(-1, 2, 2)
+        return seg + (self.camera.cx, self.camera.cy)
 
     @property
     def covariances(self) -> np.ndarray:

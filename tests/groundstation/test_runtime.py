@@ -394,3 +394,18 @@ def test_settling_holds_the_goal_in_gusts(vehicle):
     out = fly(cfg, ManeuverSpec(), oracle=True)
     assert out["state"] == "done", out
     assert out["pose_error_settled_m"] < 0.015, out
+
+
+def test_a_pattern_reference_gives_the_tracker_its_segments_in_the_image():
+    # the tracker's Hough votes only along each stroke: the segments must be where the camera
+    # sees the pattern's strokes (the simulator's projection), not just on the right lines
+    rt, world = station(oracle=False)
+    gt = world.ground_truth()
+    sel = np.flatnonzero(gt.tracked)
+    seg = rt.tracker.segments_px
+    want = gt.endpoints_px[sel]
+    # the same endpoints, in either order
+    err = np.minimum(
+        np.abs(seg - want).max(axis=(1, 2)), np.abs(seg[:, ::-1] - want).max(axis=(1, 2))
+    )
+    assert np.all(err < 0.5), err

@@ -152,6 +152,7 @@ def _candidate(pols, rng):
         0.5,
         fr.acc,
         fr.cand,
+        fr.seg,
     )
     return fr.cand[0]
 
