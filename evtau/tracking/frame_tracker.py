@@ -127,6 +127,7 @@ def frame_candidates(
     d_rho,
     scale,
     min_votes,
+    seg_min_votes,
     pair_max,
     hw_lines,
     width_known,
@@ -169,7 +170,10 @@ def frame_candidates(
     vote (lo ≥ hi: every pixel votes). The rest of the infinite line only adds clutter to its
     Hough bins: under a net the pixels of the strands along the whole image width outvote a
     stroke's edges when the vehicle barely moves (the peak is then wherever the clutter is).
-    Along-line coordinates are −x sin θ + y cos θ at the line's own θ.
+    Along-line coordinates are −x sin θ + y cos θ at the line's own θ. A cluster of the segment
+    needs ``seg_min_votes`` (fewer than ``min_votes``: a segment gets a fraction of the votes of
+    the whole line, and its clutter that fraction too; with the whole line's threshold a stroke
+    seen by few events, in the dark, is not found at all).
     """
     n_lines = lines.shape[0]
     pk_t = np.empty(_MAX_PEAKS)
@@ -227,10 +231,11 @@ def frame_candidates(
             for k in range(nr):
                 if acc[j, k] > peak:
                     peak = acc[j, k]
-        if peak < min_votes:
+        mv = seg_min_votes if seg_on else min_votes
+        if peak < mv:
             cand[l, 2] = NO_STRUCTURE
             continue
-        floor_votes = max(min_votes, (peak + 1) // 2)
+        floor_votes = max(mv, (peak + 1) // 2)
         n_pk = 0
         for j in range(nt):
             for k in range(nr):

@@ -71,8 +71,8 @@ P_UNKHW, P_RATETH, P_RATERH, P_SLACKTH, P_SLACKRH, P_EXCESS = 39, 40, 41, 42, 43
 P_THINSEP, P_THINEVID, P_MAXRESID, P_INNOV2, P_INNOVFLOOR, P_RIGID = 45, 46, 47, 48, 49, 50
 P_PAIRPOL = 51
 P_RIDERH, P_RIDEHOLD = 52, 53
-P_SEGMARGIN = 54
-N_PARAMS = 55
+P_SEGMARGIN, P_SEGMINVOTES = 54, 55
+N_PARAMS = 56
 
 # counters (per packet)
 C_PRED, C_UPD, C_MULTI, C_NONE, C_SPUR, C_FRAMES, C_REACQ, C_EVENT, C_FRAME_EV = range(9)
@@ -100,7 +100,8 @@ F_RHO0 = 13  # ρ of the line at the start
 F_SCALE = 14  # the pattern's scale since the start, last fitted from ≥ 3 tracked lines
 # the line's segment at the start (x1, y1, x2, y2, centred px; NaN: not a known segment)
 F_SEG = 15
-# the rest of the pattern's similarity since the start, with F_SCALE: turn φ (rad), shift (px)
+# the rest of the pattern's similarity since the start, with F_SCALE: turn φ (rad), shift (px),
+# as fitted at the last event frame (NaN when fewer than three lines determined it)
 F_PHI, F_TX, F_TY = 19, 20, 21
 N_FHEALTH = 22
 
@@ -283,9 +284,10 @@ def segment_intervals(x, fhealth, margin, seg):
     """Where each line's segment is now, along the line: ``seg[l]`` = [lo, hi] (px).
 
     The segment of line l at the start (``F_SEG``, e.g. a pattern's stroke projected) is carried
-    by the pattern's last fitted similarity (``F_SCALE``, ``F_PHI``, ``F_TX``, ``F_TY``) and
-    widened by ``margin`` at both ends (perspective, the fit's error); lo = hi = 0 (every pixel
-    votes) for a line without a known segment or with ``margin`` ≤ 0.
+    by the pattern's similarity (``F_SCALE``, ``F_PHI``, ``F_TX``, ``F_TY``) and widened by
+    ``margin`` at both ends (perspective, the fit's error); lo = hi = 0 (every pixel votes) for a
+    line without a known segment, with ``margin`` ≤ 0, or while the similarity is not determined
+    (``F_PHI`` NaN).
     """
     n = x.shape[0]
     for l in range(n):
@@ -642,12 +644,14 @@ def process_packet(
                 counters[C_FRAMES] += 1
                 if rigid_tol > 0.0:
                     phi, s_now, tx, ty, sim_ok = pattern_similarity(x, lost, fhealth)
-                    if sim_ok:
-                        for l in range(n_lines):
+                    for l in range(n_lines):
+                        if sim_ok:
                             fhealth[l, F_SCALE] = s_now
-                            fhealth[l, F_PHI] = phi
-                            fhealth[l, F_TX] = tx
-                            fhealth[l, F_TY] = ty
+                        # the segments follow the similarity of this frame only: a stale one
+                        # (fewer than three lines tracked) would cut the votes of a moved line
+                        fhealth[l, F_PHI] = phi
+                        fhealth[l, F_TX] = tx
+                        fhealth[l, F_TY] = ty
                     segment_intervals(x, fhealth, seg_margin, seg)
                 for l in range(n_lines):
                     if lost[l] and rigid_tol > 0.0:
@@ -704,6 +708,7 @@ def process_packet(
                     prm[P_DRH],
                     prm[P_SCALE],
                     int(prm[P_MINVOTES]),
+                    int(prm[P_SEGMINVOTES]),
                     prm[P_PAIRMAX],
                     hw,
                     wknown,

@@ -199,6 +199,12 @@ class TrackerConfig(Section):
         unit="px",
         ge=0.0,
     )
+    segment_min_votes: int = param(
+        8,
+        "Votes a Hough cluster needs to be a candidate when only a segment votes (it gets a "
+        "fraction of the whole line's votes, its clutter that fraction too)",
+        ge=2,
+    )
     segment_line_tolerance_px: float = param(
         3.0,
         "A given segment's endpoints must lie within this of their line",
@@ -208,7 +214,9 @@ class TrackerConfig(Section):
     theta_scale_px: float = param(
         100.0, "Weight of θ in the Manhattan Hough distance |Δθ|·s + |Δρ|", unit="px/rad", gt=0.0
     )
-    frame_min_votes: int = param(12, "Votes a Hough cluster needs to be a candidate", ge=2)
+    frame_min_votes: int = param(
+        12, "Votes a Hough cluster needs to be a candidate (the whole line votes)", ge=2
+    )
     stroke_max_width_px: float = param(
         12.0,
         "Two parallel Hough peaks at most this far apart in ρ are the two edges of one stroke "

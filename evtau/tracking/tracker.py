@@ -102,6 +102,7 @@ from evtau.tracking.packet import (
     P_RMINTH,
     P_SCALE,
     P_SEGMARGIN,
+    P_SEGMINVOTES,
     P_SLACKRH,
     P_SLACKTH,
     P_SPACING,
@@ -338,6 +339,7 @@ class LineTracker:
         p[P_RIDERH] = c.pattern_gate_px
         p[P_RIDEHOLD] = c.pattern_hold_ms * 1000.0
         p[P_SEGMARGIN] = c.segment_margin_px
+        p[P_SEGMINVOTES] = c.segment_min_votes
         p[P_EDGEVAR] = c.edge_observation_std_px**2
         p[P_MINEXTENT] = c.min_extent_ratio
         p[P_EXTGAIN] = c.extent_gain

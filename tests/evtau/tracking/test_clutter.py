@@ -145,6 +145,7 @@ def _candidate(pols, rng):
         1.0,
         100.0,
         12,
+        8,
         12.0,
         np.zeros(1),
         np.array([WIDTH_UNKNOWN]),

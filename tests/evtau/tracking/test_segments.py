@@ -87,6 +87,7 @@ def _candidate(x, y, p, seg):
         1.0,
         100.0,
         12,
+        8,
         12.0,
         np.zeros(1),
         np.array([WIDTH_UNKNOWN]),
@@ -122,6 +123,17 @@ def test_only_the_pixels_along_the_segment_vote(rng):
     assert abs(c[0] - math.pi / 2) < math.radians(0.3)
 
 
+def test_a_segment_needs_fewer_votes_than_a_whole_line(rng):
+    # a stroke seen by 10 pixels per edge (few events, in the dark): under the whole line's
+    # threshold (12) nothing is found; within its segment (8) the stroke's centre
+    xs = rng.choice(np.arange(-40, 40), 10, replace=False)
+    parts = [_edge(xs, -1.5, 1.0), _edge(xs, 2.5, -1.0)]  # centred on the line y = 0.5
+    x, y, p = (np.concatenate(a) for a in zip(*parts, strict=True))
+    assert _candidate(x, y, p, (0.0, 0.0))[2] < 0  # no structure
+    c = _candidate(x, y, p, (-45.0, 45.0))
+    assert c[2] == 20 and abs(c[1] - 0.5) < 0.3 and abs(c[4] - 2.0) < 0.3
+
+
 def test_segments_are_checked_against_their_lines():
     cam = Camera(width=346, height=260, fx=200.0, fy=200.0, cx=172.5, cy=129.5)
     px = CORNERS + (cam.cx, cam.cy)
@@ -141,3 +153,19 @@ def test_segments_are_checked_against_their_lines():
     half[0, 1] = np.nan
     with pytest.raises(ValueError, match=r"segments_px\[0\]: expected finite endpoints or all NaN"):
         LineTracker(TrackerConfig(), cam, SIDES, segments_px=half)
+
+
+def test_under_a_net_the_segments_keep_the_pad_tracked():
+    # the first 1.2 s of the safety-net hover, seed 1: without segments the strands along the
+    # rest of the image width pull all four lines off the pad together (the rigid check cannot
+    # see a common drift), with them the pad stays tracked
+    from evtau.tracking.cli import run_sim
+
+    def fly(*overrides):
+        r = run_sim("safety_net", "good", 1.2, overrides=("sim.seed=1", *overrides), canny=False)
+        return r["lifetime"]["min"], r["false_tracked"]["max"]
+
+    life, false = fly()
+    assert life >= 0.95 and false <= 0.03, (life, false)
+    life, false = fly("tracker.segment_margin_px=0")
+    assert life < 0.9 and false > 0.1, (life, false)
