@@ -1,8 +1,11 @@
+import math
+
 import numpy as np
 import pytest
 
 from evtau.events.dtype import make_events
 from evtau.geometry.camera import Camera
+from evtau.tracking.frame_tracker import WIDTH_UNKNOWN, FrameTrackerState, frame_candidates
 
 
 @pytest.fixture
@@ -26,3 +29,37 @@ def events_on_line(rng, camera, theta, rho, n, t0=0, dt=10, sigma=0.3, along=(-1
     return make_events(
         t, np.rint(x).clip(0, camera.width - 1), np.rint(y).clip(0, camera.height - 1), 1
     )
+
+
+def frame_candidate(x, y, p, seg=(0.0, 0.0)):
+    """The event-frame candidate of the line y = 0.5 (stroke width unknown, default gates) in
+    the frame pixels (x, y, polarity), centred; ``seg`` the interval along the line that votes
+    ((0, 0): the whole line). Returns cand[0] (θ, ρ, votes, distance, half width, kind, extent).
+    """
+    fr = FrameTrackerState(1, x.size, 346, 260, (2 * 16 + 3, 2 * 24 + 3))
+    fr.seg[:] = seg
+    frame_candidates(
+        x,
+        y,
+        p,
+        x.size,
+        np.array([[math.pi / 2, 0.5]]),
+        np.zeros(1, dtype=np.int8),
+        math.radians(4.0),  # gate θ
+        6.0,  # gate ρ
+        2.0,  # widened for lost lines
+        math.radians(0.5),  # Hough bins
+        1.0,
+        100.0,  # θ weight of the Hough distance
+        12,  # votes of a cluster (whole line)
+        8,  # votes of a cluster (segment)
+        12.0,  # widest stroke
+        np.zeros(1),
+        np.array([WIDTH_UNKNOWN]),
+        0.5,
+        0.5,  # polarity purity
+        fr.acc,
+        fr.cand,
+        fr.seg,
+    )
+    return fr.cand[0]

@@ -4,14 +4,12 @@ opposite-polarity stroke pairs."""
 import math
 
 import numpy as np
+from conftest import frame_candidate
 
 from evtau.tracking.ekf import ekf_update, innovation_distance2
 from evtau.tracking.event_tracker import fit_buffer
 from evtau.tracking.frame_tracker import (
     CAND_DIRECT,
-    WIDTH_UNKNOWN,
-    FrameTrackerState,
-    frame_candidates,
 )
 from evtau.tracking.packet import (
     F_RHO0,
@@ -129,33 +127,7 @@ def _candidate(pols, rng):
         *(_edge_pixels(r, p, rng) for r, p in zip((-2.0, 2.0), pols, strict=True)), strict=True
     )
     x, y, p = np.concatenate(xs), np.concatenate(ys), np.concatenate(ps)
-    fr = FrameTrackerState(1, x.size, 346, 260, (2 * 16 + 3, 2 * 24 + 3))
-    lines = np.array([[math.pi / 2, 0.5]])
-    frame_candidates(
-        x,
-        y,
-        p,
-        x.size,
-        lines,
-        np.zeros(1, dtype=np.int8),
-        math.radians(4.0),
-        6.0,
-        2.0,
-        math.radians(0.5),
-        1.0,
-        100.0,
-        12,
-        8,
-        12.0,
-        np.zeros(1),
-        np.array([WIDTH_UNKNOWN]),
-        0.5,
-        0.5,
-        fr.acc,
-        fr.cand,
-        fr.seg,
-    )
-    return fr.cand[0]
+    return frame_candidate(x, y, p)
 
 
 def test_stroke_pair_needs_opposite_polarities(rng):

@@ -5,9 +5,9 @@ import math
 
 import numpy as np
 import pytest
+from conftest import frame_candidate
 
 from evtau.geometry.camera import Camera
-from evtau.tracking.frame_tracker import WIDTH_UNKNOWN, FrameTrackerState, frame_candidates
 from evtau.tracking.packet import (
     F_PHI,
     F_RHO0,
@@ -70,36 +70,6 @@ def _edge(xs, rho, pol):
     return xs.astype(float), np.full(xs.size, float(rho)), np.full(xs.size, float(pol))
 
 
-def _candidate(x, y, p, seg):
-    fr = FrameTrackerState(1, x.size, 346, 260, (2 * 16 + 3, 2 * 24 + 3))
-    fr.seg[:] = seg
-    frame_candidates(
-        x,
-        y,
-        p,
-        x.size,
-        np.array([[math.pi / 2, 0.5]]),  # the horizontal line y = 0.5
-        np.zeros(1, dtype=np.int8),
-        math.radians(4.0),
-        6.0,
-        2.0,
-        math.radians(0.5),
-        1.0,
-        100.0,
-        12,
-        8,
-        12.0,
-        np.zeros(1),
-        np.array([WIDTH_UNKNOWN]),
-        0.5,
-        0.5,
-        fr.acc,
-        fr.cand,
-        fr.seg,
-    )
-    return fr.cand[0]
-
-
 def test_only_the_pixels_along_the_segment_vote(rng):
     # the stroke (half width 2) of the segment x ∈ [−40, 40], seen by 30 pixels per edge, and a
     # denser stroke-like pair of clutter 6 px beside it, beyond its end (x ∈ [60, 160]: the
@@ -115,10 +85,10 @@ def test_only_the_pixels_along_the_segment_vote(rng):
     x, y, p = (np.concatenate(a) for a in zip(*parts, strict=True))
     # the whole line votes: the clutter outvotes the stroke (its edges are under half the
     # peak) and the line is observed off the stroke (on the clutter, or a tilted blend of both)
-    c = _candidate(x, y, p, (0.0, 0.0))
+    c = frame_candidate(x, y, p, (0.0, 0.0))
     assert c[2] > 0 and abs(c[1]) > 1.5
     # the segment votes (along = −x for this line): the stroke's centre
-    c = _candidate(x, y, p, (-45.0, 45.0))
+    c = frame_candidate(x, y, p, (-45.0, 45.0))
     assert c[2] > 0 and abs(c[1]) < 0.3 and abs(c[4] - 2.0) < 0.3
     assert abs(c[0] - math.pi / 2) < math.radians(0.3)
 
@@ -129,8 +99,8 @@ def test_a_segment_needs_fewer_votes_than_a_whole_line(rng):
     xs = rng.choice(np.arange(-40, 40), 10, replace=False)
     parts = [_edge(xs, -1.5, 1.0), _edge(xs, 2.5, -1.0)]  # centred on the line y = 0.5
     x, y, p = (np.concatenate(a) for a in zip(*parts, strict=True))
-    assert _candidate(x, y, p, (0.0, 0.0))[2] < 0  # no structure
-    c = _candidate(x, y, p, (-45.0, 45.0))
+    assert frame_candidate(x, y, p, (0.0, 0.0))[2] < 0  # no structure
+    c = frame_candidate(x, y, p, (-45.0, 45.0))
     assert c[2] == 20 and abs(c[1] - 0.5) < 0.3 and abs(c[4] - 2.0) < 0.3
 
 
