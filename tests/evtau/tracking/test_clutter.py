@@ -8,9 +8,7 @@ from conftest import frame_candidate
 
 from evtau.tracking.ekf import ekf_update, innovation_distance2
 from evtau.tracking.event_tracker import fit_buffer
-from evtau.tracking.frame_tracker import (
-    CAND_DIRECT,
-)
+from evtau.tracking.frame_tracker import CAND_DIRECT
 from evtau.tracking.packet import (
     F_RHO0,
     F_SCALE,
