@@ -96,7 +96,7 @@ def make_dashboard(
 
 
 def _replay_dashboard(runtime: Runtime, path: str, **kw):
-    from evtau.tracking.cli import recorded_lines
+    from evtau.tracking.cli import recorded_lines, recorded_segments
     from groundstation.dashboard.app import Dashboard
 
     def choose_pattern(name: str) -> Future:
@@ -112,7 +112,9 @@ def _replay_dashboard(runtime: Runtime, path: str, **kw):
     dash = Dashboard(runtime, patterns=[], choose_pattern=choose_pattern, world={}, **kw)
     lines = recorded_lines(path)
     if lines is not None and len(lines) >= 3:
-        runtime.set_reference_from_picked(list(lines)).result()
+        seg = recorded_segments(path)
+        seg = seg if seg is not None and len(seg) == len(lines) else None
+        runtime.set_reference_from_picked(list(lines), seg).result()
     return dash
 
 

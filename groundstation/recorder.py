@@ -18,6 +18,9 @@ Layout (every time in seconds on the runtime clock unless said otherwise)::
                               rho (pixel-centred Hough), tracked
     /flight/gaps              one row per gap component per command: t_maneuver, index
                               (θ₁, ρ₁, θ₂, …), gap, ref (normalized / rad)
+    /flight/segments          one row per line whenever the tracker starts (and when the
+                              recording does): t, line, endpoints[2, 2] (image px; NaN: the
+                              line has no known segment) — the segments its Hough votes along
     /flight/messages          wall time, text (operator messages and PX4 status texts)
     attrs                     config (TOML text), started (ISO wall time), software
 
@@ -46,10 +49,12 @@ __all__ = [
     "MANEUVER_STATES",
     "Recorder",
     "Recording",
+    "SEGMENT_DTYPE",
     "STEP_DTYPE",
     "gap_rows",
     "line_rows",
     "read_recording",
+    "segment_rows",
     "step_row",
 ]
 
@@ -70,6 +75,7 @@ LINE_DTYPE = np.dtype(
     [("t", "<f8"), ("line", "<i2"), ("theta", "<f4"), ("rho", "<f4"), ("tracked", "?")]
 )
 GAP_DTYPE = np.dtype([("t_maneuver", "<f4"), ("index", "<i2"), ("gap", "<f4"), ("ref", "<f4")])
+SEGMENT_DTYPE = np.dtype([("t", "<f8"), ("line", "<i2"), ("endpoints", "<f4", (2, 2))])
 
 
 @dataclass(frozen=True)
@@ -80,6 +86,7 @@ class Recording:
     steps: np.ndarray
     lines: np.ndarray
     gaps: np.ndarray
+    segments: np.ndarray
     messages: list[tuple[float, str]]
     attrs: dict[str, object]
 
@@ -131,7 +138,12 @@ class Recorder:
         g.attrs["maneuver_states"] = json.dumps(MANEUVER_STATES)
         self._tables = {
             name: g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(4096,))
-            for name, dt in (("steps", STEP_DTYPE), ("lines", LINE_DTYPE), ("gaps", GAP_DTYPE))
+            for name, dt in (
+                ("steps", STEP_DTYPE),
+                ("lines", LINE_DTYPE),
+                ("gaps", GAP_DTYPE),
+                ("segments", SEGMENT_DTYPE),
+            )
         }
         self._msg = g.create_dataset(
             "messages",
@@ -173,6 +185,12 @@ class Recorder:
         if lines is not None and len(lines):
             self._q.put(("lines", lines))
 
+    def add_segments(self, rows: np.ndarray) -> None:
+        """Queue the tracker's segments (SEGMENT_DTYPE rows, see :func:`segment_rows`)."""
+        if self._closed or self.error is not None or len(rows) == 0:
+            return
+        self._q.put(("segments", np.array(rows, dtype=SEGMENT_DTYPE)))
+
     def add_gaps(self, rows: np.ndarray) -> None:
         """Queue GAP_DTYPE rows."""
         if not (self._closed or self.error is not None) and len(rows):
@@ -212,6 +230,7 @@ class Recorder:
             "steps": [],
             "lines": [],
             "gaps": [],
+            "segments": [],
             "messages": [],
         }
         last_flush = time.monotonic()
@@ -254,7 +273,7 @@ class Recorder:
                 ds.resize((n0 + len(ev),))
                 ds[n0:] = ev[name]
             self.events_written += len(ev)
-        for name in ("steps", "lines", "gaps"):
+        for name in ("steps", "lines", "gaps", "segments"):
             if batch[name]:
                 rows = np.concatenate([np.atleast_1d(r) for r in batch[name]])
                 ds = self._tables[name]
@@ -297,6 +316,7 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
             steps=g["steps"][:],
             lines=g["lines"][:],
             gaps=g["gaps"][:],
+            segments=g["segments"][:] if "segments" in g else np.zeros(0, SEGMENT_DTYPE),
             messages=msgs,
             attrs={k: f.attrs[k] for k in f.attrs} | {"maneuver_states": MANEUVER_STATES},
         )
@@ -325,6 +345,15 @@ def line_rows(t: float, lines_px: np.ndarray, tracked: np.ndarray) -> np.ndarray
     rows["theta"] = lines_px[:, 0]
     rows["rho"] = lines_px[:, 1]
     rows["tracked"] = tracked
+    return rows
+
+
+def segment_rows(t: float, segments_px: np.ndarray) -> np.ndarray:
+    """/flight/segments rows of the tracker's segments (N, 2, 2) at time ``t``."""
+    rows = np.zeros(len(segments_px), dtype=SEGMENT_DTYPE)
+    rows["t"] = t
+    rows["line"] = np.arange(len(segments_px))
+    rows["endpoints"] = segments_px
     return rows
 
 

@@ -57,7 +57,7 @@ from groundstation.maneuver import (
     preflight_checks,
     stale_state,
 )
-from groundstation.recorder import Recorder, gap_rows, line_rows, step_row
+from groundstation.recorder import Recorder, gap_rows, line_rows, segment_rows, step_row
 from groundstation.snapshots import GapSample, Latest, LineView, Rates, Snapshot
 from groundstation.vehicles.base import MessageLog, Vehicle, VehicleState
 
@@ -260,6 +260,7 @@ class Runtime:
                 on_error=lambda why: self.log.add("error", why),
             )
             self.recorder = rec
+            self._record_segments()
             self.log.add("info", f"recording to {rec.path}")
             return rec.path
 
@@ -280,6 +281,12 @@ class Runtime:
             if self.recorder is not None:
                 self.recorder.add_messages(new)
         return new
+
+    def _record_segments(self) -> None:
+        """Record the segments the tracker's Hough votes along (a replay tracks with them)."""
+        seg = getattr(self.tracker, "segments_px", None)  # (the oracle tracker has none)
+        if self.recorder is not None and seg is not None:
+            self.recorder.add_segments(segment_rows(self.source.now(), seg))
 
     def _close_recorder(self, *, wait: bool) -> str | None:
         rec, self.recorder = self.recorder, None
@@ -779,6 +786,7 @@ class Runtime:
         self.reference_segments = np.asarray(segments_world, dtype=float)
         self.reference_planes = np.asarray(planes_world, dtype=float)
         self.tracker = LineTracker.from_config(self.config, lines_px, segments_px=segments_px)
+        self._record_segments()
         self.output = None
         self.goal = None
         self.goal_lines = None
@@ -822,8 +830,13 @@ class Runtime:
         self.candidates_px = lines
         return lines
 
-    def set_reference_from_picked(self, lines_px: list[np.ndarray]) -> Future:
-        """Track lines picked on the image: back-projected onto the ground at the current pose."""
+    def set_reference_from_picked(
+        self, lines_px: list[np.ndarray], segments_px: np.ndarray | None = None
+    ) -> Future:
+        """Track lines picked on the image: back-projected onto the ground at the current pose.
+
+        ``segments_px`` (N, 2, 2), when the lines' segments are known (a recording's own lines).
+        """
         from groundstation.dashboard.picking import ground_segment_from_line
 
         picked = np.array(lines_px, dtype=float).reshape(-1, 2)
@@ -836,7 +849,9 @@ class Runtime:
             T = self.T_world_virtual(state)
             virtual = self.virtual_lines(picked, state)
             seg = np.array([ground_segment_from_line(v, T) for v in virtual])
-            return self._set_reference_now(seg, np.tile(GROUND_PLANE_NED, (len(seg), 1)), picked)
+            return self._set_reference_now(
+                seg, np.tile(GROUND_PLANE_NED, (len(seg), 1)), picked, segments_px
+            )
 
         return self.call(apply)
 

@@ -3,7 +3,7 @@
 Usage::
 
     evtau track sim --scene landing_pad --lighting good [--duration S] [--seeds N] [--json] [--out F.csv]
-    evtau track FILE --lines "θ,ρ;θ,ρ;…" [--json] [--out F.json]   (any format evtau reads)
+    evtau track FILE --lines "θ,ρ;θ,ρ;…" [--segments "u,v,u,v;…"] [--json] [--out F.json]
     evtau track RECORDING.h5 [--json]      (a ground-station recording: its own first lines)
 
 ``sim``: the simulated vehicle flies, open loop, a scripted motion and the tracker starts from the
@@ -266,17 +266,71 @@ def recorded_lines(path: str) -> np.ndarray | None:
     return np.column_stack([first["theta"], first["rho"]]).astype(float)
 
 
+def recorded_segments(path: str) -> np.ndarray | None:
+    """The segments of a ground-station recording's first tracked lines (HDF5
+    ``/flight/segments``, (N, 2, 2) image px, NaN rows: none), or None if it holds none."""
+    if Path(path).suffix.lower() not in (".h5", ".hdf5"):
+        return None
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            if "flight/segments" not in f:
+                return None
+            rows = f["flight/segments"][:]
+    except OSError:
+        return None
+    if len(rows) == 0:
+        return None
+    first = rows[rows["t"] == rows["t"][0]]
+    first = first[np.argsort(first["line"])]
+    return first["endpoints"].astype(float)
+
+
+def _parse_segments(text: str, n_lines: int) -> np.ndarray:
+    """'u1,v1,u2,v2;…' (image px, one per line; '-' for a line without one) → (N, 2, 2)."""
+    parts = [p.strip() for p in text.split(";") if p.strip()]
+    if len(parts) != n_lines:
+        raise ValueError(
+            f"--segments: expected {n_lines} segments (one per line, '-' for none), "
+            f"got {len(parts)}"
+        )
+    out = np.full((n_lines, 2, 2), np.nan)
+    for k, part in enumerate(parts):
+        if part == "-":
+            continue
+        try:
+            v = [float(a) for a in part.split(",")]
+        except ValueError:
+            v = []
+        if len(v) != 4 or not np.all(np.isfinite(v)):
+            raise ValueError(
+                f"--segments: segment {k}: expected 'u1,v1,u2,v2' (image px) or '-', got {part!r}"
+            )
+        out[k] = np.reshape(v, (2, 2))
+    return out
+
+
 def run_file(
-    path: str, lines_text: str | None, *, config_path=None, overrides=(), packet_ms=1.0
+    path: str,
+    lines_text: str | None,
+    *,
+    segments_text: str | None = None,
+    config_path=None,
+    overrides=(),
+    packet_ms=1.0,
 ) -> dict:
-    """Track ``--lines`` (or a recording's own first lines) through an event file."""
+    """Track ``--lines`` (or a recording's own first lines, and their segments) through an
+    event file; ``--segments`` the lines' segments, when known."""
     from evtau.config import load_config
     from evtau.tracking.tracker import LineTracker
 
+    segments = None
     if lines_text:
         lines0 = _parse_lines(lines_text)
     else:
         lines0 = recorded_lines(path)
+        segments = recorded_segments(path)
         if lines0 is None:
             raise ValueError(
                 "--lines: required for file input ('θ,ρ;θ,ρ;…'), unless the file is a "
@@ -286,7 +340,11 @@ def run_file(
     if len(ev) == 0:
         raise ValueError(f"{path}: no events")
     cfg = load_config(config_path, list(overrides))
-    tracker = LineTracker.from_config(cfg, lines0)
+    if segments_text:
+        segments = _parse_segments(segments_text, len(lines0))
+    if segments is not None and len(segments) != len(lines0):
+        segments = None  # (a recording whose tracker was restarted with other lines)
+    tracker = LineTracker.from_config(cfg, lines0, segments_px=segments)
     t = ev["t"]
     step = int(round(packet_ms * 1000))
     edges = np.arange(int(t[0]), int(t[-1]) + step + 1, step)
@@ -364,6 +422,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--lines", help="file input: initial lines 'θ,ρ;θ,ρ;…' (rad, centred px)")
     parser.add_argument(
+        "--segments",
+        help="file input: the lines' segments 'u1,v1,u2,v2;…' (image px, one per line, '-' for "
+        "none): only pixels along them vote in the event-frame Hough (a recording brings its own)",
+    )
+    parser.add_argument(
         "--scene", default="landing_pad", help="sim: pattern name (config/patterns)"
     )
     parser.add_argument("--lighting", default="good", choices=("good", "dark"))
@@ -417,7 +480,13 @@ def main(argv: list[str] | None = None) -> int:
                     "tracking_error_px_mean": float(np.mean(errs)),
                 }
         else:
-            res = run_file(ns.source, ns.lines, config_path=ns.config, overrides=tuple(ns.set))
+            res = run_file(
+                ns.source,
+                ns.lines,
+                segments_text=ns.segments,
+                config_path=ns.config,
+                overrides=tuple(ns.set),
+            )
         if ns.out:
             _write_out(ns.out, res)
     except ValueError as e:

@@ -54,6 +54,32 @@ def test_a_recording_replays_live_with_its_lines_tracked_and_its_vehicle_state(r
         rt.launch().result(1)
 
 
+def test_a_recording_with_segments_replays_with_them(tmp_path, recording):
+    # (this oracle flight's tracker had none: give its first lines segments, as a pattern's
+    # tracker records them)
+    import shutil
+
+    import h5py
+
+    from groundstation.recorder import segment_rows
+
+    rec = read_recording(recording)
+    first = rec.lines[rec.lines["t"] == rec.lines["t"][0]]
+    th, rh = first["theta"].astype(float), first["rho"].astype(float)
+    n, d = np.column_stack([np.cos(th), np.sin(th)]), np.column_stack([-np.sin(th), np.cos(th)])
+    cx, cy = 172.5, 129.5  # the simulated camera's principal point
+    foot = rh[:, None] * n + (cx, cy)
+    seg = np.stack([foot - 30 * d, foot + 30 * d], axis=1)
+    path = tmp_path / "with_segments.h5"
+    shutil.copy(recording, path)
+    with h5py.File(path, "a") as f:
+        ds = f["flight/segments"]
+        ds.resize((len(seg),))
+        ds[:] = segment_rows(float(rec.lines["t"][0]), seg)
+    dash = make_dashboard(load_config(), port=0, replay=str(path), speed=2.0)
+    assert np.allclose(dash.runtime.tracker.segments_px, seg, atol=1e-3)
+
+
 def test_a_plain_event_file_replays_and_picked_lines_are_tracked(tmp_path, recording):
     rec = read_recording(recording)
     plain = tmp_path / "events.npz"

@@ -131,3 +131,35 @@ def test_bad_recording_paths_are_refused_naming_them(tmp_path):
     (tmp_path / "afile").write_bytes(b"")
     with pytest.raises(ValueError, match="cannot create the folder"):
         Recorder(tmp_path / "afile" / "x.h5", (346, 260))
+
+
+def test_a_recording_keeps_the_segments_its_tracker_votes_along(tmp_path):
+    # a pattern reference gives the tracker its strokes' segments; the recording keeps them, so
+    # `evtau track FILE.h5` (and the dashboard's replay) tracks as the loop did
+    from evtau.tracking.cli import recorded_segments, run_file
+    from groundstation.runtime import Runtime
+
+    cfg = load_config()
+    world = SimWorld(cfg)
+    rt = Runtime(cfg, world, world, paced=False)
+    seg_m = world.pattern.tracked_segments_m
+    rt.set_reference(seg_m, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg_m), 1))).result()
+    path = tmp_path / "hover.h5"
+    rt.start_recording(str(path)).result()
+    t = 0.0
+    for _ in range(150):
+        t += rt.packet_s
+        rt.step(t)
+    live = rt.output.lines_px
+    rt.stop_recording(wait=True).result()
+    rec = read_recording(path)
+    want = rt.tracker.segments_px
+    assert np.isfinite(want).all() and len(rec.segments) == len(want)
+    assert np.allclose(rec.segments["endpoints"], want, atol=1e-3)
+    assert np.allclose(recorded_segments(str(path)), want, atol=1e-3)
+    replay = np.array(run_file(str(path), None)["final_lines_px"])
+    assert np.abs(replay[:, 1] - live[:, 1]).max() < 1.0
+    # the same file with other segments given: checked against the recorded lines
+    bad = ";".join(["10,10,20,20"] * len(want))
+    with pytest.raises(ValueError, match=r"segments_px\[0\]: an endpoint is .* px from line 0"):
+        run_file(str(path), None, segments_text=bad)

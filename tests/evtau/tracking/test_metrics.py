@@ -1,6 +1,8 @@
 """Metrics of `evtau track`: segment distance, Canny edges, lifetime; a short simulated descent."""
 
+import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -67,8 +69,6 @@ def test_short_simulated_descent_in_gusts_is_tracked_within_one_pixel():
 
 
 def test_track_sim_over_seeds_reports_each_seed_and_their_mean(capsys):
-    import json
-
     from evtau.tracking.cli import main
 
     args = ["sim", "--scene", "office", "--duration", "0.4", "--no-canny", "--json"]
@@ -82,3 +82,30 @@ def test_track_sim_over_seeds_reports_each_seed_and_their_mean(capsys):
     assert one["lifetime"]["min"] == sd["lifetime_min_by_seed"][1]
     assert one["tracking_error_px"] == sd["tracking_error_px_by_seed"][1]
     assert main([*args, "--seeds", "0"]) == 2  # refused with a reason
+
+
+def test_track_file_takes_the_lines_segments_and_names_a_bad_one(tmp_path, capsys):
+    from evtau.events.dtype import make_events
+    from evtau.tracking.cli import main
+
+    rng = np.random.default_rng(0)
+    n = 20_000
+    t = np.arange(n) * 20
+    v = rng.integers(40, 220, n)  # a vertical line x = cx (u = 172 or 173)
+    u = np.where(rng.random(n) < 0.5, 172, 173)
+    path = tmp_path / "line.npz"
+    np.savez(path, events=make_events(t, u, v, t % 2))
+    lines = "0,0;1.5708,0"
+    ok = ["--lines", lines, "--segments", "172.5,40,172.5,220;-", "--json"]
+    assert main([str(path), *ok]) == 0
+    assert (
+        abs(json.loads(capsys.readouterr().out.strip().splitlines()[-1])["final_lines_px"][0][1])
+        < 1
+    )
+    for segments, why in (
+        ("172.5,40,172.5,220", r"--segments: expected 2 segments \(one per line"),
+        ("172.5,40,172.5;-", r"--segments: segment 0: expected 'u1,v1,u2,v2'"),
+        ("200,40,200,220;-", r"segments_px\[0\]: an endpoint is 27\.5 px from line 0"),
+    ):
+        assert main([str(path), "--lines", lines, "--segments", segments]) == 2
+        assert re.search(why, capsys.readouterr().err), segments
