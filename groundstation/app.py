@@ -114,7 +114,14 @@ def _replay_dashboard(runtime: Runtime, path: str, **kw):
     if lines is not None and len(lines) >= 3:
         seg = recorded_segments(path)
         seg = seg if seg is not None and len(seg) == len(lines) else None
-        runtime.set_reference_from_picked(list(lines), seg).result()
+        try:
+            runtime.set_reference_from_picked(list(lines), seg).result()
+        except ValueError as exc:
+            if seg is None:
+                raise
+            # segments that do not fit the first lines: track without them, and say so
+            runtime.log.add("warning", f"{path}: the recording's segments are not used: {exc}")
+            runtime.set_reference_from_picked(list(lines)).result()
     return dash
 
 

@@ -283,8 +283,9 @@ class Runtime:
         return new
 
     def _record_segments(self) -> None:
-        """Record the segments the tracker's Hough votes along (a replay tracks with them)."""
-        seg = getattr(self.tracker, "segments_px", None)  # (the oracle tracker has none)
+        """Record where the tracker's segments are now (a replay starts from them with the
+        lines of the recording's first step)."""
+        seg = getattr(self.tracker, "current_segments_px", None)  # (the oracle has none)
         if self.recorder is not None and seg is not None:
             self.recorder.add_segments(segment_rows(self.source.now(), seg))
 

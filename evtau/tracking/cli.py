@@ -342,9 +342,17 @@ def run_file(
     cfg = load_config(config_path, list(overrides))
     if segments_text:
         segments = _parse_segments(segments_text, len(lines0))
+    note = None
     if segments is not None and len(segments) != len(lines0):
         segments = None  # (a recording whose tracker was restarted with other lines)
-    tracker = LineTracker.from_config(cfg, lines0, segments_px=segments)
+    try:
+        tracker = LineTracker.from_config(cfg, lines0, segments_px=segments)
+    except ValueError as exc:
+        if segments_text or segments is None:
+            raise
+        # a recording's segments that do not fit its first lines: track without them
+        note = f"the recording's segments are not used: {exc}"
+        tracker = LineTracker.from_config(cfg, lines0)
     t = ev["t"]
     step = int(round(packet_ms * 1000))
     edges = np.arange(int(t[0]), int(t[-1]) + step + 1, step)
@@ -367,9 +375,10 @@ def run_file(
         "n_lines": len(lines0),
         "events_per_s": len(ev) / wall if wall > 0 else float("nan"),
         "final_lines_px": tracker.lines_px.tolist(),
+        "segments": int(np.isfinite(tracker.segments_px).all(axis=(1, 2)).sum()),
         "lifetime": {"by_line": [x.lifetime for x in h], "min": min(x.lifetime for x in h)},
         "_samples": (np.array(T), np.array(L), None, np.array(TR), None),
-    }
+    } | ({"note": note} if note else {})
 
 
 def _write_out(path: str, res: dict) -> None:
@@ -525,7 +534,10 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{out['source']}: {out['n_events']} events, {out['duration_s']:.2f} s, "
             f"{out['events_per_s'] / 1e6:.2f} M events/s; lifetime min {out['lifetime']['min']:.1%}"
+            f"; {out['segments']} of {out['n_lines']} lines with a segment"
         )
+        if "note" in out:
+            print(f"note: {out['note']}")
     if ns.json:
         print(json.dumps(out))
     return 0

@@ -360,9 +360,11 @@ def frame_candidates(
             x = pix_x[i]
             y = pix_y[i]
             if abs(x * c_c + y * s_c - cand[l, 1]) <= band:
+                if seg_on:  # (the segment is in the line's own along-line coordinates)
+                    a_l = -x * s_l + y * c_l
+                    if a_l < seg_lo or a_l > seg_hi:
+                        continue
                 a = -x * s_c + y * c_c
-                if seg_on and (a < seg_lo or a > seg_hi):
-                    continue
                 n_in += 1
                 s1 += a
                 s2 += a * a

@@ -652,7 +652,6 @@ def process_packet(
                         fhealth[l, F_PHI] = phi
                         fhealth[l, F_TX] = tx
                         fhealth[l, F_TY] = ty
-                    segment_intervals(x, fhealth, seg_margin, seg)
                 for l in range(n_lines):
                     if lost[l] and rigid_tol > 0.0:
                         # a lost line rides with its pattern: the frame looks for it where the
@@ -680,6 +679,8 @@ def process_packet(
                             else:
                                 health[l, H_THIN] = 0
                     wknown[l] = _width_known(l, health, hw, thin_frames, thin_evidence)
+                if rigid_tol > 0.0:  # (after the lost lines moved with their pattern)
+                    segment_intervals(x, fhealth, seg_margin, seg)
                 n_pix = frame_pixels(
                     ring_u,
                     ring_v,
@@ -737,7 +738,7 @@ def process_packet(
                         # re-acquire a stroke only on a pair of its width (a lone edge is
                         # ambiguous by the width; clutter edges are not pairs of this width)
                         # ... or, while the pattern holds it and its segment is known, on a lone
-                        # edge there: only the segment's pixels voted, so a peak of min_votes
+                        # edge there: only the segment's pixels voted, so a peak of seg_min_votes
                         # stands out of the clutter, and the pattern says which edge it is
                         on_edge = (
                             cand[l, 5] == CAND_EDGE

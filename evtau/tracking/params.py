@@ -195,7 +195,8 @@ class TrackerConfig(Section):
         "Where the lines' segments are known (a pattern's projection), only the pixels along a "
         "line's segment, carried by the pattern's similarity and widened by this at both ends, "
         "vote in its event-frame Hough, and a lost line held by its pattern may be re-acquired on "
-        "one edge of its stroke there (0: the whole line votes)",
+        "one edge of its stroke there (0: the whole line votes; so it does with "
+        "rigid_tolerance_deg = 0, the segments moving with the rigid pattern)",
         unit="px",
         ge=0.0,
     )

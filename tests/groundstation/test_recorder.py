@@ -145,20 +145,23 @@ def test_a_recording_keeps_the_segments_its_tracker_votes_along(tmp_path):
     seg_m = world.pattern.tracked_segments_m
     rt.set_reference(seg_m, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg_m), 1))).result()
     path = tmp_path / "hover.h5"
-    rt.start_recording(str(path)).result()
     t = 0.0
-    for _ in range(150):
+    for k in range(300):  # the recording starts mid-flight: the pattern has moved since
+        if k == 150:
+            rt.start_recording(str(path)).result()
+            want = rt.tracker.current_segments_px
         t += rt.packet_s
         rt.step(t)
     live = rt.output.lines_px
     rt.stop_recording(wait=True).result()
     rec = read_recording(path)
-    want = rt.tracker.segments_px
     assert np.isfinite(want).all() and len(rec.segments) == len(want)
+    assert np.abs(want - rt.tracker.segments_px).max() > 0.3, "the pattern moved"
     assert np.allclose(rec.segments["endpoints"], want, atol=1e-3)
     assert np.allclose(recorded_segments(str(path)), want, atol=1e-3)
-    replay = np.array(run_file(str(path), None)["final_lines_px"])
-    assert np.abs(replay[:, 1] - live[:, 1]).max() < 1.0
+    res = run_file(str(path), None)
+    assert res["segments"] == len(want) and "note" not in res
+    assert np.abs(np.array(res["final_lines_px"])[:, 1] - live[:, 1]).max() < 1.0
     # the same file with other segments given: checked against the recorded lines
     bad = ";".join(["10,10,20,20"] * len(want))
     with pytest.raises(ValueError, match=r"segments_px\[0\]: an endpoint is .* px from line 0"):

@@ -409,3 +409,20 @@ def test_a_pattern_reference_gives_the_tracker_its_segments_in_the_image():
         np.abs(seg - want).max(axis=(1, 2)), np.abs(seg[:, ::-1] - want).max(axis=(1, 2))
     )
     assert np.all(err < 0.5), err
+
+
+def test_reference_segments_lie_on_the_reference_lines_when_the_vehicle_tilts():
+    # the real camera's pose is the virtual camera's turned by the tilt (R_world_virtual
+    # R_virtual_cam): its segments must lie on the lines the runtime tracks, at any attitude
+    from evtau.guidance.goal import lines_from_segments
+
+    rt, world = station(oracle=False)
+    seg = world.pattern.tracked_segments_m
+    st = replace(world.state(), roll=np.radians(8.0), pitch=np.radians(-6.0))
+    lines = rt.pixel_lines_from_virtual(lines_from_segments(seg, rt.T_world_virtual(st)), st)
+    uv = rt.pixel_segments(seg, st) - (rt.camera.cx, rt.camera.cy)
+    n = np.stack([np.cos(lines[:, 0]), np.sin(lines[:, 0])], axis=-1)
+    d = np.einsum("kej,kj->ke", uv, n) - lines[:, 1:2]
+    assert np.abs(d).max() < 1e-6, d
+    level = rt.pixel_segments(seg, replace(st, roll=0.0, pitch=0.0))
+    assert np.abs(level - rt.pixel_segments(seg, st)).max() > 10.0  # the tilt moved them

@@ -109,6 +109,15 @@ def test_segments_are_checked_against_their_lines():
     px = CORNERS + (cam.cx, cam.cy)
     tr = LineTracker(TrackerConfig(), cam, SIDES, segments_px=px)
     assert np.allclose(tr.segments_px, px)
+    assert np.allclose(tr.current_segments_px, px)  # a new tracker: its start ones
+    # where the pattern's similarity carries them (a recording starts from these)
+    phi, sc, t = math.radians(-5.0), 1.25, np.array([3.0, -7.0])
+    fh = tr._fh
+    fh[:, F_PHI], fh[:, F_SCALE], fh[:, F_TX], fh[:, F_TY] = phi, sc, t[0], t[1]
+    R = np.array([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
+    assert np.allclose(tr.current_segments_px, sc * CORNERS @ R.T + t + (cam.cx, cam.cy))
+    fh[:, F_PHI] = np.nan  # the similarity not determined: none
+    assert np.isnan(tr.current_segments_px).all()
     partly = px.copy()
     partly[1] = np.nan  # a line without a known segment
     tr.reset(SIDES, segments_px=partly)
