@@ -242,8 +242,8 @@ def _load_events(path: Path) -> np.ndarray:
     return make_events(arr["t"], arr["x"], arr["y"], arr["p"])
 
 
-def recorded_lines(path: str) -> np.ndarray | None:
-    """The first tracked lines of a ground-station recording (HDF5 ``/flight/lines``), or None.
+def _first_rows(path: str, table: str) -> np.ndarray | None:
+    """The rows of a recording's ``/flight/<table>`` at its first time, by line, or None.
 
     The recording's layout is a file convention (groundstation/recorder.py); nothing of the
     application is imported.
@@ -254,37 +254,28 @@ def recorded_lines(path: str) -> np.ndarray | None:
 
     try:
         with h5py.File(path, "r") as f:
-            if "flight/lines" not in f:
+            if f"flight/{table}" not in f:
                 return None
-            rows = f["flight/lines"][:]
+            rows = f[f"flight/{table}"][:]
     except OSError:
         return None
     if len(rows) == 0:
         return None
     first = rows[rows["t"] == rows["t"][0]]
-    first = first[np.argsort(first["line"])]
-    return np.column_stack([first["theta"], first["rho"]]).astype(float)
+    return first[np.argsort(first["line"])]
+
+
+def recorded_lines(path: str) -> np.ndarray | None:
+    """The first tracked lines of a ground-station recording (HDF5 ``/flight/lines``), or None."""
+    first = _first_rows(path, "lines")
+    return None if first is None else np.column_stack([first["theta"], first["rho"]]).astype(float)
 
 
 def recorded_segments(path: str) -> np.ndarray | None:
     """The segments of a ground-station recording's first tracked lines (HDF5
     ``/flight/segments``, (N, 2, 2) image px, NaN rows: none), or None if it holds none."""
-    if Path(path).suffix.lower() not in (".h5", ".hdf5"):
-        return None
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            if "flight/segments" not in f:
-                return None
-            rows = f["flight/segments"][:]
-    except OSError:
-        return None
-    if len(rows) == 0:
-        return None
-    first = rows[rows["t"] == rows["t"][0]]
-    first = first[np.argsort(first["line"])]
-    return first["endpoints"].astype(float)
+    first = _first_rows(path, "segments")
+    return None if first is None else first["endpoints"].astype(float)
 
 
 def _parse_segments(text: str, n_lines: int) -> np.ndarray:
