@@ -112,8 +112,7 @@ def _replay_dashboard(runtime: Runtime, path: str, **kw):
     dash = Dashboard(runtime, patterns=[], choose_pattern=choose_pattern, world={}, **kw)
     lines = recorded_lines(path)
     if lines is not None and len(lines) >= 3:
-        seg = recorded_segments(path)
-        seg = seg if seg is not None and len(seg) == len(lines) else None
+        seg = recorded_segments(path, len(lines))
         try:
             runtime.set_reference_from_picked(list(lines), seg).result()
         except ValueError as exc:

@@ -490,8 +490,7 @@ class Runtime:
         R_vc = virtual_from_camera_rotation(state.roll, state.pitch, self.R_body_cam)
         T[:3, :3] = T[:3, :3] @ R_vc  # R_world_cam = R_world_virtual R_virtual_cam
         xy, front = self.camera.project_segments(segments_world, T)
-        cam = self.camera
-        uv = np.stack([cam.fx * xy[..., 0] + cam.cx, cam.fy * xy[..., 1] + cam.cy], axis=-1)
+        uv = self.camera.pixel_from_normalized(xy, distort=False)
         uv[~front] = np.nan
         return uv
 

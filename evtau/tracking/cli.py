@@ -271,11 +271,14 @@ def recorded_lines(path: str) -> np.ndarray | None:
     return None if first is None else np.column_stack([first["theta"], first["rho"]]).astype(float)
 
 
-def recorded_segments(path: str) -> np.ndarray | None:
-    """The segments of a ground-station recording's first tracked lines (HDF5
-    ``/flight/segments``, (N, 2, 2) image px, NaN rows: none), or None if it holds none."""
+def recorded_segments(path: str, n_lines: int) -> np.ndarray | None:
+    """The segments of a ground-station recording's first ``n_lines`` tracked lines (HDF5
+    ``/flight/segments``, (N, 2, 2) image px, NaN rows: none), or None if it holds none for
+    that many lines (its tracker was restarted with other lines)."""
     first = _first_rows(path, "segments")
-    return None if first is None else first["endpoints"].astype(float)
+    if first is None or len(first) != n_lines:
+        return None
+    return first["endpoints"].astype(float)
 
 
 def _parse_segments(text: str, n_lines: int) -> np.ndarray:
@@ -321,12 +324,12 @@ def run_file(
         lines0 = _parse_lines(lines_text)
     else:
         lines0 = recorded_lines(path)
-        segments = recorded_segments(path)
         if lines0 is None:
             raise ValueError(
                 "--lines: required for file input ('θ,ρ;θ,ρ;…'), unless the file is a "
                 "ground-station recording (it holds its tracked lines)"
             )
+        segments = recorded_segments(path, len(lines0))
     ev = _load_events(Path(path))
     if len(ev) == 0:
         raise ValueError(f"{path}: no events")
@@ -334,8 +337,6 @@ def run_file(
     if segments_text:
         segments = _parse_segments(segments_text, len(lines0))
     note = None
-    if segments is not None and len(segments) != len(lines0):
-        segments = None  # (a recording whose tracker was restarted with other lines)
     try:
         tracker = LineTracker.from_config(cfg, lines0, segments_px=segments)
     except ValueError as exc:

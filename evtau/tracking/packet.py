@@ -256,13 +256,6 @@ def _similarity(th_a, rh_a, rh0, m):
 
 
 @njit(cache=True, nogil=True)
-def pattern_scale(x, lost, fhealth):
-    """The scale of the similarity that carries every tracked line from its start (NaN unless
-    at least three non-parallel lines are tracked); :func:`pattern_line` falls back on it."""
-    return pattern_similarity(x, lost, fhealth)[1]
-
-
-@njit(cache=True, nogil=True)
 def pattern_similarity(x, lost, fhealth):
     """The similarity that carries the pattern from its start to now: (φ, s, tx, ty, ok).
 
@@ -280,11 +273,29 @@ def pattern_similarity(x, lost, fhealth):
 
 
 @njit(cache=True, nogil=True)
+def carried_segment(fhealth, l):
+    """Where line l's segment at the start (``F_SEG``) is now: (x1, y1, x2, y2), centred px,
+    carried by the pattern's similarity (``F_SCALE``, ``F_PHI``, ``F_TX``, ``F_TY``); NaN for a
+    line without a known segment or while the similarity is not determined."""
+    s = fhealth[l, F_SCALE]
+    cp = math.cos(fhealth[l, F_PHI])
+    sp = math.sin(fhealth[l, F_PHI])
+    x1, y1 = fhealth[l, F_SEG], fhealth[l, F_SEG + 1]
+    x2, y2 = fhealth[l, F_SEG + 2], fhealth[l, F_SEG + 3]
+    tx, ty = fhealth[l, F_TX], fhealth[l, F_TY]
+    return (
+        s * (cp * x1 - sp * y1) + tx,
+        s * (sp * x1 + cp * y1) + ty,
+        s * (cp * x2 - sp * y2) + tx,
+        s * (sp * x2 + cp * y2) + ty,
+    )
+
+
+@njit(cache=True, nogil=True)
 def segment_intervals(x, fhealth, margin, seg):
     """Where each line's segment is now, along the line: ``seg[l]`` = [lo, hi] (px).
 
-    The segment of line l at the start (``F_SEG``, e.g. a pattern's stroke projected) is carried
-    by the pattern's similarity (``F_SCALE``, ``F_PHI``, ``F_TX``, ``F_TY``) and widened by
+    The segment of line l, where the pattern carried it (:func:`carried_segment`), widened by
     ``margin`` at both ends (perspective, the fit's error); lo = hi = 0 (every pixel votes) for a
     line without a known segment, with ``margin`` ≤ 0, or while the similarity is not determined
     (``F_PHI`` NaN).
@@ -293,28 +304,15 @@ def segment_intervals(x, fhealth, margin, seg):
     for l in range(n):
         seg[l, 0] = 0.0
         seg[l, 1] = 0.0
-        if not (margin > 0.0) or not (fhealth[l, F_SEG] == fhealth[l, F_SEG]):
+        x1, y1, x2, y2 = carried_segment(fhealth, l)
+        if not (margin > 0.0) or not (x1 == x1 and x2 == x2):
             continue
-        s = fhealth[l, F_SCALE]
-        phi = fhealth[l, F_PHI]
-        if not (s == s and phi == phi):
-            continue
-        cp = math.cos(phi)
-        sp = math.sin(phi)
         c = math.cos(x[l, 0])
         sn = math.sin(x[l, 0])
-        lo = 1e300
-        hi = -1e300
-        for e in range(2):
-            x0 = fhealth[l, F_SEG + 2 * e]
-            y0 = fhealth[l, F_SEG + 2 * e + 1]
-            xe = s * (cp * x0 - sp * y0) + fhealth[l, F_TX]
-            ye = s * (sp * x0 + cp * y0) + fhealth[l, F_TY]
-            a = -xe * sn + ye * c
-            lo = min(lo, a)
-            hi = max(hi, a)
-        seg[l, 0] = lo - margin
-        seg[l, 1] = hi + margin
+        a1 = -x1 * sn + y1 * c
+        a2 = -x2 * sn + y2 * c
+        seg[l, 0] = min(a1, a2) - margin
+        seg[l, 1] = max(a1, a2) + margin
 
 
 _MIN_SIN_TWO_LINES = math.sin(math.radians(30.0))

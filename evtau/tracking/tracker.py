@@ -114,6 +114,7 @@ from evtau.tracking.packet import (
     P_THINSEP,
     P_UNKHW,
     P_WIDEN,
+    carried_segment,
     check_packet,
     process_packet,
 )
@@ -507,13 +508,8 @@ class LineTracker:
         """The segments where the pattern's similarity (fitted at the last event frame) carried
         them, (N, 2, 2) image pixels; NaN rows for lines without one, and while the similarity
         is not determined (fewer than three lines tracked). A new tracker's: its start ones."""
-        fh = self._fh
-        p0 = fh[:, F_SEG : F_SEG + 4].reshape(-1, 2, 2)
-        phi, s, tx, ty = fh[:, F_PHI, None], fh[:, F_SCALE, None], fh[:, F_TX], fh[:, F_TY]
-        c, sn = np.cos(phi), np.sin(phi)
-        x = s * (c * p0[..., 0] - sn * p0[..., 1]) + tx[:, None]
-        y = s * (sn * p0[..., 0] + c * p0[..., 1]) + ty[:, None]
-        return np.stack([x + self.camera.cx, y + self.camera.cy], axis=-1)
+        seg = np.array([carried_segment(self._fh, k) for k in range(len(self._fh))])
+        return seg.reshape(-1, 2, 2) + (self.camera.cx, self.camera.cy)
 
     @property
     def covariances(self) -> np.ndarray:

@@ -158,7 +158,7 @@ def test_a_recording_keeps_the_segments_its_tracker_votes_along(tmp_path):
     assert np.isfinite(want).all() and len(rec.segments) == len(want)
     assert np.abs(want - rt.tracker.segments_px).max() > 0.3, "the pattern moved"
     assert np.allclose(rec.segments["endpoints"], want, atol=1e-3)
-    assert np.allclose(recorded_segments(str(path)), want, atol=1e-3)
+    assert np.allclose(recorded_segments(str(path), len(want)), want, atol=1e-3)
     res = run_file(str(path), None)
     assert res["segments"] == len(want) and "note" not in res
     assert np.abs(np.array(res["final_lines_px"])[:, 1] - live[:, 1]).max() < 1.0

@@ -15,7 +15,7 @@ from evtau.tracking.packet import (
     F_THETA0,
     N_FHEALTH,
     pattern_line,
-    pattern_scale,
+    pattern_similarity,
     rigid_disagreement,
 )
 
@@ -143,13 +143,13 @@ def test_stroke_pair_needs_opposite_polarities(rng):
 
 def test_with_two_lines_left_the_pattern_uses_its_last_scale():
     # two of the pad's four sides lost at once (clutter): the two left cross at 90°; the scale
-    # is the last one fitted while three or more were tracked (pattern_scale)
+    # is the last one fitted while three or more were tracked (pattern_similarity)
     lines0 = np.array([[0.0, 40.0], [math.pi / 2, 35.0], [0.0, -45.0], [math.pi / 2, -38.0]])
     fh = np.zeros((4, N_FHEALTH))
     fh[:, F_THETA0], fh[:, F_RHO0] = lines0[:, 0], lines0[:, 1]
     now = _moved(lines0, math.radians(-4.0), 1.3, (-5.0, 8.0))
     all_tracked = np.zeros(4, dtype=np.int8)
-    assert math.isclose(pattern_scale(now, all_tracked, fh), 1.3)
+    assert math.isclose(pattern_similarity(now, all_tracked, fh)[1], 1.3)
     fh[:, F_SCALE] = 1.3
     x = now.copy()
     x[2] = (1.0, -10.0)  # lost elsewhere
@@ -172,4 +172,4 @@ def test_with_two_lines_left_the_pattern_uses_its_last_scale():
     x[1] = (x[0, 0] + math.radians(10.0), x[1, 1])
     assert not pattern_line(3, x, lost, fh)[2]
     # fewer than three tracked: no scale to fit
-    assert math.isnan(pattern_scale(x, lost, fh))
+    assert math.isnan(pattern_similarity(x, lost, fh)[1])
