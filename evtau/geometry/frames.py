@@ -13,6 +13,7 @@ __all__ = [
     "euler_from_matrix",
     "matrix_from_axis_angle",
     "matrix_from_euler",
+    "matrix_from_quaternion",
     "rot_x",
     "rot_y",
     "rot_z",
@@ -51,6 +52,18 @@ def euler_from_matrix(R: np.ndarray) -> tuple[float, float, float]:
     roll = float(np.arctan2(R[2, 1], R[2, 2]))
     yaw = float(np.arctan2(R[1, 0], R[0, 0]))
     return roll, pitch, yaw
+
+
+def matrix_from_quaternion(q) -> np.ndarray:
+    """``R_world_body`` from a unit quaternion (w, x, y, z), MAVLink's order (normalised here)."""
+    w, x, y, z = np.asarray(q, dtype=float) / float(np.linalg.norm(q))
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def skew(w: np.ndarray) -> np.ndarray:

@@ -9,8 +9,18 @@ vehicle.
 Decisions written down here:
 
 - Telemetry streams are consumed by one task each that keeps only the newest sample, so nothing
-  queues up while nobody reads. Angular velocity comes from ATTITUDE (the attitude stream), height
+  queues up while nobody reads.
+- Positions are reported in the station's world frame: NED with its origin on the ground at the
+  vehicle's home (PX4's ``HOME_POSITION``), not PX4's local origin, which EKF2 leaves anywhere
+  from 0 to 2.6 m above the ground at each boot. Until home is heard the position is NaN (the
+  state is not usable, and the preflight refuses). Home is held while offboard is active: PX4
+  re-homes only on arming, and a home that moved mid-maneuver would move the goal with it. Angular velocity comes from ATTITUDE (the attitude stream), height
   above ground from ALTITUDE's bottom clearance, else from the altitude above home.
+- Ground truth, where the autopilot has it (PX4 SITL: SIH's ``HIL_STATE_QUATERNION``, asked for
+  at ``truth_rate_hz``; the ground's altitude is SIH's ``SIH_LOC_H0``): :meth:`true_state` gives
+  it in the same world frame (north/east from home, down from the ground), ``None`` elsewhere.
+  The simulated camera renders what the vehicle truly sees, and the headless summary measures
+  the pose error against the truth as well as against the estimate PX4 reports.
 - The link is "up" while any telemetry is younger than ``link_timeout_s``. The state's
   ``telemetry_age_s`` is the age of the older of the newest position/velocity and attitude samples:
   a link that still delivers the battery or the flight mode but no position is up, with a stale
@@ -34,18 +44,23 @@ Decisions written down here:
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import StatusTextType, TelemetryAsync, TelemetryError
 
+from evtau.geometry.frames import euler_from_matrix, matrix_from_quaternion
 from groundstation.vehicles.base import (
     Message,
     MessageLog,
@@ -79,6 +94,9 @@ _MODE_NAMES = {"RETURN_TO_LAUNCH": "RTL"}
 _STATE_STREAMS = ("position_velocity_ned", "attitude_euler")
 """The telemetry the vehicle's state is made of (its ``telemetry_age_s`` is theirs)."""
 
+_EARTH_RADIUS_M = 6_371_000.0
+"""Mean Earth radius: north/east from latitude/longitude differences (metres around home)."""
+
 _SEVERITY = {
     StatusTextType.DEBUG: "info",
     StatusTextType.INFO: "info",
@@ -111,6 +129,7 @@ class MavsdkVehicle:
         connect_timeout_s: float = 30.0,
         link_timeout_s: float = 1.0,
         command_timeout_s: float = 0.2,
+        truth_rate_hz: float = 100.0,
     ) -> None:
         for key, value in (
             ("setpoint_rate_hz", setpoint_rate_hz),
@@ -118,6 +137,7 @@ class MavsdkVehicle:
             ("connect_timeout_s", connect_timeout_s),
             ("link_timeout_s", link_timeout_s),
             ("command_timeout_s", command_timeout_s),
+            ("truth_rate_hz", truth_rate_hz),
         ):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"MavsdkVehicle: {key} must be a positive number, got {value!r}")
@@ -125,6 +145,7 @@ class MavsdkVehicle:
         self.url = url
         self._setpoint_period_s = 1.0 / setpoint_rate_hz
         self._telemetry_rate_hz = telemetry_rate_hz
+        self._truth_rate_hz = truth_rate_hz
         self._connect_timeout_s = connect_timeout_s
         self._link_timeout_s = link_timeout_s
         self._command_timeout_s = command_timeout_s
@@ -137,6 +158,10 @@ class MavsdkVehicle:
         self._rx_s: dict[str, float] = {}  # when each stream's newest sample arrived
         self._offboard_active = False
         self._offboard_seen = False  # telemetry has shown OFFBOARD since offboard started
+        self._home_ned_m = np.full(3, np.nan)  # PX4 local NED of home (held while offboard)
+        self._home_global: tuple[float, float, float] | None = None  # lat, lon (deg), AMSL (m)
+        self._ground_amsl_m = math.nan  # SIH's ground altitude (truth), m
+        self._truth: tuple[float, Any] | None = None  # (arrival, HIL_STATE_QUATERNION fields)
         self._closed = False
         # Owned by the loop thread:
         self._mavsdk: Mavsdk | None = None
@@ -159,10 +184,11 @@ class MavsdkVehicle:
         with self._lock:
             s, last, offboard = dict(self._samples), self._last_rx_s, self._offboard_active
             state_rx = min(self._rx_s.get(k, -math.inf) for k in _STATE_STREAMS)
+            home_ned = self._home_ned_m
         age = now - last if last is not None else math.inf
         pv, euler, rates = s.get("position_velocity_ned"), s.get("attitude_euler"), s.get("rates")
         position = (
-            np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+            np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m]) - home_ned
             if pv
             else np.full(3, np.nan)
         )
@@ -203,6 +229,38 @@ class MavsdkVehicle:
             telemetry_age_s=max(0.0, now - state_rx),
         )
 
+    def true_state(self) -> VehicleState | None:
+        """The simulator's truth (PX4 SITL, SIH) in the world frame of :meth:`state`, or None
+        where the autopilot sends none (hardware) or home or the ground are not known yet.
+
+        Its ``telemetry_age_s`` is the truth sample's age; the flags are the estimate's."""
+        with self._lock:
+            truth, home, ground = self._truth, self._home_global, self._ground_amsl_m
+        if truth is None or home is None or not math.isfinite(ground):
+            return None
+        rx_s, f = truth
+        est = self.state()
+        lat, lon = f["lat"] * 1e-7, f["lon"] * 1e-7
+        north = math.radians(lat - home[0]) * _EARTH_RADIUS_M
+        east = math.radians(lon - home[1]) * _EARTH_RADIUS_M * math.cos(math.radians(home[0]))
+        R = matrix_from_quaternion(f["attitude_quaternion"])
+        roll, pitch, yaw = euler_from_matrix(R)
+        height = f["alt"] * 1e-3 - ground
+        return replace(
+            est,
+            t_s=rx_s,
+            position_ned_m=np.array([north, east, -height]),
+            velocity_ned_m_s=np.array([f["vx"], f["vy"], f["vz"]], dtype=float) * 0.01,
+            roll=roll,
+            pitch=pitch,
+            yaw=yaw,
+            angular_velocity_body=np.array(
+                [f["rollspeed"], f["pitchspeed"], f["yawspeed"]], dtype=float
+            ),
+            height_above_ground_m=height,
+            telemetry_age_s=max(0.0, time.monotonic() - rx_s),
+        )
+
     def set_velocity_body(
         self, forward_m_s: float, right_m_s: float, down_m_s: float, yawspeed_deg_s: float
     ) -> None:
@@ -239,6 +297,29 @@ class MavsdkVehicle:
             await action.takeoff()
 
         return self._submit(self._act(f"takeoff to {altitude_m:g} m", takeoff))
+
+    def goto(self, position_ned_m: np.ndarray, yaw: float) -> Future:
+        """Fly to a position of the world frame (NED from home, m) and yaw (rad), PX4's own
+        position control (MAVSDK ``goto_location``): puts the vehicle back where a maneuver
+        starts. Not while offboard."""
+        p = np.asarray(position_ned_m, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)) or not math.isfinite(yaw):
+            raise ValueError(f"goto: expected a finite position (3,) and yaw, got {p}, {yaw}")
+
+        async def goto(action: ActionAsync) -> None:
+            with self._lock:
+                home, offboard = self._home_global, self._offboard_active
+            if home is None:
+                raise self._fail("goto refused: no home position heard yet")
+            if offboard:
+                raise self._fail("goto refused: offboard is active (abort first)")
+            lat = home[0] + math.degrees(p[0] / _EARTH_RADIUS_M)
+            lon = home[1] + math.degrees(
+                p[1] / (_EARTH_RADIUS_M * math.cos(math.radians(home[0])))
+            )
+            await action.goto_location(lat, lon, home[2] - p[2], math.degrees(yaw))
+
+        return self._submit(self._act(f"go to NED {np.round(p, 2)} m", goto))
 
     def hold(self) -> Future:
         """Hold position; while offboard this is the abort: zero velocity, then Hold."""
@@ -329,6 +410,7 @@ class MavsdkVehicle:
             ("attitude", telemetry.set_rate_attitude_euler),
             ("global position", telemetry.set_rate_position),
             ("altitude", telemetry.set_rate_altitude),
+            ("home", lambda _rate: telemetry.set_rate_home(1.0)),
         ):
             try:
                 await set_rate(rate)
@@ -348,6 +430,8 @@ class MavsdkVehicle:
         }
         for key, subscribe in streams.items():
             self._tasks.append(self._loop.create_task(self._keep_newest(key, subscribe())))
+        self._tasks.append(self._loop.create_task(self._home(telemetry)))
+        self._tasks.append(self._loop.create_task(self._ground_truth(system, telemetry)))
         self._tasks.append(self._loop.create_task(self._status_texts(telemetry)))
         self._tasks.append(self._loop.create_task(self._monitor()))
         self._log.add("info", f"connected to the autopilot on {self.url}")
@@ -357,6 +441,43 @@ class MavsdkVehicle:
             with self._lock:
                 self._samples[key] = sample
                 self._last_rx_s = self._rx_s[key] = time.monotonic()
+
+    async def _ground_truth(self, system, telemetry: TelemetryAsync) -> None:
+        """SIH's truth, where there is one: the ground's altitude once, then every sample."""
+        try:
+            ground = await ParamAsync(system).get_param_float("SIH_LOC_H0")
+            await telemetry.set_rate_ground_truth(self._truth_rate_hz)
+        except (ParamError, TelemetryError):
+            return  # not a simulator: no truth
+        with self._lock:
+            self._ground_amsl_m = float(ground)
+        self._log.add("info", f"simulator truth: ground at {ground:.2f} m AMSL (SIH_LOC_H0)")
+        async for msg in MavlinkDirectAsync(system).subscribe_message("HIL_STATE_QUATERNION"):
+            fields = json.loads(msg.fields_json)
+            with self._lock:
+                self._truth = (time.monotonic(), fields)
+
+    async def _home(self, telemetry: TelemetryAsync) -> None:
+        """PX4's home in its local NED frame: the origin of the positions this link reports."""
+        async for home in telemetry.subscribe_home():
+            ned = np.array([home.local_north_m, home.local_east_m, home.local_down_m], float)
+            if not np.all(np.isfinite(ned)):
+                continue
+            with self._lock:
+                if self._offboard_active:
+                    continue
+                moved = float(np.linalg.norm(ned - self._home_ned_m))
+                self._home_ned_m = ned
+                self._home_global = (
+                    home.latitude_deg,
+                    home.longitude_deg,
+                    home.absolute_altitude_m,
+                )
+            if not moved < 0.01:  # NaN the first time
+                self._log.add(
+                    "info",
+                    f"home at PX4 local NED {np.round(ned, 2)} m: positions are relative to it",
+                )
 
     async def _status_texts(self, telemetry: TelemetryAsync) -> None:
         async for status in telemetry.subscribe_status_text():

@@ -80,6 +80,9 @@ PX4_MODES: dict[str, tuple[int, int]] = {
 _MODE_NAMES = {v: k for k, v in PX4_MODES.items()}
 _FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force (MAVSDK kill)
 _HOME_LAT_DEG, _HOME_LON_DEG, _HOME_ALT_M = 47.397742, 8.545594, 488.0  # PX4 SITL default
+_LOCAL_ORIGIN_M = np.array([0.4, -0.3, -1.2])
+"""Where PX4's local NED origin is, from home on the ground: EKF2 leaves it off the ground (1.2 m
+up here). LOCAL_POSITION_NED and HOME_POSITION's x, y, z are relative to it, as PX4's are."""
 _EARTH_R_M = 6_378_137.0
 _G = 9.81
 
@@ -549,7 +552,7 @@ class Px4Peer:
             roll, pitch = self._tilt()
             return m.attitude_encode(t_ms, roll, pitch, self.yaw, 0.0, 0.0, self.yaw_rate)
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return m.local_position_ned_encode(t_ms, *p, *v)
+            return m.local_position_ned_encode(t_ms, *(p - _LOCAL_ORIGIN_M), *v)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             hdg = int(math.degrees(self.yaw) % 360 * 100)
             return m.global_position_int_encode(
@@ -564,7 +567,7 @@ class Px4Peer:
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             return m.home_position_encode(
                 int(_HOME_LAT_DEG * 1e7), int(_HOME_LON_DEG * 1e7), int(_HOME_ALT_M * 1e3),
-                0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us,
+                *(-_LOCAL_ORIGIN_M), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us,
             )  # fmt: skip
         if msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
             cells = [4050] * 4 + [65535] * 6

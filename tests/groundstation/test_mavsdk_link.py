@@ -54,6 +54,7 @@ def link() -> Iterator[tuple[MavsdkVehicle, Px4PeerProcess]]:
     try:
         vehicle.connected.result(timeout=TIMEOUT_S + 1)
         wait_for(lambda: vehicle.state().link_ok, "telemetry")
+        wait_for(lambda: np.all(np.isfinite(vehicle.state().position_ned_m)), "home position")
         yield vehicle, peer
     finally:
         vehicle.close()
@@ -85,9 +86,11 @@ def test_connect_sees_telemetry(link):
     vehicle, peer = link
     assert isinstance(vehicle, Vehicle)
     wait_for(lambda: vehicle.state().flight_mode == "POSCTL", "flight mode from the heartbeat")
+    wait_for(lambda: np.all(np.isfinite(vehicle.state().position_ned_m)), "home position")
     s = vehicle.state()
     assert s.link_ok and s.health_ok and not s.armed and not s.in_air and not s.offboard
     assert s.telemetry_age_s < LINK_TIMEOUT_S
+    # on the ground at home, though the peer's local origin is 1.2 m up (as PX4's often is)
     np.testing.assert_allclose(s.position_ned_m, 0.0, atol=1e-3)
     assert s.battery_percent == pytest.approx(80.0)
     assert any("connected" in m.text for m in vehicle.messages())
