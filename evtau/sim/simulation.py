@@ -290,13 +290,16 @@ class Simulation:
             renders=self.renders - renders0,
         )
 
-    def camera_events_to(self, T_world_cam: np.ndarray, t_s: float) -> SimPacket:
+    def camera_events_to(
+        self, T_world_cam: np.ndarray, t_s: float, *, max_renders: int | None = None
+    ) -> SimPacket:
         """Move the camera to an externally given pose at ``t_s`` and return its events.
 
         For a camera riding another vehicle (PX4 SITL through MAVSDK): the pose comes from that
         vehicle's telemetry instead of the built-in quadrotor, whose dynamics are not stepped. The
         motion from the previous pose is interpolated and rendered as densely as
-        ``max_motion_px`` requires.
+        ``max_motion_px`` requires, in at most ``max_renders`` renders (a camera that must keep
+        the wall clock: larger steps then time the events more coarsely).
         """
         T = np.asarray(T_world_cam, dtype=float)
         if T.shape != (4, 4):
@@ -317,6 +320,8 @@ class Simulation:
         frames: list[ApsFrame] = []
         renders0 = self.renders
         D = self._motion_px(Ta, ta, T, tb)
+        if max_renders is not None:
+            D = min(D, max(1, max_renders) * self._max_motion)
         self._render_interval(Ta, ta, T, tb, D, chunks, frames)
         t0, self.t_us = self.t_us, tb
         self._history.append((tb, T))
@@ -331,6 +336,25 @@ class Simulation:
             self.vehicle.state(),
             self.renders - renders0,
         )
+
+    def place_camera(self, T_world_cam: np.ndarray, t_s: float) -> None:
+        """Put the camera at a pose at ``t_s`` without rendering the way there: the event pixels
+        take that view as their reference, as a camera switched on there would.
+
+        For a camera riding another vehicle: at the first pose, or after a gap in its poses,
+        rendering the whole jump would be a burst of events no camera sees.
+        """
+        T = np.asarray(T_world_cam, dtype=float)
+        if T.shape != (4, 4):
+            raise ValueError(f"T_world_cam: expected shape (4, 4), got {T.shape}")
+        tb = int(round(t_s * 1e6))
+        self.renderer.render(T, t_s, self._L)
+        self.dvs.reset(self._L)
+        self.renders += 1
+        self.t_us = tb
+        self._last = (tb, T)
+        self._feat = self._features(T, t_s)
+        self._history.append((tb, T))
 
     # --- internals ---------------------------------------------------------------------------
     def _imu_sample(self, rec: np.void) -> None:
