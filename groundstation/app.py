@@ -77,7 +77,9 @@ def make_dashboard(
             )
             return f
         seg = pattern.tracked_segments_m
-        return runtime.set_reference(seg, _ground_planes(len(seg)))
+        return runtime.set_reference(
+            seg, _ground_planes(len(seg)), stroke_width_m=pattern.tracked_width_m
+        )
 
     grey = np.where(pattern.tracked, 20, 170).astype(np.uint8)
     colors = np.repeat(grey[:, None, None], 2, axis=1).repeat(3, axis=2)

@@ -64,6 +64,8 @@ from groundstation.vehicles.base import MessageLog, Vehicle, VehicleState
 __all__ = ["EventSource", "Goal", "Runtime"]
 
 GROUND_PLANE_NED = np.array([0.0, 0.0, 1.0, 0.0])
+_FIT_MIN_SUPPORT = 0.4
+"""The fraction of the events a pattern fit must put on its strokes to be used (set_reference)."""
 
 
 class EventSource(Protocol):
@@ -193,6 +195,8 @@ class Runtime:
         self.goal_lines: np.ndarray | None = None  # normalized, virtual plane
         self.reference_segments: np.ndarray | None = None
         self.reference_planes: np.ndarray | None = None
+        self.reference_fit = None
+        """Where the pattern was found against the estimate (evtau/tracking/locate.py), or None."""
         self.servo: TauServo | None = None
         self.candidates_px = np.zeros((0, 2))
         self.command = np.zeros(4)
@@ -231,6 +235,29 @@ class Runtime:
         self.on_command: Callable[[float, np.ndarray], None] | None = None
 
     # ---------------------------------------------------------------- thread
+    def warm_up(self) -> float:
+        """Run every compiled kernel once (tracker, virtual plane, servo) on a synthetic square,
+        before the loop starts; returns the seconds it took.
+
+        numba compiles a kernel at its first call (about a minute on a fresh install, a second
+        from its cache): in a loop paced by the wall clock that first packet or first command
+        would stall the loop mid-flight. Touches no state of this runtime."""
+        from evtau.tracking.synthetic import MovingSegments, square_pattern
+
+        t0 = time.perf_counter()
+        scene = MovingSegments(square_pattern(50.0), camera=self.camera)
+        lines = scene.lines_at(0.0)
+        events = scene.events(0.05, rate_per_line_hz=20_000.0, noise_rate_hz=2_000.0)
+        LineTracker.from_config(self.config, lines).process(events)
+        state = VehicleState(
+            position_ned_m=np.array([0.0, 0.0, -2.0]), link_ok=True, telemetry_age_s=0.0
+        )
+        virtual = self.virtual_lines(lines, state)
+        servo = TauServo(virtual, virtual, self.guidance, self.config.limits, self.R_body_cam)
+        planes = planes_in_camera(np.tile(GROUND_PLANE_NED, (len(lines), 1)), self.T_world_virtual(state))
+        servo.command(0.1, virtual, planes)
+        return time.perf_counter() - t0
+
     def start(self) -> None:
         # The loop shares the interpreter with the dashboard and viser's server: a short GIL
         # switch interval bounds how long it can wait for the GIL behind them (default 5 ms).
@@ -397,7 +424,9 @@ class Runtime:
         self._maybe_started(t)
         fault = self._fault(t, state)
         action = self.maneuver.advance(t, fault=fault)
-        if action == Action.COMMAND and self.output is not None and self.output.n_estimates:
+        # a command at every step, on the newest estimate: the reference moves on between the
+        # camera's packets (the loop, not the event source, sets the command rate)
+        if action == Action.COMMAND and self.output is not None:
             try:
                 self._servo(t, state)
             except ServoError as exc:
@@ -764,21 +793,75 @@ class Runtime:
 
         return self.call(apply)
 
-    def set_reference(self, segments_world: np.ndarray, planes_world: np.ndarray) -> Future:
-        """Track these 3-D reference lines: the tracker starts from their projection now."""
+    def set_reference(
+        self,
+        segments_world: np.ndarray,
+        planes_world: np.ndarray,
+        *,
+        stroke_width_m: float | None = None,
+    ) -> Future:
+        """Track these 3-D reference lines: the tracker starts from their projection now.
+
+        With ``stroke_width_m`` the lines are the strokes of a ground pattern (planes z = 0), and
+        the pattern is first found in the newest events (evtau/tracking/locate.py): where the
+        vehicle's estimate is off (PX4: degrees of yaw, decimetres of position and height), the
+        strokes are tracked, and the goal is set, where the camera sees them. The fit (about
+        0.5 s) runs in the caller's thread on a copy of the events, not in the loop.
+        """
+        segments_world = np.asarray(segments_world, dtype=float)
+        fit = None
+        if stroke_width_m is not None:
+            fit = self._locate_pattern(segments_world, stroke_width_m)
+            if fit is not None:
+                segments_world = fit.apply(segments_world)
+                planes_world = np.tile([0.0, 0.0, 1.0, -fit.plane_down_m], (len(segments_world), 1))
 
         def apply() -> int:
             self._require_not_flying()
             state = self.vehicle.state()
             lines_v = lines_from_segments(segments_world, self.T_world_virtual(state))
-            return self._set_reference_now(
+            n = self._set_reference_now(
                 segments_world,
                 planes_world,
                 self.pixel_lines_from_virtual(lines_v, state),
                 self.pixel_segments(segments_world, state),
             )
+            self.reference_fit = fit
+            return n
 
         return self.call(apply)
+
+    def _locate_pattern(self, segments_world: np.ndarray, stroke_width_m: float):
+        """The pattern's fit to the events of the newest 0.3 s, or None: too few events, no
+        usable state, or a fit no better than the pattern where the estimate puts it."""
+        from evtau.tracking.locate import locate_ground_pattern
+
+        state = self.vehicle.state()
+        _, snap = self.latest.get()
+        if snap is None or not np.all(np.isfinite(state.position_ned_m)):
+            return None
+        ev = snap.recent_events
+        if len(ev):
+            ev = ev[ev["t"] >= ev["t"][-1] - 300_000]
+        T = self.T_world_virtual(state)
+        R_vc = virtual_from_camera_rotation(state.roll, state.pitch, self.R_body_cam)
+        if not T[2, 3] < -0.2:
+            return None
+        fit = locate_ground_pattern(
+            ev, self.camera, T[:3, :3] @ R_vc, T[:3, 3], segments_world, stroke_width_m
+        )
+        # a fit is taken when most events lie on the fitted strokes (62–77 % seen on PX4 SITL at
+        # 2.5 m) and clearly more than where the estimate puts them; otherwise the estimate is kept
+        if fit is None or fit.support < max(_FIT_MIN_SUPPORT, 1.5 * fit.support_nominal):
+            return None
+        self.log.add(
+            "info",
+            f"pattern found {np.degrees(fit.yaw_rad):+.1f}° in yaw, {np.round(fit.shift_m, 2)} m "
+            f"north/east and {-fit.plane_down_m:+.2f} m in height from where the vehicle's "
+            f"estimate puts it (events on its strokes {fit.support:.0%}, "
+            f"{fit.support_nominal:.0%} there): tracking it where it is seen",
+        )
+        return fit
 
     def _set_reference_now(self, segments_world, planes_world, lines_px, segments_px=None) -> int:
         """Track ``lines_px``; ``segments_px`` their segments in the image when known (a
@@ -786,6 +869,7 @@ class Runtime:
         self.reference_segments = np.asarray(segments_world, dtype=float)
         self.reference_planes = np.asarray(planes_world, dtype=float)
         self.tracker = LineTracker.from_config(self.config, lines_px, segments_px=segments_px)
+        self.reference_fit = None
         self._record_segments()
         self.output = None
         self.goal = None

@@ -181,6 +181,11 @@ class Pattern:
         """Segments of the tracked lines, shape (K, 2, 3)."""
         return self.segments_m[self.tracked]
 
+    @property
+    def tracked_width_m(self) -> float:
+        """The tracked strokes' width (their median), m."""
+        return float(np.median(self.widths_m[self.tracked]))
+
     def object_segments_at(self, t_s: float) -> np.ndarray:
         """Moving objects at time ``t_s``, shape (M, 2, 3)."""
         if len(self.objects_m) == 0:
