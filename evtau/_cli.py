@@ -28,12 +28,17 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def load_from_args(args: argparse.Namespace):
-    """The validated Config of --config/--set; exits with a one-line reason on error."""
-    from evtau.config import ConfigError, load_config
+def load_from_args(args: argparse.Namespace, *, default_profile: str | None = None):
+    """The validated Config of --config/--set; exits with a one-line reason on error.
 
+    ``default_profile`` (a file under config/) is layered instead when no --config is given."""
+    from evtau.config import ConfigError, config_dir, load_config
+
+    path = args.config
+    if path is None and default_profile is not None:
+        path = config_dir() / default_profile
     try:
-        return load_config(args.config, args.overrides)
+        return load_config(path, args.overrides)
     except ConfigError as exc:
         fail(str(exc))
 

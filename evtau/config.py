@@ -144,6 +144,17 @@ class GuidanceConfig(Section):
         ge=0.0,
         le=20.0,
     )
+    visual_ki: float = param(
+        0.0,
+        "Integral gain on the gap error, Eq. 3 made PI: ν = J⁺(ṡ* − K e − Ki ∫e). It removes what "
+        "a proportional servo leaves: a vehicle whose velocity estimate is biased (PX4 SITL's "
+        "EKF2 drifts 0.1–0.2 m/s while holding) flies its estimate, so with K alone the gaps "
+        "settle at bias/(K·depth), 20–30 px at 1 m. Each term is clamped at ±0.2 (normalized/s); "
+        "0: off",
+        unit="1/s²",
+        ge=0.0,
+        le=5.0,
+    )
     velocity_lead_s: float = param(
         0.1,
         "Eq. 3's feedforward takes the reference closure velocity this far ahead, ṡ*(t + lead): "

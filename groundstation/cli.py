@@ -12,7 +12,16 @@ import sys
 
 from evtau._cli import add_common, load_from_args
 
-__all__ = ["main"]
+__all__ = ["main", "vehicle_profile"]
+
+PX4_PROFILE = "vehicles/px4.toml"
+"""The configuration layered over the defaults for a MAVSDK vehicle (its header says why)."""
+
+
+def vehicle_profile(connect: str | None) -> str | None:
+    """The profile under config/ that ``--connect`` brings when no --config is given."""
+    return PX4_PROFILE if connect else None
+
 
 SUBCOMMANDS = {
     "maneuver": ("groundstation.headless", "fly one maneuver headless (--headless), or a --sweep"),
@@ -68,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
             )
     parser = build_parser()
     args = parser.parse_args(argv)
-    config = load_from_args(args)
+    config = load_from_args(args, default_profile=vehicle_profile(args.connect))
     from groundstation.app import serve
 
     return serve(

@@ -62,6 +62,10 @@ class ServoCommand:
         return float(np.degrees(self.yaw_rate))
 
 
+_I_CLAMP = 0.2
+"""Largest magnitude of each Ki ∫e term (normalized image units per second)."""
+
+
 def feedforward_lead(guidance: GuidanceConfig) -> float:
     """How far ahead (s) Eq. 3 takes the reference rates: ``velocity_lead_s`` for the feedforward
     law, 0 for the derivative law (its rate term is the measured gap rate)."""
@@ -109,6 +113,8 @@ class TauServo:
         self.references = CoupledGaps(
             gaps0, TauProfile(guidance.Tg_s, guidance.k), guidance.kappa, main
         )
+        self._integral = np.zeros(2 * len(self.goal))  # ∫e dt of the gap error (visual_ki)
+        self._t_last: float | None = None
 
     @property
     def main_gap(self) -> int:
@@ -137,6 +143,8 @@ class TauServo:
         SITL-fitted model; the lead rates are 0 after Tg − lead, so the command ends at rest; it
         starts with the rate at ``lead``, 0.07 m/s for the 1.5 m descent in 3 s).
         ``gap_rates`` (2N,), the measured gap velocities, is needed by the ``derivative`` law only.
+        With ``guidance.visual_ki`` > 0 the servo integrates the gap error (the PI form of Eq. 3):
+        call it once per control step, in time order.
         ``weights`` (N,) in [0, 1]: how much each line steers (weighted least squares of Eq. 3;
         a lost line's held estimate fades out); all 1 when None. Lines of weight 0 only report
         their gaps; at least three must steer.
@@ -154,9 +162,17 @@ class TauServo:
             raise ValueError("law 'derivative' needs gap_rates")
         else:  # the paper's printed form: ν = −K J⁺ e + J⁺ ė
             rate_term = np.asarray(gap_rates, dtype=float) - rate
+        ki = self.guidance.visual_ki
+        if ki > 0.0:  # the PI form of Eq. 3: −Ki ∫e joins the rate term (clamped: anti-windup)
+            rate_term = rate_term - np.clip(ki * self._integral, -_I_CLAMP, _I_CLAMP)
         s, gaps, nu, sv_lines, sv_J = servo_solve(
             lines, self.goal, planes, self._yaw_axis, w, ref, rate_term, self.gain(t)
         )
+        if ki > 0.0:
+            dt = 0.0 if self._t_last is None else min(max(t - self._t_last, 0.0), 0.05)
+            e = np.where(np.repeat(w, 2) > 0, gaps - ref, 0.0)
+            self._integral = np.clip(self._integral + e * dt, -_I_CLAMP / ki, _I_CLAMP / ki)
+        self._t_last = float(t)
         n_on = int(np.count_nonzero(w))  # w is checked by servo_solve
         cond = np.nan
         if check or n_on < 3:  # fewer than three steering lines are refused either way
