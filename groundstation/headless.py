@@ -8,6 +8,7 @@ deterministic given the seed.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from dataclasses import dataclass
@@ -17,8 +18,10 @@ import numpy as np
 
 from evtau._cli import add_common, emit, fail, load_from_args
 from evtau.config import Config
+from groundstation.cli import vehicle_profile
 from groundstation.maneuver import ManeuverState
 from groundstation.runtime import Runtime
+from groundstation.vehicles.base import VehicleError
 
 __all__ = ["ManeuverSpec", "fly", "main"]
 
@@ -156,6 +159,20 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
     return out
 
 
+def _wait(pred, timeout_s: float, poll_s: float = 0.05) -> bool:
+    """Poll ``pred`` until it holds (True) or ``timeout_s`` of wall clock passed (False)."""
+    t0 = time.monotonic()
+    while not pred():
+        if time.monotonic() - t0 > timeout_s:
+            return False
+        time.sleep(poll_s)
+    return True
+
+
+def _positioned(state) -> bool:
+    return state.link_ok and bool(np.all(np.isfinite(state.position_ned_m)))
+
+
 def fly_mavsdk(
     config: Config,
     spec: ManeuverSpec,
@@ -164,26 +181,47 @@ def fly_mavsdk(
     takeoff_m: float | None = None,
     oracle: bool = False,
     record: str | None = None,
+    px4_log_dir: str | None = None,
 ) -> dict[str, Any]:
     """Fly one maneuver on a MAVSDK vehicle (PX4 SITL or hardware), paced to the wall clock.
 
-    The simulated camera rides the vehicle (poses from telemetry; the pattern at the local origin).
+    The simulated camera rides the vehicle (groundstation/vehicles/sim_camera.py: the pattern on
+    the ground under home, rendered from the simulator's truth where PX4 SITL sends it). Pose
+    errors are measured against the goal from PX4's estimate (``pose_error_*``, what PX4 reports)
+    and, on SITL, from SIH's truth (``true_pose_error_*``). ``command_rate_hz`` and
+    ``realtime_factor`` are measured on the wall clock over the maneuver; with ``px4_log_dir``
+    (PX4 SITL's run directory) the setpoints PX4 itself received are read from its ULog.
     """
     from groundstation.app import build_station
 
     rt, source = build_station(config, url)
     vehicle = rt.vehicle
     try:
+        warm_s = rt.warm_up()  # compile the kernels while MAVSDK connects, not mid-flight
         vehicle.connected.result(timeout=60)
-        if takeoff_m is not None and not vehicle.state().in_air:
-            vehicle.arm().result(timeout=20)
-            vehicle.takeoff(takeoff_m).result(timeout=20)
-            t0 = time.monotonic()
-            while time.monotonic() - t0 < 60 and not (
-                vehicle.state().in_air
-                and abs(vehicle.state().height_above_ground_m - takeoff_m) < 0.3
-            ):
-                time.sleep(0.2)
+        if not _wait(lambda: _positioned(vehicle.state()), 30):
+            return {"state": "idle", "error": f"no position relative to home from {url} in 30 s"}
+        if takeoff_m is not None:
+            start = np.array([0.0, 0.0, -takeoff_m])  # above home: the pattern's centre
+            if not vehicle.state().in_air:
+                vehicle.arm().result(timeout=20)
+                vehicle.takeoff(takeoff_m).result(timeout=20)
+                _wait(lambda: vehicle.state().in_air and vehicle.state().flight_mode == "HOLD", 60)
+
+            # back over the pattern (a takeoff drifts, a maneuver before this one ended elsewhere)
+            def there() -> bool:
+                s = vehicle.state()
+                return bool(
+                    np.linalg.norm(s.position_ned_m - start) < 0.15
+                    and np.linalg.norm(s.velocity_ned_m_s) < 0.1
+                )
+
+            if not _wait(there, 3.0, 0.1):
+                try:
+                    vehicle.goto(start, vehicle.state().yaw).result(timeout=20)
+                    _wait(there, 60, 0.1)
+                except VehicleError:
+                    pass  # said in the messages; the maneuver starts where the vehicle is
         s = vehicle.state()
         if not (s.armed and s.in_air):
             return {
@@ -194,13 +232,26 @@ def fly_mavsdk(
         rt.start()
         if record:
             rt.start_recording(record).result(10)
-        rt.set_reference(seg, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))).result(10)
+
+        # the pattern is found in the events of the newest 0.3 s (Runtime.set_reference)
+        def seeing() -> bool:
+            snap = rt.latest.get()[1]
+            return snap is not None and len(snap.recent_events) >= 2000
+
+        if not _wait(seeing, 30):
+            return {"state": "idle", "error": f"no events from the camera: {source.error}"}
+        time.sleep(0.3)
+        rt.set_reference(
+            seg,
+            np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1)),
+            stroke_width_m=source.pattern.tracked_width_m,
+        ).result(10)
         if oracle:
             from groundstation.oracle import OracleTracker
 
             rt.call(lambda: setattr(rt, "tracker", OracleTracker(source))).result(10)
-        time.sleep(spec.warmup_s + 0.5)
-        center = seg.reshape(-1, 3).mean(axis=0)
+        time.sleep(spec.warmup_s)
+        center = rt.reference_segments.reshape(-1, 3).mean(axis=0)
         goal = np.array(
             [
                 center[0] + spec.goal_offset_m[0],
@@ -211,22 +262,26 @@ def fly_mavsdk(
         rt.set_goal(goal, vehicle.state().yaw + np.radians(spec.yaw_offset_deg), "headless").result(
             10
         )
-        t0 = time.monotonic()
-        while rt.maneuver.state != ManeuverState.READY and time.monotonic() - t0 < 10:
-            time.sleep(0.05)
+        _wait(lambda: rt.maneuver.state == ManeuverState.READY, 10)
+        commands: list[float] = []
+        rt.on_command = lambda _t, _cmd: commands.append(time.monotonic())
+        at_launch = (vehicle.state(), vehicle.true_state())
         try:
             rt.launch().result(10)
         except ValueError as exc:
             return {"state": rt.maneuver.state.value, "error": str(exc)}
         Tg = rt.guidance.Tg_s
-        at_tg = None
-        t0 = time.monotonic()
+        at_tg = true_at_tg = None
+        _wait(lambda: rt.maneuver.state != ManeuverState.READY, 10, 0.002)
+        steps0, wall0 = rt.steps, time.monotonic()
         while rt.maneuver.state not in (ManeuverState.DONE, ManeuverState.ABORTED):
             if at_tg is None and rt.maneuver.elapsed(rt.source.now()) >= Tg:
-                at_tg = vehicle.state()
-            if time.monotonic() - t0 > Tg + rt.guidance.settle_s + 30:
+                at_tg, true_at_tg = vehicle.state(), vehicle.true_state()
+            if time.monotonic() - wall0 > Tg + rt.guidance.settle_s + 30:
                 rt.abort("headless timeout").result(5)
-            time.sleep(0.01)
+            time.sleep(0.002)
+        wall = time.monotonic() - wall0
+        steps = rt.steps - steps0
         out: dict[str, Any] = {"state": rt.maneuver.state.value, "reason": rt.maneuver.reason}
         gaps = rt.summary.get("gaps_at_tg")
         if gaps is not None:
@@ -237,14 +292,55 @@ def fly_mavsdk(
         out["pose_error_settled_m"], out["yaw_error_settled_deg"] = _pose_error(
             vehicle.state(), rt.goal
         )
+        # the truth is measured against the goal relative to the pattern, which the camera
+        # truly sees at the origin; the estimate's frame may hold it elsewhere (reference_fit)
+        true_goal = rt.goal
+        if rt.reference_fit is not None:
+            pos, yaw = rt.reference_fit.pattern_from_world(rt.goal.position_ned_m, rt.goal.yaw)
+            true_goal = dataclasses.replace(rt.goal, position_ned_m=pos, yaw=yaw)
+        fit = rt.reference_fit
+        if fit is not None:
+            out["pattern_fit"] = {
+                "yaw_deg": float(np.degrees(fit.yaw_rad)),
+                "shift_m": fit.shift_m.tolist(),
+                "plane_down_m": fit.plane_down_m,
+                "support": fit.support,
+            }
+        if at_launch[1] is not None:
+            # where the estimate (through the pattern's fit) put the vehicle against its truth
+            est, truth = at_launch
+            pos = est.position_ned_m
+            if fit is not None:
+                pos = fit.pattern_from_world(pos, est.yaw)[0]
+            out["launch_position_error_m"] = float(np.linalg.norm(pos - truth.position_ned_m))
+        for key, truth in (("tg", true_at_tg), ("settled", vehicle.true_state())):
+            if truth is not None:
+                d, y = _pose_error(truth, true_goal)
+                out[f"true_pose_error_{key}_m"], out[f"true_yaw_error_{key}_deg"] = d, y
         out["predicted_arrival_error_m"] = float(rt.summary.get("predicted_arrival_m", np.nan))
         out["peak_speed_m_s"] = float(rt.summary.get("peak_speed", 0.0))
-        out["command_rate_hz"] = rt._rates.commands_hz
-        out["latency_p99_ms"] = rt._rates.latency_p99_ms
+        out["command_rate_hz"] = len(commands) / wall if wall > 0 else 0.0
+        out["realtime_factor"] = steps * rt.packet_s / wall if wall > 0 else float("nan")
+        lat = np.fromiter(rt._latency_ms, float) if rt._latency_ms else np.array([np.nan])
+        out["latency_p50_ms"] = float(np.percentile(lat, 50))
+        out["latency_p99_ms"] = float(np.percentile(lat, 99))
+        late = np.fromiter(rt.lateness_s, float)[-max(1, steps) :] if rt.lateness_s else [np.nan]
+        out["step_late_p99_ms"] = float(np.percentile(late, 99) * 1e3)
+        out["camera_load"] = source.render_s / max(source.now(), 1e-9)
+        out["camera_dropped_events"] = source.dropped_events
+        out["camera_truth"] = source.truth
+        out["warm_up_s"] = warm_s
         out["Tg_s"] = Tg
+        rt._take_messages()
+        out["messages"] = list(rt._messages)[-20:]
+        if px4_log_dir:
+            from groundstation.px4_log import setpoint_timing
+
+            out.update(setpoint_timing(px4_log_dir))
         return out
     finally:
         rt.stop()  # closes a recording
+        source.close()
         vehicle.close()
 
 
@@ -314,7 +410,13 @@ def main(argv: list[str]) -> int:
         "--takeoff",
         type=float,
         metavar="ALT",
-        help="with --connect: arm and take off to ALT m first",
+        help="with --connect: arm and take off to ALT m first (or fly back to ALT above home)",
+    )
+    p.add_argument(
+        "--px4-log",
+        metavar="DIR",
+        help="with --connect to PX4 SITL: its run dir (e.g. /tmp/px4-sitl-run); the setpoints PX4 "
+        "received are read from its newest ULog",
     )
     args = p.parse_args(argv)
     if not args.headless:
@@ -338,11 +440,17 @@ def main(argv: list[str]) -> int:
         v = getattr(args, attr)
         if v is not None:
             args.overrides.append(f"{key}={json.dumps(v)}")
-    cfg = load_from_args(args)
+    cfg = load_from_args(args, default_profile=vehicle_profile(args.connect))
     spec = ManeuverSpec(args.goal_height, tuple(args.goal_offset), args.yaw_offset)
     if args.connect:
         out = fly_mavsdk(
-            cfg, spec, args.connect, takeoff_m=args.takeoff, oracle=args.oracle, record=args.record
+            cfg,
+            spec,
+            args.connect,
+            takeoff_m=args.takeoff,
+            oracle=args.oracle,
+            record=args.record,
+            px4_log_dir=args.px4_log,
         )
         emit(out, args.json)
         return 0 if out["state"] == "done" else 1

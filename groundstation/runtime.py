@@ -254,7 +254,9 @@ class Runtime:
         )
         virtual = self.virtual_lines(lines, state)
         servo = TauServo(virtual, virtual, self.guidance, self.config.limits, self.R_body_cam)
-        planes = planes_in_camera(np.tile(GROUND_PLANE_NED, (len(lines), 1)), self.T_world_virtual(state))
+        planes = planes_in_camera(
+            np.tile(GROUND_PLANE_NED, (len(lines), 1)), self.T_world_virtual(state)
+        )
         servo.command(0.1, virtual, planes)
         return time.perf_counter() - t0
 

@@ -49,7 +49,9 @@ class GroundFit:
     support_nominal: float
     """The same fraction at the nominal place (ψ = 0, t = 0, k = 1)."""
 
-    def pattern_from_world(self, position_m: np.ndarray, yaw_rad: float) -> tuple[np.ndarray, float]:
+    def pattern_from_world(
+        self, position_m: np.ndarray, yaw_rad: float
+    ) -> tuple[np.ndarray, float]:
         """A pose in the estimate's frame (position (3,), yaw) → the same pose relative to the
         pattern, in the frame where its segments are the nominal ones on z = 0."""
         c, s = np.cos(self.yaw_rad), np.sin(self.yaw_rad)

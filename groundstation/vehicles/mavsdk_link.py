@@ -46,6 +46,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import socket
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -103,6 +104,30 @@ _SEVERITY = {
     StatusTextType.NOTICE: "info",
     StatusTextType.WARNING: "warning",
 }
+
+
+def _udp_port_in_use(url: str) -> str:
+    """Why a ``udpin://HOST:PORT`` cannot be ours (another process listens there), or "".
+
+    MAVSDK binds its UDP port shared: a second ground station on the same port would connect
+    too, and two stations would command one vehicle. So the port is tried alone first."""
+    if not url.startswith("udpin://"):
+        return ""
+    host, _, port = url[len("udpin://") :].rpartition(":")
+    try:
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            probe.bind((host or "0.0.0.0", int(port)))
+        finally:
+            probe.close()
+    except ValueError:
+        return ""  # not HOST:PORT: MAVSDK says what is wrong with it
+    except OSError as exc:
+        return (
+            f"cannot open {url}: the port is in use ({exc.strerror}): is another ground station "
+            "(or QGroundControl on this port) connected to the vehicle? One station commands it."
+        )
+    return ""
 
 
 def _reason(error: ActionError | OffboardError) -> str:
@@ -314,9 +339,7 @@ class MavsdkVehicle:
             if offboard:
                 raise self._fail("goto refused: offboard is active (abort first)")
             lat = home[0] + math.degrees(p[0] / _EARTH_RADIUS_M)
-            lon = home[1] + math.degrees(
-                p[1] / (_EARTH_RADIUS_M * math.cos(math.radians(home[0])))
-            )
+            lon = home[1] + math.degrees(p[1] / (_EARTH_RADIUS_M * math.cos(math.radians(home[0]))))
             await action.goto_location(lat, lon, home[2] - p[2], math.degrees(yaw))
 
         return self._submit(self._act(f"go to NED {np.round(p, 2)} m", goto))
@@ -390,6 +413,8 @@ class MavsdkVehicle:
         return VehicleError(text)
 
     async def _connect(self) -> None:
+        if busy := _udp_port_in_use(self.url):
+            raise self._fail(busy)
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(config)
         try:
