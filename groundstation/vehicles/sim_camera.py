@@ -265,7 +265,9 @@ def _camera_process(address: str) -> None:
     conn = Client(address, family="AF_UNIX", authkey=sys.stdin.buffer.read(32))
     config, pattern, t0, period_s, T_body_cam = conn.recv()
     try:
-        _render_poses(conn, Simulation(config, pattern=pattern, aps=False), t0, period_s, T_body_cam)
+        _render_poses(
+            conn, Simulation(config, pattern=pattern, aps=False), t0, period_s, T_body_cam
+        )
     except (EOFError, OSError, KeyboardInterrupt):
         pass  # the station went away
     except Exception:  # noqa: BLE001 - handed to the station, which says so
