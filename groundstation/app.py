@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 from concurrent.futures import Future
 
 import numpy as np
@@ -93,8 +94,31 @@ def make_dashboard(
         choose_pattern=choose_pattern,
         world={"segments": pattern.segments_m, "colors": colors},
     )
-    choose_pattern(pattern.name).result()
+    if not connect:
+        choose_pattern(pattern.name).result()
+    else:
+        # a live vehicle has no pose yet, and its estimate is off (PX4: degrees of yaw): once
+        # the camera sees the pattern, track it where it is seen (Runtime.set_reference finds it
+        # in the events)
+        threading.Thread(
+            target=_track_when_seen, args=(runtime, choose_pattern, pattern.name), daemon=True
+        ).start()
     return dash
+
+
+def _track_when_seen(runtime: Runtime, choose_pattern, name: str, timeout_s: float = 60.0) -> None:
+    """Choose the pattern again once the newest snapshot holds 2000 events (or give up)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        _, snap = runtime.latest.get()
+        if snap is not None and len(snap.recent_events) >= 2000:
+            time.sleep(0.3)  # the fit takes the newest 0.3 s
+            try:
+                choose_pattern(name).result(10)
+            except (ValueError, TimeoutError) as exc:
+                runtime.log.add("warning", f"pattern {name!r} not tracked: {exc}")
+            return
+        time.sleep(0.1)
 
 
 def _replay_dashboard(runtime: Runtime, path: str, **kw):
@@ -154,6 +178,8 @@ def serve(
         except ValueError as exc:
             runtime.stop()
             runtime.vehicle.close()
+            if close_source := getattr(runtime.source, "close", None):
+                close_source()
             print(f"groundstation: --record: {exc}", file=sys.stderr)
             return 2
     dash.start()
@@ -174,6 +200,8 @@ def serve(
     stop.wait()
     dash.stop()
     runtime.stop()  # closes a recording
+    if close_source := getattr(runtime.source, "close", None):
+        close_source()  # the simulated camera's process on a live vehicle
     runtime.vehicle.close()
     if record:
         print(f"recorded to {record}", flush=True)

@@ -76,6 +76,11 @@ class Facts:
     R_body_cam: np.ndarray = field(default_factory=lambda: np.eye(3))
     telemetry_age_s: float = float("inf")
     """Age of the vehicle's state (the older of position/velocity and attitude; inf: none yet)."""
+    realtime_factor: float = float("nan")
+    """Loop: stream seconds processed per wall-clock second over the last second (NaN: lockstep,
+    simulated time, no wall clock to keep)."""
+    step_late_s: float = 0.0
+    """Loop: the latest a step finished after its schedule over the last second, s."""
 
 
 def stale_state(age_s: float, limit_s: float) -> str:
@@ -153,6 +158,7 @@ def preflight_checks(facts: Facts, guidance: GuidanceConfig, limits: LimitsConfi
             f"rotation to goal {np.degrees(rot):.1f}° (must be < {limits.max_goal_rotation_deg:g}°)",
         )
     )
+    checks.append(_realtime_check(facts, limits))
     yaw_peak = rot * prof.peak_rate()
     ymax = np.radians(limits.max_yaw_rate_deg_s)
     checks.append(
@@ -164,6 +170,30 @@ def preflight_checks(facts: Facts, guidance: GuidanceConfig, limits: LimitsConfi
         )
     )
     return checks
+
+
+MIN_REALTIME_FACTOR = 0.95
+"""A paced loop slower than this (stream s per wall s) does not launch."""
+
+
+def _realtime_check(facts: Facts, limits: LimitsConfig) -> Check:
+    """A loop paced by the wall clock must keep it: one that falls behind flies on old events
+    (issue 17: 1076 steps of 2 ms took 6 s on PX4). Its steps may be late by at most half the
+    watchdog."""
+    rf, late = facts.realtime_factor, facts.step_late_s
+    if not np.isfinite(rf):
+        return Check("real_time", True, "lockstep: simulated time")
+    if rf <= 0.0:
+        return Check("real_time", False, "measuring the loop's pace (its first second)")
+    late_max = limits.watchdog_s / 2
+    ok = rf >= MIN_REALTIME_FACTOR and late <= late_max
+    detail = (
+        f"loop at ×{rf:.2f} real time (need ≥ {MIN_REALTIME_FACTOR:g}), steps up to "
+        f"{late * 1e3:.0f} ms late (need ≤ {late_max * 1e3:.0f})"
+    )
+    if not ok:
+        detail += ": this computer cannot keep up with the events and the tracker"
+    return Check("real_time", ok, detail)
 
 
 def _arrival_check(facts: Facts, tolerance_m: float) -> Check:

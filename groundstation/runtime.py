@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import itertools
 import json
 import queue
 import sys
@@ -571,7 +572,16 @@ class Runtime:
             reaching_tg_s=reaching,
             R_body_cam=self.R_body_cam,
             telemetry_age_s=state.telemetry_age_s,
+            realtime_factor=self._rates.realtime_factor if self.paced else float("nan"),
+            step_late_s=self._recent_lateness(),
         )
+
+    def _recent_lateness(self) -> float:
+        """How late the latest of the last second's steps finished, s (0 before any)."""
+        n = min(len(self.lateness_s), int(round(1.0 / self.packet_s)))
+        if n == 0:
+            return 0.0
+        return max(0.0, max(itertools.islice(reversed(self.lateness_s), n)))
 
     def _predicted_arrival(self, d_level: np.ndarray) -> tuple[float, float]:
         """The vehicle model's largest distance from the goal at Tg and while it settles after
