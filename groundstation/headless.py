@@ -425,8 +425,8 @@ def main(argv: list[str]) -> int:
         )
     if args.record and args.sweep:
         fail("maneuver --sweep flies many runs; --record records one: drop one of them")
-    if args.connect and args.sweep:
-        fail("maneuver --sweep runs on the simulated vehicle only; drop --connect")
+    if args.connect and args.sweep and args.oracle:
+        fail("maneuver --sweep --connect flies the real tracker; drop --oracle")
     mapping = {
         "pattern": "sim.scene",
         "Tg": "guidance.Tg_s",
@@ -442,7 +442,7 @@ def main(argv: list[str]) -> int:
             args.overrides.append(f"{key}={json.dumps(v)}")
     cfg = load_from_args(args, default_profile=vehicle_profile(args.connect))
     spec = ManeuverSpec(args.goal_height, tuple(args.goal_offset), args.yaw_offset)
-    if args.connect:
+    if args.connect and not args.sweep:
         out = fly_mavsdk(
             cfg,
             spec,
@@ -458,18 +458,28 @@ def main(argv: list[str]) -> int:
         out = fly(cfg, spec, oracle=args.oracle, record=args.record)
         emit(out, args.json)
         return 0 if out["state"] == "done" else 1
-    from evtau.config import load_config
+    from evtau.config import config_dir, load_config
 
+    profile = args.config
+    if profile is None and vehicle_profile(args.connect):
+        profile = config_dir() / vehicle_profile(args.connect)
     rows: dict[float, dict[str, float]] = {}
     for Tg in (2.0, 4.0, 6.0, 8.0, 10.0):
         runs = []
         for i in range(args.runs):
             c = load_config(
-                args.config,
+                profile,
                 [*args.overrides, f"guidance.Tg_s={Tg}", f"sim.seed={cfg.sim.seed + i}"],
             )
-            runs.append(fly(c, spec, oracle=args.oracle))
-        ok = [r for r in runs if r["state"] == "done"]
+            if args.connect:  # each run flies back over the pattern first (--takeoff, 2.5 m)
+                r = fly_mavsdk(c, spec, args.connect, takeoff_m=args.takeoff or 2.5)
+                if "true_pose_error_tg_m" in r:  # SITL: against the truth, not the estimate
+                    r["pose_error_tg_m"] = r["true_pose_error_tg_m"]
+                    r["pose_error_settled_m"] = r["true_pose_error_settled_m"]
+                runs.append(r)
+            else:
+                runs.append(fly(c, spec, oracle=args.oracle))
+        ok = [r for r in runs if r["state"] == "done" and "pose_error_tg_m" in r]
         key = (
             "pose_error_tg_m",
             "pose_error_settled_m",
@@ -486,6 +496,9 @@ def main(argv: list[str]) -> int:
         refused = [r["error"] for r in runs if "error" in r]
         row["refused"] = len(refused)
         row["failed"] = len(runs) - len(ok) - len(refused)
+        if row["failed"]:
+            failed = [r for r in runs if all(r is not o for o in ok) and "error" not in r]
+            row["failed_reasons"] = sorted({r.get("reason") or "" for r in failed})
         if refused:  # not launched: the preflight's reason (the same for every seed, mostly)
             row["refused_reason"] = refused[0]
         rows[Tg] = row
