@@ -202,6 +202,9 @@ class Runtime:
         self.candidates_px = np.zeros((0, 2))
         self.command = np.zeros(4)
         self._intents: queue.Queue[tuple[Callable[[], Any], Future]] = queue.Queue()
+        self._reference_lock = threading.Lock()
+        """Held while a reference is being fitted and queued (set_reference), so that a goal
+        asked for meanwhile (from another dashboard callback) is queued after it."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._recent = np.zeros(recent_events, dtype=EVENT_DTYPE)
@@ -821,12 +824,19 @@ class Runtime:
         0.5 s) runs in the caller's thread on a copy of the events, not in the loop.
         """
         segments_world = np.asarray(segments_world, dtype=float)
-        fit = None
-        if stroke_width_m is not None:
-            fit = self._locate_pattern(segments_world, stroke_width_m)
-            if fit is not None:
-                segments_world = fit.apply(segments_world)
-                planes_world = np.tile([0.0, 0.0, 1.0, -fit.plane_down_m], (len(segments_world), 1))
+        with self._reference_lock:  # a goal asked for meanwhile is queued after this reference
+            fit = None
+            if stroke_width_m is not None:
+                fit = self._locate_pattern(segments_world, stroke_width_m)
+                if fit is not None:
+                    segments_world = fit.apply(segments_world)
+                    planes_world = np.tile(
+                        [0.0, 0.0, 1.0, -fit.plane_down_m], (len(segments_world), 1)
+                    )
+            return self._queue_reference(segments_world, planes_world, fit)
+
+    def _queue_reference(self, segments_world, planes_world, fit) -> Future:
+        """Queue tracking ``segments_world`` on the loop (``fit``: where they were found)."""
 
         def apply() -> int:
             self._require_not_flying()
@@ -893,7 +903,8 @@ class Runtime:
     def set_goal(self, position_ned_m: np.ndarray, yaw: float, description: str = "") -> Future:
         """Set the goal pose; the goal lines are the reference lines seen from there."""
         pos = np.asarray(position_ned_m, dtype=float)
-        return self.call(lambda: self._set_goal_now(pos, float(yaw), description))
+        with self._reference_lock:
+            return self.call(lambda: self._set_goal_now(pos, float(yaw), description))
 
     def _set_goal_now(self, pos: np.ndarray, yaw: float, description: str) -> np.ndarray:
         self._require_not_flying()
@@ -985,7 +996,8 @@ class Runtime:
                 )
             return self._set_goal_now(pos, goal_yaw, mode)
 
-        return self.call(apply)
+        with self._reference_lock:
+            return self.call(apply)
 
     def _require_not_flying(self) -> None:
         if (

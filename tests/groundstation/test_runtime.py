@@ -426,3 +426,36 @@ def test_reference_segments_lie_on_the_reference_lines_when_the_vehicle_tilts():
     assert np.abs(d).max() < 1e-6, d
     level = rt.pixel_segments(seg, replace(st, roll=0.0, pitch=0.0))
     assert np.abs(level - rt.pixel_segments(seg, st)).max() > 10.0  # the tilt moved them
+
+
+def test_a_goal_asked_for_while_the_pattern_is_found_is_kept(monkeypatch):
+    """The pattern's fit takes ~0.5 s in the caller's thread; a goal from another dashboard
+    callback meanwhile is queued after the new reference (which resets the goal), not before."""
+    import threading
+
+    rt, world = station()
+    seg = world.pattern.tracked_segments_m
+    fitting = threading.Event()
+
+    def slow_fit(*_args):
+        fitting.set()
+        time.sleep(0.3)
+        return None
+
+    monkeypatch.setattr(rt, "_locate_pattern", slow_fit)
+    rt.start()
+    try:
+        planes = np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))
+        ref: list = []
+        thread = threading.Thread(
+            target=lambda: ref.append(rt.set_reference(seg, planes, stroke_width_m=0.045))
+        )
+        thread.start()
+        assert fitting.wait(5)
+        goal = rt.set_goal(np.array([0.0, 0.0, -1.0]), 0.2, "meanwhile")
+        thread.join(5)
+        ref[0].result(5)
+        goal.result(5)
+        assert rt.goal is not None and rt.goal.description == "meanwhile"
+    finally:
+        rt.stop()
