@@ -249,10 +249,13 @@ class Runtime:
         from evtau.tracking.synthetic import MovingSegments, square_pattern
 
         t0 = time.perf_counter()
-        scene = MovingSegments(square_pattern(50.0), camera=self.camera)
+        square = square_pattern(50.0)
+        scene = MovingSegments(square, camera=self.camera)
         lines = scene.lines_at(0.0)
         events = scene.events(0.05, rate_per_line_hz=20_000.0, noise_rate_hz=2_000.0)
-        LineTracker.from_config(self.config, lines).process(events)
+        segments_px = scene.segments_at(0.0) + np.array([self.camera.cx, self.camera.cy])
+        for segments in (None, segments_px):  # picked lines; a pattern's strokes
+            LineTracker.from_config(self.config, lines, segments_px=segments).process(events)
         state = VehicleState(
             position_ned_m=np.array([0.0, 0.0, -2.0]), link_ok=True, telemetry_age_s=0.0
         )

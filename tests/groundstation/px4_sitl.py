@@ -9,8 +9,12 @@ Where the folder is absent the PX4 tests are skipped, saying where it was looked
 from __future__ import annotations
 
 import os
+import select
 import shutil
+import socket
 import subprocess
+import threading
+import time
 from pathlib import Path
 
 SITL_DIR = Path(
@@ -77,3 +81,48 @@ def logs_our_topics(run_dir: Path) -> bool:
     """Whether PX4's logger took :data:`LOGGED_TOPICS` (it said so in px4.log)."""
     log = run_dir / "run" / "px4.log"
     return "topics from logger_topics.txt" in log.read_text(errors="replace")
+
+
+class LinkCutter:
+    """A UDP relay between PX4 SITL and a station that can drop the link both ways.
+
+    PX4 sends its MAVLink to 127.0.0.1:14540; the relay takes that port and forwards to the
+    station at ``udpin://127.0.0.1:<station_port>``, and the station's replies back to PX4's
+    port. ``cut(seconds)`` drops every datagram for that long, as a radio out of range does."""
+
+    def __init__(self, station_port: int, px4_port: int = 14540) -> None:
+        self.station = ("127.0.0.1", station_port)
+        self._px4_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._px4_side.bind(("0.0.0.0", px4_port))
+        self._station_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._station_side.bind(("127.0.0.1", 0))
+        self._px4_addr = None
+        self._cut_until = 0.0
+        self._stop = threading.Event()
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, name="link-cutter", daemon=True)
+        self._thread.start()
+
+    def cut(self, seconds: float) -> None:
+        self._cut_until = time.monotonic() + seconds
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self._px4_side.close()
+        self._station_side.close()
+
+    def _run(self) -> None:
+        socks = [self._px4_side, self._station_side]
+        while not self._stop.is_set():
+            ready, _, _ = select.select(socks, [], [], 0.05)
+            for s in ready:
+                data, addr = s.recvfrom(65535)
+                if time.monotonic() < self._cut_until:
+                    self.dropped += 1
+                    continue
+                if s is self._px4_side:
+                    self._px4_addr = addr
+                    self._station_side.sendto(data, self.station)
+                elif self._px4_addr is not None:
+                    self._px4_side.sendto(data, self._px4_addr)

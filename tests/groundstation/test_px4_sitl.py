@@ -137,6 +137,53 @@ def test_a_second_connect_is_refused_clearly(px4, flights):
         first.close()
 
 
+def test_a_link_lost_for_a_second_stops_the_maneuver_and_holds(px4, flights):
+    """MAVLink dropped both ways for 1 s mid-maneuver (a relay between PX4 and the station):
+    the station stops commanding and says why, and once the link is back the vehicle holds.
+    Analytic lines: this is about the link, not the tracker."""
+    from px4_peer import free_udp_port
+
+    from groundstation.app import build_station
+    from groundstation.maneuver import ManeuverState
+    from groundstation.oracle import OracleTracker
+
+    port = free_udp_port()
+    relay = px4_sitl.LinkCutter(port)
+    config = load_config(config_dir() / PX4_PROFILE)
+    rt, source = build_station(config, f"udpin://127.0.0.1:{port}")
+    vehicle = rt.vehicle
+    try:
+        rt.warm_up()
+        vehicle.connected.result(timeout=TIMEOUT_S)
+        wait_for(lambda: np.isfinite(vehicle.state().position_ned_m).all(), "home")
+        start = np.array([0.0, 0.0, -2.5])
+        vehicle.goto(start, vehicle.state().yaw).result(timeout=20)
+        wait_for(lambda: np.linalg.norm(vehicle.state().position_ned_m - start) < 0.2, "start")
+        rt.start()
+        seg = source.pattern.tracked_segments_m
+        rt.set_reference(seg, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))).result(10)
+        rt.call(lambda: setattr(rt, "tracker", OracleTracker(source))).result(10)
+        s = vehicle.state()
+        rt.set_goal(s.position_ned_m + np.array([0.0, 0.0, 1.0]), s.yaw + 0.2, "link").result(10)
+        wait_for(lambda: rt.maneuver.state == ManeuverState.READY, f"ready ({rt.maneuver.reason})")
+        rt.launch().result(10)
+        wait_for(lambda: rt.maneuver.state == ManeuverState.RUNNING, "running")
+        time.sleep(0.5)
+        relay.cut(1.0)
+        t_cut = time.monotonic()
+        wait_for(lambda: rt.maneuver.state == ManeuverState.ABORTED, "the abort", 2.0)
+        assert time.monotonic() - t_cut < 1.0  # the state went stale: 0.3 s, not the whole cut
+        assert "vehicle state" in rt.maneuver.reason or "link" in rt.maneuver.reason
+        assert not rt.command.any()
+        wait_for(lambda: vehicle.state().flight_mode == "HOLD", "HOLD after the link is back", 10)
+        assert relay.dropped > 0 and not vehicle.state().offboard
+    finally:
+        rt.stop()
+        source.close()
+        vehicle.close()
+        relay.close()
+
+
 _STREAMER = textwrap.dedent(
     f"""
     import sys, time
