@@ -176,7 +176,8 @@ def test_a_link_lost_for_a_second_stops_the_maneuver_and_holds(px4, flights):
         assert "vehicle state" in rt.maneuver.reason or "link" in rt.maneuver.reason
         assert not rt.command.any()
         wait_for(lambda: vehicle.state().flight_mode == "HOLD", "HOLD after the link is back", 10)
-        assert relay.dropped > 0 and not vehicle.state().offboard
+        wait_for(lambda: not vehicle.state().offboard, "the link to see offboard ended", 5)
+        assert relay.dropped > 0
     finally:
         rt.stop()
         source.close()
