@@ -159,6 +159,10 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
     return out
 
 
+_LOOP_WAIT_S = 30.0
+"""How long the headless flight waits for the control loop to take an intent."""
+
+
 def _wait(pred, timeout_s: float, poll_s: float = 0.05) -> bool:
     """Poll ``pred`` until it holds (True) or ``timeout_s`` of wall clock passed (False)."""
     t0 = time.monotonic()
@@ -241,15 +245,22 @@ def fly_mavsdk(
         if not _wait(seeing, 30):
             return {"state": "idle", "error": f"no events from the camera: {source.error}"}
         time.sleep(0.3)
-        rt.set_reference(
-            seg,
-            np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1)),
-            stroke_width_m=source.pattern.tracked_width_m,
-        ).result(10)
-        if oracle:
-            from groundstation.oracle import OracleTracker
+        try:
+            rt.set_reference(
+                seg,
+                np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1)),
+                stroke_width_m=source.pattern.tracked_width_m,
+            ).result(_LOOP_WAIT_S)
+            if oracle:
+                from groundstation.oracle import OracleTracker
 
-            rt.call(lambda: setattr(rt, "tracker", OracleTracker(source))).result(10)
+                rt.call(lambda: setattr(rt, "tracker", OracleTracker(source))).result(_LOOP_WAIT_S)
+        except TimeoutError:
+            return {
+                "state": "idle",
+                "error": f"the control loop did not take the pattern within {_LOOP_WAIT_S:g} s "
+                f"(it ran at ×{rt._rates.realtime_factor:.2f} real time)",
+            }
         time.sleep(spec.warmup_s)
         center = rt.reference_segments.reshape(-1, 3).mean(axis=0)
         goal = np.array(

@@ -59,6 +59,7 @@ def flying():
     finally:
         if "rt" in locals():
             rt.stop()
+            source.close()  # the camera's process
         vehicle.close()
         peer.stop()
 
