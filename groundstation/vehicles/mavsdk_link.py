@@ -9,13 +9,13 @@ vehicle.
 Decisions written down here:
 
 - Telemetry streams are consumed by one task each that keeps only the newest sample, so nothing
-  queues up while nobody reads.
+  queues up while nobody reads. Angular velocity comes from ATTITUDE (the attitude stream), height
+  above ground from ALTITUDE's bottom clearance, else from the altitude above home.
 - Positions are reported in the station's world frame: NED with its origin on the ground at the
   vehicle's home (PX4's ``HOME_POSITION``), not PX4's local origin, which EKF2 leaves anywhere
   from 0 to 2.6 m above the ground at each boot. Until home is heard the position is NaN (the
   state is not usable, and the preflight refuses). Home is held while offboard is active: PX4
-  re-homes only on arming, and a home that moved mid-maneuver would move the goal with it. Angular velocity comes from ATTITUDE (the attitude stream), height
-  above ground from ALTITUDE's bottom clearance, else from the altitude above home.
+  re-homes only on arming, and a home that moved mid-maneuver would move the goal with it.
 - Ground truth, where the autopilot has it (PX4 SITL: SIH's ``HIL_STATE_QUATERNION``, asked for
   at ``truth_rate_hz``; the ground's altitude is SIH's ``SIH_LOC_H0``): :meth:`true_state` gives
   it in the same world frame (north/east from home, down from the ground), ``None`` elsewhere.
@@ -97,6 +97,21 @@ _STATE_STREAMS = ("position_velocity_ned", "attitude_euler")
 
 _EARTH_RADIUS_M = 6_371_000.0
 """Mean Earth radius: north/east from latitude/longitude differences (metres around home)."""
+
+
+def _north_east_from_global(lat_deg: float, lon_deg: float, home) -> tuple[float, float]:
+    """North/east (m) of a latitude/longitude from home (lat, lon, …), flat Earth around it."""
+    north = math.radians(lat_deg - home[0]) * _EARTH_RADIUS_M
+    east = math.radians(lon_deg - home[1]) * _EARTH_RADIUS_M * math.cos(math.radians(home[0]))
+    return north, east
+
+
+def _global_from_north_east(north_m: float, east_m: float, home) -> tuple[float, float]:
+    """The inverse of :func:`_north_east_from_global`: (lat, lon) in degrees."""
+    lat = home[0] + math.degrees(north_m / _EARTH_RADIUS_M)
+    lon = home[1] + math.degrees(east_m / (_EARTH_RADIUS_M * math.cos(math.radians(home[0]))))
+    return lat, lon
+
 
 _SEVERITY = {
     StatusTextType.DEBUG: "info",
@@ -265,9 +280,7 @@ class MavsdkVehicle:
             return None
         rx_s, f = truth
         est = self.state()
-        lat, lon = f["lat"] * 1e-7, f["lon"] * 1e-7
-        north = math.radians(lat - home[0]) * _EARTH_RADIUS_M
-        east = math.radians(lon - home[1]) * _EARTH_RADIUS_M * math.cos(math.radians(home[0]))
+        north, east = _north_east_from_global(f["lat"] * 1e-7, f["lon"] * 1e-7, home)
         R = matrix_from_quaternion(f["attitude_quaternion"])
         roll, pitch, yaw = euler_from_matrix(R)
         height = f["alt"] * 1e-3 - ground
@@ -338,8 +351,7 @@ class MavsdkVehicle:
                 raise self._fail("goto refused: no home position heard yet")
             if offboard:
                 raise self._fail("goto refused: offboard is active (abort first)")
-            lat = home[0] + math.degrees(p[0] / _EARTH_RADIUS_M)
-            lon = home[1] + math.degrees(p[1] / (_EARTH_RADIUS_M * math.cos(math.radians(home[0]))))
+            lat, lon = _global_from_north_east(p[0], p[1], home)
             await action.goto_location(lat, lon, home[2] - p[2], math.degrees(yaw))
 
         return self._submit(self._act(f"go to NED {np.round(p, 2)} m", goto))
