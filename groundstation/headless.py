@@ -280,7 +280,12 @@ def fly_mavsdk(
         try:
             rt.launch().result(10)
         except ValueError as exc:
-            return {"state": rt.maneuver.state.value, "error": str(exc)}
+            rt._take_messages()  # the operator's view of why, as a flown summary has it
+            return {
+                "state": rt.maneuver.state.value,
+                "error": str(exc),
+                "messages": list(rt._messages)[-20:],
+            }
         Tg = rt.guidance.Tg_s
         at_tg = true_at_tg = None
         _wait(lambda: rt.maneuver.state != ManeuverState.READY, 10, 0.002)

@@ -46,7 +46,8 @@ def flights(px4):
     """The default maneuver (Tg = 3 s, 1.5 m descent, 20° yaw) flown headless on PX4 with the
     real tracker, with the PX4 profile `--connect` brings: the JSON summaries of up to ATTEMPTS
     flights, until one is done. On this build 2 of 3 were done: the others stopped safely with
-    "tracker lost" while PX4's attitude wobbled (the closing note of issue 17 says more)."""
+    "tracker lost" while PX4's attitude wobbled, and one in a later run was refused at launch with
+    2 healthy lines (the closing note of issue 17 says more)."""
     config = load_config(config_dir() / PX4_PROFILE)
     out = []
     for _ in range(ATTEMPTS):
@@ -59,12 +60,17 @@ def flights(px4):
     return out
 
 
+def launched(flights):
+    """The flights the preflight let go (a refused one has no figures); the last is done."""
+    return [f for f in flights if "realtime_factor" in f]
+
+
 def test_the_world_frame_is_on_the_ground_under_home(flights):
     """PX4's local origin is 0–2.6 m above the ground; positions are from home on the ground, so
     the camera saw the pattern below it, and the estimate, through the pattern found in the
     events, put the vehicle within 0.5 m of SIH's truth at launch (with the origin in the air,
     1–2.6 m off)."""
-    for f in flights:
+    for f in launched(flights):
         assert any("home at PX4 local NED" in m for m in f["messages"]), f["messages"]
         assert f["camera_truth"], "the camera renders SIH's truth on SITL"
         assert f["launch_position_error_m"] <= 0.5, f
@@ -72,7 +78,7 @@ def test_the_world_frame_is_on_the_ground_under_home(flights):
 
 def test_the_loop_keeps_real_time_beside_px4(flights):
     """Measured on the wall clock over each maneuver, PX4 and the camera on the same cores."""
-    for f in flights:
+    for f in launched(flights):
         assert f["realtime_factor"] >= 0.95, f
         assert f["command_rate_hz"] >= 300.0, f
 
@@ -80,7 +86,7 @@ def test_the_loop_keeps_real_time_beside_px4(flights):
 def test_px4_received_the_setpoints_without_gaps(px4, flights):
     """From PX4's own ULog (its newest offboard window: the last flight), the setpoints as its
     MAVLink receiver took them."""
-    f = flights[-1]
+    f = launched(flights)[-1]  # the newest offboard window is the last launched flight's
     assert px4_sitl.logs_our_topics(px4), "PX4's logger did not take logger_topics.txt"
     assert "px4_log_error" not in f, f.get("px4_log_error")
     assert f["setpoint_gap_max_ms"] < 100.0, f
@@ -93,8 +99,10 @@ def test_the_maneuver_reaches_the_goal_on_px4(flights):
     The bounds guard against the failures of issue 17, not the paper's 10 cm: not met yet."""
     done = [f for f in flights if f["state"] == "done"]
     assert done, [(f["state"], f["reason"]) for f in flights]
-    for f in flights:
-        assert f["state"] in ("done", "aborted"), f
+    for f in flights:  # aborted by a safety check, or refused by the preflight, both named
+        assert f["state"] in ("done", "aborted") or f.get("error", "").startswith(
+            "cannot launch"
+        ), f
     # measured on this build: 3.6–33 cm at Tg, 4–25 cm settled; with the pattern in the air (the
     # local origin) or the camera on the loop's thread it was 0.9–1.9 m, or never launched
     f = done[0]
