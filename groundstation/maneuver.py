@@ -77,8 +77,9 @@ class Facts:
     telemetry_age_s: float = float("inf")
     """Age of the vehicle's state (the older of position/velocity and attitude; inf: none yet)."""
     realtime_factor: float = float("nan")
-    """Loop: stream seconds processed per wall-clock second over the last second (NaN: lockstep,
-    simulated time, no wall clock to keep)."""
+    """Loop: stream seconds processed per wall-clock second over the last second (NaN: a
+    simulated world, which waits for the loop — lockstep or paced — so there is no wall clock to
+    keep)."""
     step_late_s: float = 0.0
     """Loop: the latest a step finished after its schedule over the last second, s."""
 
@@ -182,7 +183,7 @@ def _realtime_check(facts: Facts, limits: LimitsConfig) -> Check:
     watchdog."""
     rf, late = facts.realtime_factor, facts.step_late_s
     if not np.isfinite(rf):
-        return Check("real_time", True, "lockstep: simulated time")
+        return Check("real_time", True, "simulated time: the world waits for the loop")
     if rf <= 0.0:
         return Check("real_time", False, "measuring the loop's pace (its first second)")
     late_max = limits.watchdog_s / 2

@@ -20,6 +20,7 @@ import collections
 import dataclasses
 import itertools
 import json
+import math
 import queue
 import sys
 import threading
@@ -81,6 +82,14 @@ class EventSource(Protocol):
     def now(self) -> float:
         """The source's clock, s (sim time, or monotonic time for live sources)."""
         ...
+
+
+def is_live(source: EventSource) -> bool:
+    """Whether the source's clock is the world's (a camera, or a camera riding a vehicle outside
+    this process): a loop that falls behind it acts on old events. A simulation's clock advances
+    with the loop, so a slow loop only slows the simulated world. Sources say so by a ``live``
+    attribute (default False)."""
+    return bool(getattr(source, "live", False))
 
 
 @dataclass(frozen=True)
@@ -357,8 +366,11 @@ class Runtime:
         self._wall0 = time.monotonic()
         self._t0 = self.source.now()
         t = self._t0
+        intents_s = step_s = 0.0  # the last iteration's parts (said when it falls behind)
         while not self._stop.is_set():
+            w0 = time.monotonic()
             self._drain_intents()
+            intents_s = time.monotonic() - w0
             t += self.packet_s
             if self.paced:
                 delay = (t - self._t0) - (time.monotonic() - self._wall0)
@@ -368,12 +380,14 @@ class Runtime:
                     # fell behind by more than 0.5 s: move the schedule to now rather than
                     # catch up in a burst (a shorter lag is caught up)
                     self._t0 += delay
-                    self._warn_behind(-delay)
+                    self._warn_behind(-delay, intents_s, step_s)
+            w0 = time.monotonic()
             try:
                 self.step(t)
             except Exception as exc:  # noqa: BLE001 - the loop must go on, safely
                 self._fail_safe(f"runtime step failed: {exc!r}")
                 traceback.print_exc()
+            step_s = time.monotonic() - w0
             if self.paced:
                 # how far behind its schedule the step finished (the bench reads these)
                 self.lateness_s.append((time.monotonic() - self._wall0) - (t - self._t0))
@@ -389,8 +403,9 @@ class Runtime:
             except Exception as exc:  # noqa: BLE001 - handed to the caller through the future
                 fut.set_exception(exc)
 
-    def _warn_behind(self, lag_s: float) -> None:
-        """Tell the operator (at most once a minute) that the loop cannot keep real time."""
+    def _warn_behind(self, lag_s: float, intents_s: float, step_s: float) -> None:
+        """Tell the operator (at most once a minute) that the loop cannot keep real time, and
+        how long the last step and the operator's requests before it took."""
         now = time.monotonic()
         if now - self._behind_warned < 60.0:
             return
@@ -399,9 +414,10 @@ class Runtime:
         pace = f" (×{rf:.2f} real time)" if rf > 0 else ""
         self.log.add(
             "warning",
-            f"the loop fell {lag_s:.1f} s behind the wall clock{pace}: this computer cannot "
-            "keep up with the source and the tracker; a simulation just runs slower, live events "
-            "are processed late",
+            f"the loop fell {lag_s:.1f} s behind the wall clock{pace}; its last step took "
+            f"{step_s * 1e3:.0f} ms and the requests before it {intents_s * 1e3:.0f} ms: this "
+            "computer cannot keep up with the source and the tracker (or stood still); a "
+            "simulation just runs slower, live events are processed late",
         )
 
     def _fail_safe(self, reason: str) -> None:
@@ -578,7 +594,10 @@ class Runtime:
             reaching_tg_s=reaching,
             R_body_cam=self.R_body_cam,
             telemetry_age_s=state.telemetry_age_s,
-            realtime_factor=self._rates.realtime_factor if self.paced else float("nan"),
+            # real time matters where the world does not wait for the loop (maneuver.py)
+            realtime_factor=(
+                self._rates.realtime_factor if self.paced and is_live(self.source) else math.nan
+            ),
             step_late_s=self._recent_lateness(),
         )
 

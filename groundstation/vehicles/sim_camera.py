@@ -91,6 +91,9 @@ class SimCameraSource:
     The camera process starts at the first :meth:`read` (or :meth:`start`); :meth:`close` ends it.
     """
 
+    live = True
+    """The events are on the wall clock the vehicle flies by (runtime.is_live)."""
+
     def __init__(self, config: Config, vehicle: Vehicle, *, pattern=None) -> None:
         self.config = config
         self.sim = Simulation(config, pattern=pattern, aps=False)  # geometry here; renders there

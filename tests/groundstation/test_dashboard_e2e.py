@@ -19,6 +19,7 @@ import pytest
 from groundstation.bench import ARGS, CHROMIUM  # as bench ui does
 
 playwright = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
+PlaywrightTimeoutError = playwright.TimeoutError
 if not Path(CHROMIUM).exists():
     pytest.skip(
         "Debian's chromium is not installed (apt-get install chromium)", allow_module_level=True
@@ -111,8 +112,8 @@ class Page:
         SHOTS.mkdir(parents=True, exist_ok=True)
         self.page.screenshot(path=str(SHOTS / f"{name}.png"))
 
-    def click(self, name):
-        self.page.get_by_role("button", name=name).first.click()
+    def click(self, name, timeout_ms=30000):
+        self.page.get_by_role("button", name=name).first.click(timeout=timeout_ms)
 
     def close(self):
         self.page.close()
@@ -299,7 +300,12 @@ def launch(page, station, attempts=3):
             what="Launch enabled",
             explain=lambda: why(station),
         )
-        page.click("Launch")
+        try:
+            # the button can be disabled again between the check and the press (a failing
+            # preflight check): then wait for it once more, saying why
+            page.click("Launch", timeout_ms=2000)
+        except PlaywrightTimeoutError:
+            continue
         try:
             wait_for(lambda: state(station) == "running", timeout=5, what="running")
             return

@@ -48,7 +48,7 @@ def test_all_checks_pass_for_a_good_setup():
         "rotation",
         "real_time",
     } <= set(by_name(checks))
-    assert by_name(checks)["real_time"].detail == "lockstep: simulated time"
+    assert by_name(checks)["real_time"].detail == "simulated time: the world waits for the loop"
 
 
 def test_a_paced_loop_that_keeps_the_wall_clock_may_launch():

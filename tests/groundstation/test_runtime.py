@@ -13,6 +13,7 @@ import pytest
 from evtau.config import load_config
 from evtau.events.dtype import EVENT_DTYPE
 from groundstation.headless import ManeuverSpec, _sweep_notes, fly
+from groundstation.maneuver import preflight_checks
 from groundstation.oracle import OracleTracker
 from groundstation.runtime import Runtime
 from groundstation.vehicles.sim import SimWorld
@@ -298,6 +299,31 @@ def test_a_loop_that_cannot_keep_real_time_tells_the_operator():
         rt.stop()
     assert len(warned) == 1, warned
     assert "cannot keep up" in warned[0]
+
+
+@pytest.mark.parametrize("live", [False, True])
+def test_only_a_live_world_refuses_a_loop_behind_the_wall_clock(live):
+    """A simulated world waits for the loop (a slow machine only slows it): the dashboard on the
+    simulator launches at any pace. A live one (a camera, a vehicle outside) does not: a loop at
+    half speed fails the preflight's real-time check."""
+    cfg = load_config()
+    world = SimWorld(cfg)
+    clock = _SlowClock(world.camera, stall_at_call=-1, stall_s=0.0)
+    clock.live = live
+    rt = Runtime(cfg, clock, world, paced=True)
+    rt.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and rt._rates.realtime_factor <= 0:
+            time.sleep(0.05)
+        facts = rt.call(lambda: rt._facts(world.state())).result(5)
+    finally:
+        rt.stop()
+    check = {c.name: c for c in preflight_checks(facts, cfg.guidance, cfg.limits)}["real_time"]
+    if live:
+        assert facts.realtime_factor < 0.8 and not check.ok, check
+    else:
+        assert np.isnan(facts.realtime_factor) and check.ok, check
 
 
 def test_guidance_values_are_validated_before_they_reach_the_loop():

@@ -124,29 +124,39 @@ def test_headless_maneuver_on_a_mavsdk_vehicle(capsys):
 
     from groundstation.headless import main
 
-    port = free_udp_port()
-    peer = Px4PeerProcess(port).start()
-    try:
-        rc = main(
-            [
-                "--headless",
-                "--connect",
-                f"udpin://127.0.0.1:{port}",
-                "--takeoff",
-                "2.5",
-                "--Tg",
-                "3",
-                "--oracle",
-                "--json",
-                *("--set", "camera.width=116", "--set", "camera.height=87"),
-                *("--set", "camera.fx=73.3", "--set", "camera.fy=73.3"),
-                *("--set", "camera.cx=57.5", "--set", "camera.cy=43.0"),
-            ]
-        )
-    finally:
-        peer.stop()
-    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert rc == 0 and out["state"] == "done", json.dumps(out)
+    flown = []
+    for _ in range(3):
+        port = free_udp_port()
+        peer = Px4PeerProcess(port).start()
+        try:
+            rc = main(
+                [
+                    "--headless",
+                    "--connect",
+                    f"udpin://127.0.0.1:{port}",
+                    "--takeoff",
+                    "2.5",
+                    "--Tg",
+                    "3",
+                    "--oracle",
+                    "--json",
+                    *("--set", "camera.width=116", "--set", "camera.height=87"),
+                    *("--set", "camera.fx=73.3", "--set", "camera.fy=73.3"),
+                    *("--set", "camera.cx=57.5", "--set", "camera.cy=43.0"),
+                ]
+            )
+        finally:
+            peer.stop()
+        out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        flown.append(out)
+        if rc == 0 and out["state"] == "done":
+            break
+        # A CI host that stands still for seconds (seen: a 19 s stall of the whole process, the
+        # peer and MAVSDK's callbacks with it) must end the flight safely, and only that may
+        # fail it: the loop said it fell behind, the stalled stream aborted the maneuver.
+        stood_still = any("behind the wall clock" in m for m in out.get("messages", []))
+        assert out["state"] == "aborted" and stood_still, json.dumps(out)
+    assert out["state"] == "done", json.dumps(flown)
     # the peer follows commands almost at once, so the goal is reached closely; fresh commands
     # at least as often as the 50 Hz setpoint stream sends them (the loop paces the simulated
     # camera riding the vehicle, which on a slow machine does not keep 500 steps/s)
