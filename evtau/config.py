@@ -237,6 +237,15 @@ class LoopConfig(Section):
         ge=0.25,
         le=20.0,
     )
+    nice: int = param(
+        -10,
+        "Scheduling priority (Linux nice) of the control loop's thread, the vehicle link's and "
+        "the simulated camera's when a live vehicle is flown, so that other work on the computer "
+        "does not make them late; below 0 needs root or CAP_SYS_NICE (refused: normal priority, "
+        "and a warning). 0 leaves them alone; a simulated world never needs it",
+        ge=-20,
+        le=0,
+    )
 
 
 @dataclass(frozen=True)

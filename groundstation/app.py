@@ -41,7 +41,10 @@ def build_station(
     from groundstation.vehicles.sim_camera import SimCameraSource
 
     vehicle = MavsdkVehicle(  # 50 Hz telemetry: the sim camera rides its poses
-        connect, telemetry_rate_hz=50.0, command_timeout_s=config.limits.watchdog_s
+        connect,
+        telemetry_rate_hz=50.0,
+        command_timeout_s=config.limits.watchdog_s,
+        nice=config.loop.nice,
     )
     source = SimCameraSource(config, vehicle)
     return Runtime(config, source, vehicle, paced=True), source

@@ -59,6 +59,7 @@ from groundstation.maneuver import (
     preflight_checks,
     stale_state,
 )
+from groundstation.priority import raise_this_thread
 from groundstation.recorder import Recorder, gap_rows, line_rows, segment_rows, step_row
 from groundstation.snapshots import GapSample, Latest, LineView, Rates, Snapshot
 from groundstation.vehicles.base import MessageLog, Vehicle, VehicleState
@@ -363,6 +364,8 @@ class Runtime:
         return fut
 
     def _run(self) -> None:
+        if is_live(self.source) and (why := raise_this_thread(self.config.loop.nice)):
+            self.log.add("warning", f"control loop: {why}")
         self._wall0 = time.monotonic()
         self._t0 = self.source.now()
         t = self._t0

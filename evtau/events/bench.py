@@ -91,15 +91,29 @@ def _generate(fmt: str, folder: str, n: int) -> str:
     raise ValueError(f"expected a format of {BINARY + ('rpg', 'rosbag')}, got {fmt!r}")
 
 
-def _read(path: str) -> dict:
-    """Stream a file once; runs in a child process."""
+def _read(path: str, decoder: str = "evtau") -> dict:
+    """Stream a file once; runs in a child process. ``decoder="dv"``: an AEDAT4 file decoded by
+    dv-processing, through the same checks (StreamChecks) as evtau's readers."""
     from evtau.events.detect import open_source
+    from evtau.events.source import Chunk, StreamChecks
 
     t = time.perf_counter()
     n = 0
-    with open_source(path, sensor_size=_SENSOR) as source:
-        for packet in source:
-            n += len(packet)
+    if decoder == "dv":
+        import dv_processing as dv
+
+        rec = dv.io.MonoCameraRecording(path)
+        checks = StreamChecks(path, tuple(rec.getEventResolution()), 10_000, 100_000, None)
+        while (batch := rec.getNextEventBatch()) is not None:
+            a = batch.numpy()
+            chunk = Chunk(a["timestamp"].astype(np.int64), a["x"], a["y"], a["polarity"], str)
+            n += sum(len(pk) for pk in checks.feed(chunk))
+        n += sum(len(pk) for pk in checks.flush())
+    else:
+        size = _SENSOR if path.endswith((".txt", ".npy")) else None
+        with open_source(path, sensor_size=size) as source:
+            for packet in source:
+                n += len(packet)
     dt = time.perf_counter() - t
     return {
         "events": n,
@@ -116,23 +130,64 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--formats", default="npy,npz,hdf5,aedat4,rpg,rosbag", help="comma-separated"
     )
+    parser.add_argument(
+        "--aedat4", metavar="FILE", help="also read this AEDAT4 recording, by evtau and by dv"
+    )
     parser.add_argument("--json", action="store_true", help="end with one JSON object")
     parser.add_argument("--_read", help=argparse.SUPPRESS)
+    parser.add_argument("--_decoder", default="evtau", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args._read:
-        print(json.dumps(_read(args._read)))
+        print(json.dumps(_read(args._read, args._decoder)))
         return 0
     if args.events < 1:
         print(f"error: --events must be ≥ 1, got {args.events}", file=sys.stderr)
         return 2
     formats = [f for f in args.formats.split(",") if f]
-    from evtau.events.aedat4 import decoder_available
+    try:
+        import dv_processing  # noqa: F401 - writes the AEDAT4 file, and reads it beside evtau
+
+        have_dv = True
+    except ImportError:
+        have_dv = False
 
     results, skipped = {}, {}
+
+    def run(name: str, fmt: str, path: str, decoder: str = "evtau", gen_s: float = 0.0) -> bool:
+        out = subprocess.run(
+            [sys.executable, "-m", "evtau.events.bench", "--_read", path, "--_decoder", decoder],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if out.returncode != 0:
+            print(
+                f"error: reading {name} failed: {out.stderr.strip().splitlines()[-1:]}",
+                file=sys.stderr,
+            )
+            return False
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        r.update(format=fmt, bytes=os.path.getsize(path), generate_s=gen_s)
+        results[name] = r
+        print(
+            f"{name:<12} {r['events']:>12,} ev  {r['bytes'] / 1e6:9.1f} MB  "
+            f"{r['events'] / r['seconds'] / 1e6:8.1f} M ev/s  peak RSS {r['peak_rss_mb']:7.1f} MB",
+            flush=True,
+        )
+        return True
+
+    if args.aedat4:
+        if not os.path.isfile(args.aedat4):
+            print(f"error: --aedat4 {args.aedat4}: no such file", file=sys.stderr)
+            return 2
+        if not run("file", "aedat4", args.aedat4):
+            return 1
+        if have_dv and not run("file_dv", "aedat4", args.aedat4, "dv"):
+            return 1
     with tempfile.TemporaryDirectory(prefix="evtau-bench-io-") as folder:
         for fmt in formats:
-            if fmt == "aedat4" and not decoder_available():
-                skipped[fmt] = "dv-processing not installed"
+            if fmt == "aedat4" and not have_dv:
+                skipped[fmt] = "dv-processing (its writer makes the file) not installed"
                 continue
             if fmt == "rosbag":
                 try:
@@ -144,30 +199,19 @@ def main(argv: list[str] | None = None) -> int:
             t = time.perf_counter()
             path = _generate(fmt, folder, n)
             gen_s = time.perf_counter() - t
-            out = subprocess.run(
-                [sys.executable, "-m", "evtau.events.bench", "--_read", path],
-                capture_output=True,
-                text=True,
-                check=False,
-            )
-            if out.returncode != 0:
-                print(
-                    f"error: reading {fmt} failed: {out.stderr.strip().splitlines()[-1:]}",
-                    file=sys.stderr,
-                )
+            if not run(fmt, fmt, path, gen_s=gen_s):
                 return 1
-            r = json.loads(out.stdout.strip().splitlines()[-1])
-            r.update(format=fmt, bytes=os.path.getsize(path), generate_s=gen_s)
-            results[fmt] = r
-            print(
-                f"{fmt:<8} {r['events']:>12,} ev  {r['bytes'] / 1e6:9.1f} MB  "
-                f"{r['events'] / r['seconds'] / 1e6:8.1f} M ev/s  peak RSS {r['peak_rss_mb']:7.1f} MB",
-                flush=True,
-            )
+            if fmt == "aedat4" and not run("aedat4_dv", fmt, path, "dv"):
+                return 1
             os.remove(path) if os.path.isfile(path) else None
+    mev = {f: r["events"] / r["seconds"] / 1e6 for f, r in results.items()}
+    ratio = {  # evtau's AEDAT4 reader against dv-processing's, same file, same checks
+        k: mev[k] / mev[k + "_dv"] for k in ("aedat4", "file") if k in mev and k + "_dv" in mev
+    }
     summary = {
         "events": args.events,
-        "throughput_mev_s": {f: r["events"] / r["seconds"] / 1e6 for f, r in results.items()},
+        "aedat4_vs_dv": ratio,
+        "throughput_mev_s": mev,
         "peak_rss_mb": max((r["peak_rss_mb"] for r in results.values()), default=None),
         "peak_rss_mb_by_format": {f: r["peak_rss_mb"] for f, r in results.items()},
         "events_by_format": {f: r["events"] for f, r in results.items()},

@@ -20,7 +20,7 @@ FORMATS = {
     "npy": "numpy .npy, structured t/x/y/p or (N, 4)",
     "npz": "numpy .npz with t, x, y, p arrays",
     "hdf5": "HDF5, DSEC events/{t,x,y,p} + ms_to_idx or plain t, x, y, p",
-    "aedat4": "AEDAT4 (iniVation DV), via dv-processing",
+    "aedat4": "AEDAT4 (iniVation DV), evtau's own bounded reader",
     "rosbag": "ROS 1 .bag / ROS 2 bag folder with dvs_msgs/EventArray, via rosbags",
     "davis": "live DAVIS camera, via dv-processing",
 }

@@ -14,6 +14,8 @@ Either way memory stays bounded by the chunk size.
 
 from __future__ import annotations
 
+import io
+import math
 import os
 import struct
 import zipfile
@@ -33,16 +35,39 @@ from evtau.events.source import Calibration
 __all__ = ["NpySource", "NpzSource"]
 
 
+_MAX_NPY_HEADER = 1 << 16
+"""A .npy header is a short dict literal (numpy itself refuses more than 10 000 bytes)."""
+
+
 def _read_npy_header(f, path: str, where: str) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """(shape, fortran order, dtype) from the header at ``f``, left positioned after it.
+
+    The header's length is read and checked here, before numpy reads that many bytes: numpy's
+    own reader would first read whatever a corrupt length says (issue 22: 660 MB for a 4 kB
+    file)."""
+    start = f.tell()
+    magic = f.read(8)
+    if len(magic) < 8 or magic[:6] != b"\x93NUMPY" or magic[6] not in (1, 2, 3):
+        raise EventFileError(path, where, "not a .npy file (no \\x93NUMPY magic of version 1-3)")
+    width = 2 if magic[6] == 1 else 4
+    raw = f.read(width)
+    n = int.from_bytes(raw, "little") if len(raw) == width else -1
+    if not 0 < n <= _MAX_NPY_HEADER:
+        raise EventFileError(path, where, f"not a valid .npy header: its length is {n} bytes")
+    body = f.read(n)
+    if len(body) < n:
+        raise EventFileError(path, where, "not a valid .npy header: the file ends inside it")
     try:
-        version = np.lib.format.read_magic(f)
+        header = io.BytesIO(magic + raw + body)
+        version = np.lib.format.read_magic(header)
         if version == (1, 0):
-            return np.lib.format.read_array_header_1_0(f)
-        return np.lib.format.read_array_header_2_0(f)
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(header)
+        else:
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(header)
     except Exception as exc:  # noqa: BLE001 - numpy's header parser raises tokenize/syntax errors too
-        if isinstance(exc, EventFileError):
-            raise
         raise EventFileError(path, where, f"not a valid .npy header: {exc}") from exc
+    f.seek(start + len(magic) + width + n)
+    return shape, fortran, dtype
 
 
 def _columns_of(arr, path: str, where: str) -> dict:
@@ -79,7 +104,7 @@ class NpySource(ColumnSource):
             raise EventFileError(path, "", f"cannot open: {exc.strerror or exc}") from exc
         if fortran and len(shape) > 1:
             raise EventFileError(path, "header", "Fortran-ordered 2-D arrays are not supported")
-        n_items = int(np.prod(shape)) if shape else 1
+        n_items = math.prod(int(v) for v in shape)  # Python ints: no overflow
         need = offset + n_items * dtype.itemsize
         if size < need:
             raise EventFileError(

@@ -386,8 +386,13 @@ class EventSource(abc.ABC):
             self.reorder_max_events,
             self._start_t_us,
         )
-        for chunk in self._chunks(self._start_t_us):
-            yield from checks.feed(chunk)
+        try:
+            for chunk in self._chunks(self._start_t_us):
+                yield from checks.feed(chunk)
+        except EventFileError:
+            # the events before the damage are good: deliver those held back for reordering
+            yield from checks.flush()
+            raise
         yield from checks.flush()
         if checks.n_in == 0 and self._start_t_us is None and self.seekable:
             raise EventFileError(self.path, "", "the file holds no events")

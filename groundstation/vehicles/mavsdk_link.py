@@ -62,6 +62,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import StatusTextType, TelemetryAsync, TelemetryError
 
 from evtau.geometry.frames import euler_from_matrix, matrix_from_quaternion
+from groundstation.priority import raise_this_thread
 from groundstation.vehicles.base import (
     Message,
     MessageLog,
@@ -170,6 +171,7 @@ class MavsdkVehicle:
         link_timeout_s: float = 1.0,
         command_timeout_s: float = 0.2,
         truth_rate_hz: float = 100.0,
+        nice: int = 0,
     ) -> None:
         for key, value in (
             ("setpoint_rate_hz", setpoint_rate_hz),
@@ -189,6 +191,8 @@ class MavsdkVehicle:
         self._connect_timeout_s = connect_timeout_s
         self._link_timeout_s = link_timeout_s
         self._command_timeout_s = command_timeout_s
+        self._nice = int(nice)
+        """The link thread's priority (groundstation/priority.py); MAVSDK's threads inherit it."""
         self._log = MessageLog()
         self._lock = threading.Lock()
         self._command = _ZERO
@@ -395,6 +399,8 @@ class MavsdkVehicle:
     # ---- loop thread -------------------------------------------------------------------------
 
     def _run_loop(self) -> None:
+        if why := raise_this_thread(self._nice):
+            self._log.add("warning", f"vehicle link: {why}")
         asyncio.set_event_loop(self._loop)
         # MAVSDK's asyncio wrapper runs each (blocking) C call in the default executor; a pool of
         # our own keeps a slow action (waiting for its ack) from starving the setpoint stream.

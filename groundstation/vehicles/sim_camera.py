@@ -56,6 +56,7 @@ from evtau.config import Config
 from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.frames import matrix_from_axis_angle, matrix_from_euler, transform_from
 from evtau.sim.simulation import Simulation
+from groundstation.priority import raise_this_thread
 from groundstation.vehicles.base import Vehicle, VehicleState
 
 __all__ = ["SimCameraSource", "body_pose_now"]
@@ -267,6 +268,9 @@ def _camera_process(address: str) -> None:
     and send the events."""
     conn = Client(address, family="AF_UNIX", authkey=sys.stdin.buffer.read(32))
     config, pattern, t0, period_s, T_body_cam = conn.recv()
+    # a camera is hardware: its stand-in must not queue behind other work either (a refusal is
+    # the control loop's to report, which asks the same)
+    raise_this_thread(config.loop.nice)
     try:
         _render_poses(
             conn, Simulation(config, pattern=pattern, aps=False), t0, period_s, T_body_cam

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import time
 from dataclasses import replace
@@ -317,13 +318,18 @@ def test_only_a_live_world_refuses_a_loop_behind_the_wall_clock(live):
         while time.monotonic() < deadline and rt._rates.realtime_factor <= 0:
             time.sleep(0.05)
         facts = rt.call(lambda: rt._facts(world.state())).result(5)
+        nice = os.getpriority(os.PRIO_PROCESS, rt._thread.native_id)
+        warned = [m.text for m in rt.log.drain() if "nice" in m.text]
     finally:
         rt.stop()
     check = {c.name: c for c in preflight_checks(facts, cfg.guidance, cfg.limits)}["real_time"]
     if live:
         assert facts.realtime_factor < 0.8 and not check.ok, check
+        # the live loop's thread asks for priority (loop.nice); only root may have it
+        assert (nice == cfg.loop.nice and not warned) if os.geteuid() == 0 else warned, warned
     else:
         assert np.isnan(facts.realtime_factor) and check.ok, check
+        assert nice == os.getpriority(os.PRIO_PROCESS, 0) and not warned
 
 
 def test_guidance_values_are_validated_before_they_reach_the_loop():

@@ -1,14 +1,13 @@
-"""Bad input: one exception type (EventFileError) naming the file and the position; a fuzz test."""
+"""Bad input: one exception type (EventFileError) naming the file and the position (the fuzzing
+of every reader is in test_fuzz_readers.py)."""
 
 from __future__ import annotations
 
-import shutil
+import tracemalloc
 
 import numpy as np
 import pytest
-from conftest import SENSOR, random_events, write_rpg
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from conftest import SENSOR, random_events
 
 from evtau.events import EventFileError, open_source, write_events
 from evtau.events.rpg import RpgSource
@@ -104,95 +103,100 @@ def test_npz_claiming_an_unknown_zip_version_is_an_event_file_error(tmp_path, ev
         open_source(tmp_path / "v.npz")
 
 
-# -- fuzz: mutate small valid files; only EventFileError (or success) may come out ------------------
-def _valid_files(root):
-    ev = random_events(300, seed=3)
-    files = {
-        "npz": root / "a.npz", "npzc": root / "c.npz", "h5": root / "a.h5", "npy": root / "a.npy",
-    }  # fmt: skip
-    write_events(files["npz"], ev, SENSOR)
-    write_events(files["npzc"], ev, SENSOR, compress=True)
-    write_events(files["h5"], ev, SENSOR)
-    write_events(files["npy"], ev, SENSOR)
-    files["txt"] = root / "rpg" / "events.txt"
-    write_rpg(root / "rpg", ev, extras=False)
-    try:
-        import dv_processing as dv
-
-        files["aedat4"] = root / "a.aedat4"
-        w = dv.io.MonoCameraWriter(
-            str(files["aedat4"]), dv.io.MonoCameraWriter.EventOnlyConfig("t", SENSOR)
-        )
+# -- AEDAT4: evtau's own parser, every length checked (issue 22) ----------------------------------
+def _aedat4(path, n=4000, packets=4, compression="LZ4"):
+    dv = pytest.importorskip("dv_processing", reason="the files are dv-processing's")
+    cfg = dv.io.MonoCameraWriter.EventOnlyConfig("DAVIS346_t", SENSOR)
+    cfg.compression = getattr(dv.CompressionType, compression)
+    w = dv.io.MonoCameraWriter(str(path), cfg)
+    ev = random_events(n, seed=12)
+    for part in np.array_split(ev, packets):
         store = dv.EventStore()
-        for e in ev:
+        for e in part:
             store.push_back(int(e["t"]), int(e["x"]), int(e["y"]), bool(e["p"]))
         w.writeEvents(store)
-        del w
-    except ImportError:
-        pass
-    try:
-        from evtau.events.rosbag import write_bag
-
-        files["bag"] = root / "a.bag"
-        write_bag(files["bag"], np.array_split(ev, 3), SENSOR)
-    except ImportError:
-        pass
-    return {k: v.read_bytes() for k, v in files.items()}, {k: v.suffix for k, v in files.items()}
+    del w
+    return ev
 
 
-@pytest.fixture(scope="module")
-def valid_files(tmp_path_factory):
-    return _valid_files(tmp_path_factory.mktemp("valid"))
+def _packet_offsets(data: bytes) -> list[int]:
+    from evtau.events import aedat4_format as fmt
+
+    n = int.from_bytes(data[len(fmt.MAGIC) : len(fmt.MAGIC) + 4], "little")
+    pos, out = len(fmt.MAGIC) + 4 + n, []
+    for _ in range(4):  # the four event packets (the data table follows)
+        out.append(pos)
+        pos += 8 + int.from_bytes(data[pos + 4 : pos + 8], "little")
+    return out
 
 
-def _mutate(data: bytes, draw, kinds=("flip", "truncate", "garble", "splice")) -> bytes:
-    kind = draw(st.sampled_from(kinds))
-    if kind == "truncate":
-        return data[: draw(st.integers(0, len(data)))]
-    b = bytearray(data)
-    if kind == "flip":
-        for _ in range(draw(st.integers(1, 8))):
-            i = draw(st.integers(0, len(b) - 1))
-            b[i] ^= 1 << draw(st.integers(0, 7))
-        return bytes(b)
-    if kind == "garble":  # replace a stretch (a line, in text) with junk
-        i = draw(st.integers(0, len(b) - 1))
-        junk = draw(
-            st.binary(min_size=1, max_size=40)
-            | st.sampled_from([b"1 2 3", b"x y z w", b"-1 -1 -1 -1", b"\n\n", b"1e999 0 0 0"])
-        )
-        return bytes(b[:i] + junk + b[i + len(junk) :])
-    i, j = sorted(draw(st.lists(st.integers(0, len(b)), min_size=2, max_size=2)))
-    return bytes(b[:i] + b[j:] + b[i:j])  # move a block
+def _without_data_table(data: bytes) -> bytes:
+    """The file with its header's data table offset set to -1 (packets run to the end)."""
+    import struct
+
+    from evtau.events import aedat4_format as fmt
+
+    at = len(fmt.MAGIC) + 4
+    n = int.from_bytes(data[at - 4 : at], "little")
+    fb = fmt._Flat(data[at : at + n], "header")
+    pos, offs = fb.fields(fb.root(b"IOHE"))
+    out = bytearray(data)
+    out[at + pos + offs[1] : at + pos + offs[1] + 8] = struct.pack("<q", -1)
+    return bytes(out)
 
 
-@pytest.mark.parametrize("fmt", ["npz", "npzc", "h5", "npy", "txt", "aedat4", "bag"])
-def test_fuzz_only_event_file_error_escapes(tmp_path, valid_files, fmt):
-    originals, suffixes = valid_files
-    if fmt not in originals:
-        pytest.skip(f"{fmt}: decoder package not installed")
+def test_aedat4_packet_size_past_the_end_is_named_and_what_came_before_is_read(tmp_path):
+    ev = _aedat4(tmp_path / "a.aedat4")
+    data = bytearray((tmp_path / "a.aedat4").read_bytes())
+    third = _packet_offsets(bytes(data))[2]
+    data[third + 4 : third + 8] = (0xFFFFFFF0).to_bytes(4, "little")  # a corrupt size
+    (tmp_path / "a.aedat4").write_bytes(bytes(data))
+    got = []
+    with pytest.raises(EventFileError, match=rf"a\.aedat4, packet 2 \(byte {third}\): its size"):
+        for pk in open_source(tmp_path / "a.aedat4"):
+            got.append(pk)
+    np.testing.assert_array_equal(np.concatenate(got), ev[: 2 * len(ev) // 4])  # none lost
 
-    @settings(
-        max_examples=60, deadline=None, suppress_health_check=list(HealthCheck), database=None
-    )
-    @given(st.data())
-    def run(data):
-        # dv-processing can hang on some flipped bytes inside a compressed packet (a decoder bug
-        # we cannot interrupt in-process), so AEDAT4 is fuzzed with truncation only
-        kinds = ("truncate",) if fmt == "aedat4" else ("flip", "truncate", "garble", "splice")
-        mutated = _mutate(originals[fmt], data.draw, kinds)
-        folder = tmp_path / "m"
-        shutil.rmtree(folder, ignore_errors=True)
-        folder.mkdir()
-        path = folder / ("events.txt" if fmt == "txt" else f"m{suffixes[fmt]}")
-        path.write_bytes(mutated)
-        try:
-            with open_source(path, sensor_size=SENSOR, chunk_events=50) as s:
-                for pk in s:
-                    assert pk["x"].max() < SENSOR[0] and pk["y"].max() < SENSOR[1]
-                    assert set(np.unique(pk["p"])) <= {0, 1}
-                _ = s.t_range_us
-        except EventFileError as exc:
-            assert str(path) in str(exc)
 
-    run()
+@pytest.mark.parametrize("compression", ["LZ4", "ZSTD"])
+def test_aedat4_damaged_compressed_packet_is_refused(tmp_path, compression):
+    _aedat4(tmp_path / "c.aedat4", compression=compression)
+    data = bytearray((tmp_path / "c.aedat4").read_bytes())
+    first = _packet_offsets(bytes(data))[0]
+    for k in range(40, 60):  # garble the middle of the compressed stream
+        data[first + 8 + k] ^= 0x5A
+    (tmp_path / "c.aedat4").write_bytes(bytes(data))
+    with pytest.raises(EventFileError, match=rf"c\.aedat4, (packet 0 \(byte {first}\)|event)"):
+        list(open_source(tmp_path / "c.aedat4"))
+
+
+def test_aedat4_decompression_bomb_is_refused_within_its_bound(tmp_path):
+    """A packet whose few kB inflate to gigabytes stops at the bound, having allocated no more."""
+    import lz4.frame
+
+    from evtau.events import aedat4_format as fmt
+
+    _aedat4(tmp_path / "b.aedat4", packets=1)
+    data = _without_data_table((tmp_path / "b.aedat4").read_bytes())
+    first = _packet_offsets(data)[0]
+    bomb = lz4.frame.compress(b"\0" * (1 << 30))  # 1 GiB of zeros in ~4 MB
+    out = data[: first + 4] + len(bomb).to_bytes(4, "little") + bomb  # the last packet
+    (tmp_path / "b.aedat4").write_bytes(out)
+    tracemalloc.start()
+    with pytest.raises(EventFileError, match=r"b\.aedat4, packet 0 .* decompresses to more than"):
+        list(open_source(tmp_path / "b.aedat4"))
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 2 * fmt.MAX_PACKET_BYTES, peak
+
+
+def test_aedat4_header_lengths_are_checked(tmp_path):
+    _aedat4(tmp_path / "h.aedat4")
+    data = bytearray((tmp_path / "h.aedat4").read_bytes())
+    data[14:18] = (2**31).to_bytes(4, "little")
+    (tmp_path / "h.aedat4").write_bytes(bytes(data))
+    with pytest.raises(EventFileError, match=r"h\.aedat4, the header: a header of 2147483648"):
+        open_source(tmp_path / "h.aedat4")
+    (tmp_path / "n.aedat4").write_bytes(b"#!AER-DAT4.0\r\n")
+    with pytest.raises(EventFileError, match=r"n\.aedat4, the header: the file ends inside"):
+        open_source(tmp_path / "n.aedat4")

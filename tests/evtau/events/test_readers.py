@@ -144,12 +144,14 @@ def test_npz_from_numpy_savez(tmp_path, events):
     )
 
 
-def test_aedat4_via_dv_processing_writer(tmp_path, events):
-    dv = pytest.importorskip(
-        "dv_processing", reason="AEDAT4 needs the optional dv-processing package"
-    )
+@pytest.mark.parametrize("compression", ["LZ4", "ZSTD", "NONE"])
+def test_aedat4_via_dv_processing_writer(tmp_path, events, compression):
+    """evtau's own AEDAT4 reader on files dv-processing wrote, with each compression."""
+    dv = pytest.importorskip("dv_processing", reason="the files are dv-processing's")
     path = str(tmp_path / "r.aedat4")
-    w = dv.io.MonoCameraWriter(path, dv.io.MonoCameraWriter.DAVISConfig("DAVIS346_test", SENSOR))
+    cfg = dv.io.MonoCameraWriter.DAVISConfig("DAVIS346_test", SENSOR)
+    cfg.compression = getattr(dv.CompressionType, compression)
+    w = dv.io.MonoCameraWriter(path, cfg)
     store = dv.EventStore()
     for e in events:
         store.push_back(int(e["t"]), int(e["x"]), int(e["y"]), bool(e["p"]))
@@ -167,6 +169,53 @@ def test_aedat4_via_dv_processing_writer(tmp_path, events):
     t = int(events["t"][2500])
     s.seek(t)
     np.testing.assert_array_equal(read_all(s), events[events["t"] >= t])
+
+
+def test_aedat4_reader_agrees_with_dv_processing(tmp_path):
+    """Events, IMU and frames as dv-processing's own reader gives them, packet for packet."""
+    dv = pytest.importorskip("dv_processing", reason="the reference is dv-processing")
+    from evtau.events.aedat4 import Aedat4Source
+
+    path = str(tmp_path / "d.aedat4")
+    w = dv.io.MonoCameraWriter(path, dv.io.MonoCameraWriter.DAVISConfig("DAVIS346_x", SENSOR))
+    rng = np.random.default_rng(2)
+    ev = random_events(20_000, seed=8)
+    for k, part in enumerate(np.array_split(ev, 7)):
+        store = dv.EventStore()
+        for e in part:
+            store.push_back(int(e["t"]), int(e["x"]), int(e["y"]), bool(e["p"]))
+        w.writeEvents(store)
+        acc, gyro = rng.normal(size=3), rng.normal(size=3) * 50
+        w.writeImu(dv.IMU(int(part["t"][0]), 30.0, *acc, *gyro, 0.0, 0.0, 0.0))
+        img = rng.integers(0, 256, (SENSOR[1], SENSOR[0])).astype(np.uint8)
+        w.writeFrame(dv.Frame(int(part["t"][k % len(part)]), img))
+    del w
+    rec = dv.io.MonoCameraRecording(path)
+    ref = []
+    while (b := rec.getNextEventBatch()) is not None:
+        ref.append(b.numpy())
+    ref = np.concatenate(ref)
+    rec = dv.io.MonoCameraRecording(path)
+    imu_ref = []
+    while (b := rec.getNextImuBatch()) is not None:
+        imu_ref += [(m.timestamp, *m.getAccelerations(), *m.getAngularVelocities()) for m in b]
+    imu_ref = np.array(imu_ref)
+    rec = dv.io.MonoCameraRecording(path)
+    frames_ref = []
+    while (f := rec.getNextFrame()) is not None:
+        frames_ref.append((f.timestamp, np.array(f.image)))
+    s = Aedat4Source(path)
+    got = read_all(s)
+    assert s.camera_name == "DAVIS346_x" and s.sensor_size == SENSOR
+    np.testing.assert_array_equal(got["t"], ref["timestamp"])
+    np.testing.assert_array_equal(got["x"], ref["x"])
+    np.testing.assert_array_equal(got["y"], ref["y"])
+    np.testing.assert_array_equal(got["p"], ref["polarity"].astype(np.uint8))
+    np.testing.assert_array_equal(s.imu["t"], imu_ref[:, 0].astype(np.int64))
+    np.testing.assert_allclose(s.imu["acc"], imu_ref[:, 1:4], rtol=1e-5, atol=1e-5)  # float32
+    np.testing.assert_allclose(s.imu["gyro"], imu_ref[:, 4:7], rtol=1e-5, atol=1e-6)
+    assert [f.t_us for f in s.frames] == [t for t, _ in frames_ref]
+    assert all(np.array_equal(f.image, im) for f, (_, im) in zip(s.frames, frames_ref, strict=True))
 
 
 @pytest.mark.parametrize("ros2", [False, True], ids=["ros1", "ros2"])

@@ -1,0 +1,37 @@
+"""Scheduling priority for the threads that fly a live vehicle (Linux nice, per thread).
+
+The control loop, the vehicle link's setpoint stream and the simulated camera (which stands in for
+hardware that takes no CPU) must not wait behind best-effort work on a small companion computer
+(or a busy CI host: issue 22 measured the loop at ×0.90 real time beside two busy processes on
+two cores). On Linux the nice value is a thread's own (setpriority(2) with its thread id), and
+threads a thread starts inherit it: MAVSDK's threads, created from the link's thread, do.
+
+Lowering nice below 0 needs root or CAP_SYS_NICE (``sudo setcap cap_sys_nice+ep`` on the Python
+binary, or a systemd ``Nice=``); refused, the thread runs at normal priority and the caller says
+so. ``loop.nice = 0`` leaves every thread as it is.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+__all__ = ["raise_this_thread"]
+
+
+def raise_this_thread(nice: int) -> str | None:
+    """Set the calling thread's nice value to ``nice`` (if lower than now); returns why not, or
+    None when done (or nothing was asked)."""
+    if nice >= 0 or not hasattr(os, "setpriority"):
+        return None
+    tid = threading.get_native_id()
+    try:
+        if os.getpriority(os.PRIO_PROCESS, tid) <= nice:
+            return None
+        os.setpriority(os.PRIO_PROCESS, tid, nice)
+    except OSError as exc:
+        return (
+            f"nice {nice} refused ({exc.strerror}): the thread runs at normal priority "
+            "(run as root, or give Python CAP_SYS_NICE; loop.nice = 0 silences this)"
+        )
+    return None
