@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from evtau.events.errors import EventFileError
+from evtau.events.ros1_records import check_ros1_bag
 from evtau.events.source import Calibration, Chunk, EventSource, Frame, imu_from_rows
 
 __all__ = ["DVS_MSGS", "RosbagSource", "dvs_typestore", "write_bag"]
@@ -137,6 +138,8 @@ class RosbagSource(EventSource):
     def _open(self):
         from rosbags.highlevel import AnyReader
 
+        if self._bag.is_file():  # ROS 1: the record chain is checked before rosbags reads it
+            check_ros1_bag(str(self._bag), self._bag.stat().st_size)
         try:
             reader = AnyReader(
                 [self._bag], default_typestore=dvs_typestore(ros2=self._bag.is_dir())

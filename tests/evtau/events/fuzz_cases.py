@@ -35,6 +35,17 @@ from evtau.events import EventFileError, open_source
 HUGE = [2**31 - 1, 2**32 - 1, 2**63 - 1, 2**40, 0x7FFF, 0xFFFF]
 
 
+def time_bound_s(size: int) -> float:
+    """The CPU time a read of ``size`` bytes may take: 1 s per MB plus 1 s."""
+    return size / 1e6 + 1.0
+
+
+def memory_bound(size: int) -> int:
+    """Peak traced memory a read of ``size`` bytes may use: a fixed multiple plus 64 MiB (the
+    decoders' buffers, an AEDAT4 packet decompressed)."""
+    return 64 * size + (64 << 20)
+
+
 def mutate(data: bytes, draw) -> bytes:
     kind = draw(st.sampled_from(["none", "flip", "truncate", "insert", "delete", "move", "huge"]))
     b = bytearray(data)
@@ -125,6 +136,15 @@ def main(seeds_dir: str, out_dir: str, examples: int) -> None:
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
         msg = msg.replace("\n", " ")[:400]
+        if (
+            outcome == "crash"
+            or peak > memory_bound(len(mutated))
+            or cpu > time_bound_s(len(mutated))
+        ):
+            kept = os.path.join(out_dir, "kept", f"{i}_{name}")  # to reproduce it
+            os.makedirs(os.path.dirname(kept), exist_ok=True)
+            shutil.copy(path, kept)
+            msg = f"[{kept}] {msg}"
         print(f"end {i} {outcome} {cpu:.4f} {peak} {msg}", flush=True)
 
     case()

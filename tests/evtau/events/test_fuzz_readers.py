@@ -24,22 +24,12 @@ import h5py
 import numpy as np
 import pytest
 from conftest import SENSOR, random_events, write_rpg
+from fuzz_cases import memory_bound, time_bound_s
 
 from evtau.events import write_events
 
 EXAMPLES = int(os.environ.get("EVTAU_FUZZ_EXAMPLES", "1000"))
 CHILD = Path(__file__).with_name("fuzz_cases.py")
-
-
-def time_bound_s(size: int) -> float:
-    """The CPU time a read of ``size`` bytes may take: 1 s per MB plus 1 s."""
-    return size / 1e6 + 1.0
-
-
-def memory_bound(size: int) -> int:
-    """Peak traced memory a read of ``size`` bytes may use: a fixed multiple plus 64 MiB (the
-    decoders' buffers, an AEDAT4 packet decompressed)."""
-    return 64 * size + (64 << 20)
 
 
 # ---------------------------------------------------------------- seeds
