@@ -51,6 +51,7 @@ from evtau.guidance.kernels import virtual_lines
 from evtau.guidance.servo import TauServo
 from evtau.guidance.tau import peak_speed
 from evtau.tracking.tracker import LineTracker, TrackerOutput
+from groundstation.commander import ACTIVE, Commander
 from groundstation.maneuver import (
     Action,
     Facts,
@@ -69,6 +70,12 @@ __all__ = ["EventSource", "Goal", "Runtime"]
 GROUND_PLANE_NED = np.array([0.0, 0.0, 1.0, 0.0])
 _FIT_MIN_SUPPORT = 0.4
 """The fraction of the events a pattern fit must put on its strokes to be used (set_reference)."""
+
+
+def _done(result: Any) -> Future:
+    fut: Future = Future()
+    fut.set_result(result)
+    return fut
 
 
 class EventSource(Protocol):
@@ -200,6 +207,8 @@ class Runtime:
         self.maneuver = Maneuver(self.guidance)
         self.latest: Latest[Snapshot] = Latest()
         self.log = MessageLog()
+        self.commander = Commander(vehicle, self.maneuver, self.log, config.limits.watchdog_s)
+        """Safety actions and the command path, apart from the loop (commander.py)."""
         self.tracker: LineTracker | None = None
         self.output: TrackerOutput | None = None
         self.goal: Goal | None = None
@@ -244,6 +253,8 @@ class Runtime:
         self._behind_warned = -1e9
         self._t0 = 0.0
         self._pending_start: Future | None = None
+        self._launch_aborts = 0
+        """commander.aborts when the pending launch was asked (a later abort cancels it)."""
         self._arrival: _ArrivalPrediction | None = None
         self.summary: dict[str, Any] = {}
         self.on_command: Callable[[float, np.ndarray], None] | None = None
@@ -283,8 +294,11 @@ class Runtime:
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         self._thread = threading.Thread(target=self._run, name="evtau-runtime", daemon=True)
         self._thread.start()
+        if self.paced and is_live(self.source):  # a simulated world stops with the loop
+            self.commander.start_watchdog()
 
     def stop(self, timeout: float = 5.0) -> None:
+        self.commander.stop_watchdog()
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
@@ -391,6 +405,7 @@ class Runtime:
                 self._fail_safe(f"runtime step failed: {exc!r}")
                 traceback.print_exc()
             step_s = time.monotonic() - w0
+            self.commander.beat()
             if self.paced:
                 # how far behind its schedule the step finished (the bench reads these)
                 self.lateness_s.append((time.monotonic() - self._wall0) - (t - self._t0))
@@ -425,9 +440,13 @@ class Runtime:
 
     def _fail_safe(self, reason: str) -> None:
         self.log.add("error", reason)
-        self._send_zero()
-        if self.maneuver.abort(reason):
-            self._fut_report(self.vehicle.hold(), "hold")
+        self.command = np.zeros(4)
+        with self.commander.lock:
+            active = self.maneuver.state in ACTIVE
+            if active:
+                self.commander.abort(reason)
+            else:
+                self.commander.zero()
 
     # ---------------------------------------------------------------- one step
     def step(self, t: float) -> None:
@@ -451,7 +470,8 @@ class Runtime:
                 self._meter.add("estimates", self.output.n_estimates)
         self._maybe_started(t)
         fault = self._fault(t, state)
-        action = self.maneuver.advance(t, fault=fault)
+        with self.commander.lock:  # an abort from another thread is not undone by this step
+            action = self.maneuver.advance(t, fault=fault)
         # a command at every step, on the newest estimate: the reference moves on between the
         # camera's packets (the loop, not the event source, sets the command rate)
         if action == Action.COMMAND and self.output is not None:
@@ -463,7 +483,8 @@ class Runtime:
             else:
                 self._latency_ms.append((time.perf_counter() - wall_in) * 1e3)
         elif action == Action.STOP:
-            self._finish(t, state)
+            with self.commander.lock:
+                self._finish(t, state)
         if rec is not None:
             out = self.output if self.tracker is not None and len(events) else None
             rec.add_step(
@@ -642,15 +663,17 @@ class Runtime:
 
     def _evaluate(self, state: VehicleState) -> None:
         if self.maneuver.state in (ManeuverState.IDLE, ManeuverState.READY):
-            self.maneuver.evaluate(
-                preflight_checks(self._facts(state), self.guidance, self.config.limits)
-            )
+            checks = preflight_checks(self._facts(state), self.guidance, self.config.limits)
+            with self.commander.lock:
+                self.maneuver.evaluate(checks)
 
     def _maybe_started(self, t: float) -> None:
         fut = self._pending_start
         if fut is None or not fut.done():
             return
         self._pending_start = None
+        if self.commander.aborts != self._launch_aborts:
+            return  # aborted while offboard was starting: the abort stands
         exc = fut.exception()
         if exc is not None:
             self.log.add("error", f"offboard start refused: {exc}")
@@ -666,7 +689,10 @@ class Runtime:
         self.servo = TauServo(
             self.goal_lines, lines0, self.guidance, self.config.limits, self.R_body_cam
         )
-        self.maneuver.launch(t)
+        with self.commander.lock:
+            if self.commander.aborts != self._launch_aborts:
+                return
+            self.maneuver.launch(t)
         self._lost_since = None
         self.compensator = VelocityCompensator(self.guidance.velocity_kp, self.guidance.velocity_ki)
         self._gaps.clear()
@@ -688,7 +714,9 @@ class Runtime:
             v = self.compensator.update(t, v, v_level)
             v = saturate(v, 0.0, self.config.limits.max_speed_m_s, 1.0).v_body
         self.command = np.array([*v, cmd.yawspeed_deg_s])
-        self.vehicle.set_velocity_body(*self.command)
+        if not self.commander.command(*self.command):  # aborted meanwhile, from elsewhere
+            self.command = np.zeros(4)
+            return
         self._meter.add("commands")
         if self.on_command is not None:
             self.on_command(t, self.command)
@@ -735,7 +763,7 @@ class Runtime:
 
     def _send_zero(self) -> None:
         self.command = np.zeros(4)
-        self.vehicle.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+        self.commander.zero()
 
     def _fut_report(self, fut: Future, what: str) -> Future:
         def done(f: Future) -> None:
@@ -1034,31 +1062,35 @@ class Runtime:
     def launch(self) -> Future:
         """Start the maneuver if every check passes (raises ValueError naming the failing ones)."""
 
+        aborts = self.commander.aborts  # an abort after this press cancels it
+
         def apply() -> None:
+            if self.commander.aborts != aborts:
+                raise ValueError("launch cancelled: aborted after Launch was pressed")
             state = self.vehicle.state()
             if self.maneuver.state in (ManeuverState.DONE, ManeuverState.ABORTED):
-                self.maneuver.reset()
+                with self.commander.lock:
+                    self.maneuver.reset()
             self._evaluate(state)
             if self.maneuver.state != ManeuverState.READY:
                 names = ", ".join(f"{c.name} ({c.detail})" for c in self.maneuver.failing)
                 raise ValueError(f"cannot launch, failing checks: {names}")
             if self._pending_start is None:
                 self._send_zero()
+                self._launch_aborts = aborts
                 self._pending_start = self.vehicle.start_offboard()
 
         return self.call(apply)
 
     def abort(self, reason: str = "operator abort") -> Future:
-        """Zero velocity, then hold — from any state."""
-
-        def apply() -> None:
-            self._pending_start = None
-            self._send_zero()
-            self.maneuver.abort(reason)
-            self.log.add("warning", reason)
-            self._fut_report(self.vehicle.hold(), "hold")
-
-        return self.call(apply)
+        """Zero velocity, then hold — from any state, at once on the caller's thread (the loop
+        may be busy or hung: commander.py). The Future is done at once; its result is Hold's
+        Future on the link (a refusal is also logged)."""
+        self.log.add("warning", reason)
+        hold = self.commander.abort(reason)
+        self.call(lambda: setattr(self, "_pending_start", None))  # the loop learns of it
+        self.command = np.zeros(4)
+        return _done(hold)
 
     def vehicle_action(self, name: str, *args: float) -> Future:
         """arm, disarm, takeoff(alt), land, hold, return_to_launch, kill — on the vehicle."""
@@ -1066,10 +1098,14 @@ class Runtime:
         if name not in allowed:
             raise ValueError(f"unknown vehicle action {name!r}; allowed {sorted(allowed)}")
 
+        if name in ("land", "hold", "return_to_launch", "kill", "disarm"):
+            # safety actions act now, whatever the loop is doing (commander.py)
+            self.command = np.zeros(4)
+            fut = self.commander.abort(f"operator {name}", action=name)
+            self.call(lambda: setattr(self, "_pending_start", None))
+            return _done(fut)
+
         def apply() -> Future:
-            if name in ("land", "hold", "return_to_launch", "kill", "disarm"):
-                self._send_zero()
-                self.maneuver.abort(f"operator {name}")
             return self._fut_report(getattr(self.vehicle, name)(*args), name)
 
         return self.call(apply)
