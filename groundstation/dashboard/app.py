@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import collections
 import hmac
+import html
 import secrets
 import threading
 import time
@@ -45,6 +46,15 @@ GUIDANCE_FIELDS = {
 
 def is_loopback(host: str) -> bool:
     return host in ("127.0.0.1", "localhost", "::1") or host.startswith("127.")
+
+
+_GREEN, _AMBER, _RED = "#2b8a3e", "#e67700", "#c92a2a"
+
+
+def _word(text: str, colour: str) -> str:
+    """A status word in colour (viser's markdown renders inline HTML): readable without an emoji
+    font, which Debian's chromium lacks (issue 19: ✅ ❌ rendered as empty boxes)."""
+    return f'<b style="color:{colour}">{text}</b>'
 
 
 @dataclass
@@ -603,10 +613,12 @@ class Dashboard:
             f"events {r.events_hz / 1e3:.0f} k/s · tracker {r.estimates_hz:.0f} Hz · "
             f"commands {r.commands_hz:.0f} Hz · loop {r.loop_hz:.0f} Hz · display {self.delivered_fps():.0f} fps · "
             f"×{r.realtime_factor:.2f} real time"
-            + (f"\n\n⏺ {rec.status}" if (rec := self.runtime.recorder) is not None else "")
+            + (f"\n\nREC {rec.status}" if (rec := self.runtime.recorder) is not None else "")
         )
         checks = "**Preflight**\n\n" + "\n".join(
-            f"- {'✅' if ch.ok else '❌'} `{ch.name}` {ch.detail}" for ch in snap.checks
+            f"- {_word('PASS' if ch.ok else 'FAIL', _GREEN if ch.ok else _RED)} "
+            f"`{ch.name}` {html.escape(ch.detail)}"
+            for ch in snap.checks
         )
         if checks != self.checks_md.content:
             self.checks_md.content = checks
@@ -640,14 +652,15 @@ class Dashboard:
                 c.handles["picked_md"].content = text
 
     def _link_text(self, v) -> str:
-        """Link and state age: 🟢 fresh, 🟡 up but the state stale (no launch), 🔴 no link."""
+        """Link and state age in words and colour: LINK (fresh), STALE (up but the state too old
+        to launch), NO LINK."""
         age = v.telemetry_age_s
         shown = f"state {age * 1e3:.0f} ms old" if np.isfinite(age) else "no state yet"
         if not v.link_ok:
-            return f"🔴 no link ({shown})"
+            return f"{_word('NO LINK', _RED)} ({shown})"
         if not stale_state(age, self.runtime.config.limits.telemetry_timeout_s):
-            return f"🟢 link ({shown})"
-        return f"🟡 link, {shown}: stale"
+            return f"{_word('LINK', _GREEN)} ({shown})"
+        return f"{_word('STALE', _AMBER)} link, {shown}"
 
     def _update_plots(self, snap: Snapshot) -> None:
         hist = snap.gap_history

@@ -166,6 +166,31 @@ def test_page_loads_without_console_errors_and_the_event_image_updates(page, sta
     assert page.errors == []
 
 
+def test_preflight_and_link_read_in_words_and_colour_without_an_emoji_font(page, station):
+    """Debian's chromium has no emoji font: ✅ ❌ 🟢 drew as empty boxes (issue 19). Each check
+    and the link now say PASS / FAIL / LINK in green or red."""
+
+    def words():
+        return page.page.evaluate(
+            """() => [...document.querySelectorAll('b[style]')]
+                .filter(b => ['PASS', 'FAIL', 'LINK', 'NO LINK', 'STALE'].includes(b.textContent))
+                .map(b => [b.textContent, getComputedStyle(b).color])"""
+        )
+
+    wait_for(lambda: len(words()) >= 3 or None, what="the preflight words")
+    seen = words()
+    colour = {"PASS": "rgb(43, 138, 62)", "LINK": "rgb(43, 138, 62)", "FAIL": "rgb(201, 42, 42)"}
+    assert any(w == "LINK" for w, _ in seen) and any(w in ("PASS", "FAIL") for w, _ in seen)
+    for w, c in seen:
+        assert c == colour.get(w, c), (w, c)
+    panel = page.page.get_by_text("Preflight").first.locator("xpath=ancestor::div[1]")
+    text = panel.inner_text()
+    assert not any(ch in text for ch in "✅❌🟢🟡🔴"), text
+    panel.scroll_into_view_if_needed()
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    panel.screenshot(path=str(SHOTS / "01_preflight_words.png"))
+
+
 def project(client, X):
     """World point → CSS pixel of the browser's viewport (three.js perspective, vertical fov)."""
     cam = client.camera
