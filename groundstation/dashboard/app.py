@@ -202,15 +202,27 @@ class Dashboard:
         self.vehicle_md = s.gui.add_markdown("", order=45)
         self.gap_md = s.gui.add_markdown("", order=49)
         x = np.zeros(2)
+        # seconds since launch, not dates (uPlot's x scale is a time scale by default), and a
+        # legend without live values so that it stays on one or two lines
+        plot_style = {
+            "scales": {"x": {"time": False}},
+            "axes": ({"label": "s since launch"}, {}),
+            "legend": {"live": False},
+            "aspect": 1.6,
+        }
         self.rho_plot = s.gui.add_uplot(
             (x, x),
             ({"label": "t [s]"}, {"label": "—"}),
             title="ρ gaps (normalized)",
-            aspect=1.6,
             order=50,
+            **plot_style,
         )
         self.theta_plot = s.gui.add_uplot(
-            (x, x), ({"label": "t [s]"}, {"label": "—"}), title="θ gaps [deg]", aspect=1.6, order=51
+            (x, x),
+            ({"label": "t [s]"}, {"label": "—"}),
+            title="θ gaps [deg]",
+            order=51,
+            **plot_style,
         )
         self.log_md = s.gui.add_markdown("", order=60)
         self._log: list[str] = []
@@ -693,7 +705,7 @@ class Dashboard:
                 name = f"{'ρ' if off else 'θ'}{i}{' (main)' if main else ''}"
                 series += [
                     {"label": name, "stroke": col, "width": 3 if main else 1.5},
-                    {"label": f"{name} ref", "stroke": col, "dash": [6, 4], "width": 1},
+                    {"label": "ref", "stroke": col, "dash": [8, 4], "width": 2},
                 ]
             key = (id(plot), snap.main_gap, len(series))
             plot.data = tuple(data)

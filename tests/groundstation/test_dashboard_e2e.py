@@ -353,6 +353,9 @@ def test_launch_flies_to_done_while_the_gap_plots_fill(page, station):
     assert len(snap.gap_history) > 100 and snap.gap_history[-1].t > station.runtime.guidance.Tg_s
     page.page.get_by_text("Gap error at Tg").wait_for(timeout=5000)
     page.shot("06_done")
+    plot = page.page.locator(".uplot").first
+    plot.scroll_into_view_if_needed()
+    plot.screenshot(path=str(SHOTS / "06_gap_plot.png"))
     # the main gap closed by far most of its initial value
     g0 = np.abs(snap.gap_history[0].gaps[snap.main_gap])
     assert np.abs(snap.gap_history[-1].gaps[snap.main_gap]) < 0.2 * g0
