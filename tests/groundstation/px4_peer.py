@@ -614,7 +614,14 @@ class Px4Peer:
 
 
 def _serve(conn, port: int, kwargs: dict) -> None:
-    """Child process: run a peer and answer method calls from the parent over ``conn``."""
+    """Child process: run a peer and answer method calls from the parent over ``conn``.
+
+    It stands for an autopilot, which has a processor of its own: at the loop's priority
+    (loop.nice, where allowed), a busy test host does not starve its telemetry (issue 22)."""
+    from evtau.config import LoopConfig
+    from groundstation.priority import raise_this_thread
+
+    raise_this_thread(LoopConfig().nice)  # its threads, started next, inherit it
     peer = Px4Peer(port, **kwargs).start()
     while True:
         name, args = conn.recv()

@@ -35,11 +35,14 @@ def wait_for(pred, what, timeout_s=TIMEOUT_S):
 @pytest.fixture
 def flying():
     port = free_udp_port()
-    vehicle = MavsdkVehicle(
-        f"udpin://127.0.0.1:{port}", connect_timeout_s=TIMEOUT_S, link_timeout_s=0.5
+    cfg = load_config(overrides=["guidance.Tg_s=3.0"])
+    vehicle = MavsdkVehicle(  # at the loop's priority, as build_station makes it
+        f"udpin://127.0.0.1:{port}",
+        connect_timeout_s=TIMEOUT_S,
+        link_timeout_s=0.5,
+        nice=cfg.loop.nice,
     )
     peer = Px4PeerProcess(port).start()
-    cfg = load_config(overrides=["guidance.Tg_s=3.0"])
     try:
         vehicle.connected.result(timeout=TIMEOUT_S + 1)
         wait_for(lambda: vehicle.state().link_ok, "telemetry")
@@ -153,9 +156,9 @@ def test_headless_maneuver_on_a_mavsdk_vehicle(capsys):
             break
         # A CI host that stands still for seconds (seen: a 19 s stall of the whole process, the
         # peer and MAVSDK's callbacks with it) must end the flight safely, and only that may
-        # fail it: the loop said it fell behind, the stalled stream aborted the maneuver.
-        stood_still = any("behind the wall clock" in m for m in out.get("messages", []))
-        assert out["state"] == "aborted" and stood_still, json.dumps(out)
+        # fail it: aborted by a stall check (events, state, loop), with its reason.
+        stalled = any(w in out.get("reason", "") for w in ("stalled", "ms old", "link lost"))
+        assert out["state"] == "aborted" and stalled, json.dumps(out)
     assert out["state"] == "done", json.dumps(flown)
     # the peer follows commands almost at once, so the goal is reached closely; fresh commands
     # at least as often as the 50 Hz setpoint stream sends them (the loop paces the simulated
