@@ -69,6 +69,9 @@ class Facts:
     """Straight-line distance from the current to the goal pose (estimate)."""
     rotation_to_goal_rad: float
     """Yaw rotation from the current to the goal pose (estimate)."""
+    tracked_lines: int = 0
+    """Lines the tracker reports tracked (healthy ones also had events recently); -1: no
+    tracker running."""
     arrival_error_m: float = float("nan")
     """Distance from the goal at Tg the vehicle model predicts (NaN: not predicted)."""
     reaching_tg_s: float = float("nan")
@@ -117,8 +120,8 @@ def preflight_checks(facts: Facts, guidance: GuidanceConfig, limits: LimitsConfi
             else ("not armed" if not facts.armed else "armed but on the ground: take off first"),
         ),
     ]
+    checks.append(_lines_check(facts))
     n = len(facts.healthy_lines)
-    checks.append(Check("lines", n >= 3, f"{n} healthy lines (need ≥ 3)"))
     if facts.goal_lines is None:
         checks.append(Check("goal", False, "no goal set: pick a pattern or goal lines"))
     else:
@@ -171,6 +174,23 @@ def preflight_checks(facts: Facts, guidance: GuidanceConfig, limits: LimitsConfi
         )
     )
     return checks
+
+
+def _lines_check(facts: Facts) -> Check:
+    """≥ 3 healthy lines, said so that no tracker, a lost tracker and lines silent for a moment
+    read differently (issue 19: one text meant all three)."""
+    n, tracked = len(facts.healthy_lines), facts.tracked_lines
+    if tracked < 0:
+        return Check("lines", False, "no lines tracked yet: Track pattern lines, or pick lines")
+    if n >= 3:
+        return Check("lines", True, f"{n} healthy lines (need ≥ 3)")
+    if tracked == 0:
+        return Check("lines", False, "the tracker has lost every line: track the lines again")
+    return Check(
+        "lines",
+        False,
+        f"{n} healthy lines (need ≥ 3): {tracked} tracked, {tracked - n} without recent events",
+    )
 
 
 MIN_REALTIME_FACTOR = 0.95

@@ -584,7 +584,8 @@ class Runtime:
         healthy = np.zeros((0, 2))
         goal = None
         planes = np.array([0.0, 0.0, 1.0, -1.0])
-        if self.output is not None and self.goal_lines is not None:
+        tracked = 0 if self.output is None else int(np.count_nonzero(self.output.tracked))
+        if self.output is not None:  # with or without a goal (issue 19: "0 healthy" with four)
             # healthy for launch: tracked and supported by events within launch_line_age_s (a
             # hovering camera leaves a line that moves only along itself silent — "stale" after
             # 100 ms — while its estimate still holds; a line silent for longer is not trusted)
@@ -592,8 +593,10 @@ class Runtime:
             mask = self.output.tracked & (np.asarray(self.output.age_us) <= max_age_us)
             lines = self.virtual_lines(self.output.lines_px, state)
             healthy = lines[mask]
-            goal = self.goal_lines[mask]
-            planes = self.planes(state)[mask]
+            if self.goal_lines is not None and len(self.goal_lines) == len(mask):
+                goal = self.goal_lines[mask]
+            planes = self.planes(state)
+            planes = planes[mask] if planes.ndim == 2 else np.tile(planes, (len(healthy), 1))
         dist, rot = float("nan"), float("nan")
         arrival, reaching = float("nan"), float("nan")
         if self.goal is not None:
@@ -610,6 +613,7 @@ class Runtime:
             armed=state.armed,
             in_air=state.in_air,
             healthy_lines=healthy,
+            tracked_lines=tracked if self.tracker is not None else -1,
             planes=planes,
             goal_lines=goal,
             distance_to_goal_m=dist,

@@ -18,6 +18,7 @@ def facts(**kw):
         armed=True,
         in_air=True,
         healthy_lines=PAD,
+        tracked_lines=len(PAD),
         planes=GROUND,
         goal_lines=PAD * [1, 2],
         distance_to_goal_m=1.5,
@@ -65,7 +66,9 @@ def test_a_paced_loop_that_keeps_the_wall_clock_may_launch():
         ({"telemetry_age_s": np.nan}, "link", "no vehicle position/velocity or attitude received"),
         ({"armed": False}, "airborne", "not armed"),
         ({"in_air": False}, "airborne", "take off"),
-        ({"healthy_lines": PAD[:2]}, "lines", "2 healthy lines"),
+        ({"healthy_lines": PAD[:2]}, "lines", "2 healthy lines (need ≥ 3): 4 tracked, 2 without"),
+        ({"healthy_lines": PAD[:0], "tracked_lines": 0}, "lines", "has lost every line"),
+        ({"healthy_lines": PAD[:0], "tracked_lines": -1}, "lines", "no lines tracked yet"),
         ({"goal_lines": None}, "goal", "no goal"),
         (
             {"healthy_lines": np.array([[0.3, 0.1], [0.3, -0.2], [0.3, 0.4]])},

@@ -491,3 +491,15 @@ def test_a_goal_asked_for_while_the_pattern_is_found_is_kept(monkeypatch):
         assert rt.goal is not None and rt.goal.description == "meanwhile"
     finally:
         rt.stop()
+
+
+def test_tracked_lines_count_before_a_goal_is_set():
+    """Four tracked lines and no goal: the lines check passes and only the goal check fails
+    (issue 19: it read "0 healthy lines" then, as when the tracker had lost everything)."""
+    rt, world = station()
+    run(rt, 0.2, 0.0)
+    checks = {
+        c.name: c for c in preflight_checks(rt._facts(world.state()), rt.guidance, rt.config.limits)
+    }
+    assert checks["lines"].ok and "4 healthy lines" in checks["lines"].detail, checks["lines"]
+    assert not checks["goal"].ok and "no goal set" in checks["goal"].detail
