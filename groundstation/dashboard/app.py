@@ -95,6 +95,9 @@ class _Client:
     last_state: str = ""
     ready: bool = False
     """True once its controls are built (the update loop skips a browser still connecting)."""
+    pick_note: str = ""
+    """Why *Track picked lines* was refused, shown under the pick count until the picks change."""
+    pick_note_n: int = -1
 
 
 class Dashboard:
@@ -304,12 +307,17 @@ class Dashboard:
 
             @use_pick.on_click
             def _(_) -> None:
-                if self._guard(c):
-                    self._report(
-                        c,
-                        self.runtime.set_reference_from_picked(list(self.picked_px)),
-                        "picked lines",
-                    )
+                if not self._guard(c):
+                    return
+                try:
+                    fut = self.runtime.set_reference_from_picked(list(self.picked_px))
+                except ValueError as exc:  # refused before it reached the loop: say so here
+                    c.pick_note, c.pick_note_n = f"refused: {exc}", len(self.picked_px)
+                    fut = Future()
+                    fut.set_exception(exc)
+                else:
+                    c.pick_note = ""
+                self._report(c, fut, "picked lines")
 
             @clear_pick.on_click
             def _(_) -> None:
@@ -659,7 +667,11 @@ class Dashboard:
                 c.last_state = state
                 c.handles["launch"].disabled = not (launch_ok and c.operator)
             n = len(self.picked_px)
+            if c.pick_note and n != c.pick_note_n:
+                c.pick_note = ""  # the picks changed since the refusal
             text = f"picked: {n} line{'s' if n != 1 else ''}"
+            if c.pick_note:
+                text += f" — **{html.escape(c.pick_note)}**"
             if c.handles["picked_md"].content != text:
                 c.handles["picked_md"].content = text
 

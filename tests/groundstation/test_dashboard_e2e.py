@@ -191,6 +191,17 @@ def test_preflight_and_link_read_in_words_and_colour_without_an_emoji_font(page,
     panel.screenshot(path=str(SHOTS / "01_preflight_words.png"))
 
 
+def test_track_picked_lines_with_too_few_picks_says_why_next_to_the_control(page, station):
+    """Issue 19: it raised a traceback in the server log and showed the operator nothing."""
+    station.picked_px.clear()
+    page.click("Track picked lines")
+    note = page.page.get_by_text("refused: pick at least 3 lines, got 0")
+    note.first.wait_for(timeout=10000)
+    assert note.count() >= 1
+    assert any("pick at least 3 lines" in m for m in station._log), station._log[-3:]
+    assert page.errors == []
+
+
 def project(client, X):
     """World point → CSS pixel of the browser's viewport (three.js perspective, vertical fov)."""
     cam = client.camera
