@@ -572,6 +572,15 @@ class Runtime:
         uv[~front] = np.nan
         return uv
 
+    def _depths(self, segments_world: np.ndarray, state: VehicleState) -> np.ndarray:
+        """Depth along the real camera's axis of each segment's midpoint, m (NaN: behind)."""
+        T = self.T_world_virtual(state)
+        R_vc = virtual_from_camera_rotation(state.roll, state.pitch, self.R_body_cam)
+        R_wc = T[:3, :3] @ R_vc
+        mid = np.asarray(segments_world, dtype=float).mean(axis=1)
+        z = (mid - T[:3, 3]) @ R_wc[:, 2]
+        return np.where(z > 1e-3, z, np.nan)
+
     def planes(self, state: VehicleState) -> np.ndarray:
         """Planes of the reference lines in the virtual camera frame, (N, 4)."""
         T = self.T_world_virtual(state)
@@ -890,20 +899,24 @@ class Runtime:
                     planes_world = np.tile(
                         [0.0, 0.0, 1.0, -fit.plane_down_m], (len(segments_world), 1)
                     )
-            return self._queue_reference(segments_world, planes_world, fit)
+            return self._queue_reference(segments_world, planes_world, fit, stroke_width_m)
 
-    def _queue_reference(self, segments_world, planes_world, fit) -> Future:
+    def _queue_reference(self, segments_world, planes_world, fit, stroke_width_m=None) -> Future:
         """Queue tracking ``segments_world`` on the loop (``fit``: where they were found)."""
 
         def apply() -> int:
             self._require_not_flying()
             state = self.vehicle.state()
             lines_v = lines_from_segments(segments_world, self.T_world_virtual(state))
+            hw = None
+            if stroke_width_m is not None:
+                hw = 0.5 * stroke_width_m * self.camera.fx / self._depths(segments_world, state)
             n = self._set_reference_now(
                 segments_world,
                 planes_world,
                 self.pixel_lines_from_virtual(lines_v, state),
                 self.pixel_segments(segments_world, state),
+                half_width_px=hw,
             )
             self.reference_fit = fit
             return n
@@ -942,12 +955,17 @@ class Runtime:
         )
         return fit
 
-    def _set_reference_now(self, segments_world, planes_world, lines_px, segments_px=None) -> int:
+    def _set_reference_now(
+        self, segments_world, planes_world, lines_px, segments_px=None, half_width_px=None
+    ) -> int:
         """Track ``lines_px``; ``segments_px`` their segments in the image when known (a
-        pattern's strokes; the lines picked on the image are edges of unknown extent)."""
+        pattern's strokes; the lines picked on the image are edges of unknown extent), and
+        ``half_width_px`` their strokes' half widths when known."""
         self.reference_segments = np.asarray(segments_world, dtype=float)
         self.reference_planes = np.asarray(planes_world, dtype=float)
-        self.tracker = LineTracker.from_config(self.config, lines_px, segments_px=segments_px)
+        self.tracker = LineTracker.from_config(
+            self.config, lines_px, segments_px=segments_px, half_width_px=half_width_px
+        )
         self.reference_fit = None
         self._record_segments()
         self.output = None

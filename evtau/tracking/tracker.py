@@ -224,6 +224,7 @@ class LineTracker:
         ekf: EkfConfig | None = None,
         *,
         segments_px: np.ndarray | None = None,
+        half_width_px: np.ndarray | float | None = None,
     ) -> None:
         if not isinstance(config, TrackerConfig):
             raise TypeError(f"config: expected TrackerConfig, got {type(config).__name__}")
@@ -233,10 +234,16 @@ class LineTracker:
         self._prm = self._params()
         lines = self._check_lines(initial_lines_px)
         self._init_state(lines, self._check_segments(segments_px, lines))
+        self._seed_half_width(half_width_px)
 
     @classmethod
     def from_config(
-        cls, cfg, initial_lines_px: np.ndarray, *, segments_px: np.ndarray | None = None
+        cls,
+        cfg,
+        initial_lines_px: np.ndarray,
+        *,
+        segments_px: np.ndarray | None = None,
+        half_width_px: np.ndarray | float | None = None,
     ) -> LineTracker:
         """From an :class:`evtau.config.Config` (its tracker, ekf and camera sections)."""
         return cls(
@@ -245,7 +252,21 @@ class LineTracker:
             initial_lines_px,
             cfg.ekf,
             segments_px=segments_px,
+            half_width_px=half_width_px,
         )
+
+    def _seed_half_width(self, half_width_px: np.ndarray | float | None) -> None:
+        """Start the running stroke half width (the frame step's pair gate) from a known value:
+        a pattern's stroke width projected at each line's depth. Learned from the first paired
+        edges otherwise, it starts at 0 and passes 1 px after two pairs, and from then on pairs
+        much wider than it are not associated: a 7 px stroke (the landing pad at 1.5 m) was never
+        tracked from a standing start (issue 19). NaN or ≤ 0 for a line: not known."""
+        if half_width_px is None:
+            return
+        hw = np.broadcast_to(np.asarray(half_width_px, dtype=float), self._hw.shape)
+        known = np.isfinite(hw) & (hw > 0)
+        self._hw[known] = hw[known]
+        self._hl[known, H_PAIRS] = 1
 
     # --- set-up --------------------------------------------------------------------------------
     @staticmethod

@@ -13,6 +13,7 @@ import pytest
 
 from evtau.config import load_config
 from evtau.events.dtype import EVENT_DTYPE
+from evtau.geometry.lines import closest_representation
 from groundstation.headless import ManeuverSpec, _sweep_notes, fly
 from groundstation.maneuver import preflight_checks
 from groundstation.oracle import OracleTracker
@@ -503,3 +504,30 @@ def test_tracked_lines_count_before_a_goal_is_set():
     }
     assert checks["lines"].ok and "4 healthy lines" in checks["lines"].detail, checks["lines"]
     assert not checks["goal"].ok and "no goal set" in checks["goal"].detail
+
+
+@pytest.mark.parametrize("height_m", [1.0, 1.5])
+def test_pattern_lines_are_tracked_from_a_standing_start_close_to_the_pattern(height_m):
+    """Issue 19: after a flight down to 1 m, *Track pattern lines* lost every line for good
+    (the strokes are 7–10 px wide there, and the running half width, learned from 0, locked
+    the pairs out). The pattern's stroke width, projected at each line's depth, seeds it."""
+    cfg = load_config(overrides=[f"sim.start_position_m=[0, 0, -{height_m}]"])
+    world = SimWorld(cfg)
+    rt = Runtime(cfg, world, world, paced=False)
+    t = run(rt, 0.2, 0.0)
+    seg = world.pattern.tracked_segments_m
+    planes = np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))
+    rt.set_reference(seg, planes, stroke_width_m=world.pattern.tracked_width_m).result()
+    expected = 0.5 * world.pattern.tracked_width_m * cfg.camera.fx / height_m
+    np.testing.assert_allclose(rt.tracker._hw, expected, rtol=0.15)
+    tracked = []
+    for _ in range(10):  # 1 s
+        t = run(rt, 0.1, t)
+        tracked.append(int(rt.output.tracked.sum()))
+    assert min(tracked[2:]) == 4, tracked
+    gt = world.ground_truth()
+    truth = gt.hough_px[gt.tracked]
+    np.testing.assert_allclose(rt.tracker._hw, gt.half_width_px[gt.tracked], rtol=0.3)
+    got = closest_representation(rt.output.lines_px, truth)
+    err = np.abs(got[:, 1] - truth[:, 1])  # px, against the simulator's analytic lines
+    assert err.max() < 2.0, err
