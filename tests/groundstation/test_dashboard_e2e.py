@@ -372,6 +372,32 @@ def test_launch_flies_to_done_while_the_gap_plots_fill(page, station):
     assert np.abs(snap.gap_history[-1].gaps[snap.main_gap]) < 0.2 * g0
 
 
+def test_after_a_flight_track_pattern_lines_tracks_again_and_a_second_flight_is_done(page, station):
+    """Issue 19's flow: first flight → done at 1 m → *Track pattern lines* → every line tracked
+    within 1 s (of the simulated world's time) → a second flight done."""
+    set_goal_and_wait_ready(page, station)
+    launch(page, station)
+    wait_for(lambda: state(station) in ("done", "aborted"), timeout=120, what="the first flight")
+    assert state(station) == "done", why(station)
+    rt = station.runtime
+    assert rt.vehicle.state().height_above_ground_m < 1.2
+    old = rt.tracker
+    page.click("Track pattern lines")
+    wait_for(lambda: rt.tracker is not old or None, what="the new tracker")
+    t0 = rt.source.now()
+
+    def all_tracked():
+        out = rt.output
+        return out is not None and rt.tracker is not old and bool(out.tracked.all()) or None
+
+    wait_for(all_tracked, timeout=30, what="the four lines tracked again")
+    assert rt.source.now() - t0 <= 1.0, f"tracked after {rt.source.now() - t0:.2f} s"
+    set_goal_and_wait_ready(page, station)  # climbs back to 2.5 m, tracks, sets the goal
+    launch(page, station)
+    wait_for(lambda: state(station) in ("done", "aborted"), timeout=120, what="the second flight")
+    assert state(station) == "done", why(station)
+
+
 def test_a_tg_the_vehicle_cannot_fly_keeps_launch_disabled_and_names_one_it_can(page, station):
     set_goal_and_wait_ready(page, station)
     before = station.runtime.guidance.Tg_s
