@@ -37,8 +37,12 @@ def build_station(
 
         world = SimWorld(config)
         return Runtime(config, world, world, paced=True), world
+    from groundstation.priority import raise_process
     from groundstation.vehicles.mavsdk_link import MavsdkVehicle
     from groundstation.vehicles.sim_camera import SimCameraSource
+
+    # a live vehicle: the whole process at the loop's priority (priority.py: the GIL)
+    refused = raise_process(config.loop.nice)
 
     vehicle = MavsdkVehicle(  # 50 Hz telemetry: the sim camera rides its poses
         connect,
@@ -47,7 +51,10 @@ def build_station(
         nice=config.loop.nice,
     )
     source = SimCameraSource(config, vehicle)
-    return Runtime(config, source, vehicle, paced=True), source
+    rt = Runtime(config, source, vehicle, paced=True)
+    if refused:
+        rt.log.add("warning", refused)
+    return rt, source
 
 
 def make_dashboard(

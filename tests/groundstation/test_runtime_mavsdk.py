@@ -16,6 +16,7 @@ from px4_peer import Px4PeerProcess, free_udp_port
 
 from evtau.config import load_config
 from groundstation.oracle import OracleTracker
+from groundstation.priority import raise_process
 from groundstation.runtime import Runtime
 from groundstation.vehicles.mavsdk_link import MavsdkVehicle
 from groundstation.vehicles.sim_camera import SimCameraSource
@@ -36,6 +37,7 @@ def wait_for(pred, what, timeout_s=TIMEOUT_S):
 def flying():
     port = free_udp_port()
     cfg = load_config(overrides=["guidance.Tg_s=3.0"])
+    raise_process(cfg.loop.nice)  # as build_station does for a live vehicle
     vehicle = MavsdkVehicle(  # at the loop's priority, as build_station makes it
         f"udpin://127.0.0.1:{port}",
         connect_timeout_s=TIMEOUT_S,
