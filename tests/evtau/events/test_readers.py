@@ -292,6 +292,17 @@ def test_bench_io_json(capsys):
     assert all(v > 0 for v in out["throughput_mev_s"].values()) and out["peak_rss_mb"] > 0
 
 
+def test_bench_io_reads_aedat4_by_evtau_and_by_dv_processing_alike(capsys):
+    """The same file, both decoders, the same checks: the same events, a measured ratio."""
+    pytest.importorskip("dv_processing", reason="the comparison is with dv-processing")
+    from evtau.events.bench import main
+
+    assert main(["--events", "200000", "--formats", "aedat4", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["events_by_format"] == {"aedat4": 200_000, "aedat4_dv": 200_000}
+    assert out["aedat4_vs_dv"]["aedat4"] > 0
+
+
 def test_davis_without_camera_is_one_clear_error():
     from evtau.events import CameraUnavailable
 
