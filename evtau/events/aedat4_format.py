@@ -28,9 +28,9 @@ import struct
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
-import lz4.frame
 import numpy as np
-import zstandard
+
+from evtau.events.inflate import Inflated, inflate
 
 __all__ = [
     "MAGIC",
@@ -277,39 +277,14 @@ def read_packet(f, header: Header, ref: PacketRef, identifier: bytes) -> _Flat:
 
 
 def _decompress(data: bytes, compression: str | None, where: str) -> bytes:
-    """The packet's bytes, decompressed a MiB at a time up to the bound (``MAX_PACKET_BYTES``,
-    ``MAX_RATIO``): a bomb or a corrupt stream stops there, having allocated no more."""
+    """The packet's bytes, inflated up to the bound (``MAX_PACKET_BYTES``, ``MAX_RATIO``)."""
     if compression is None:
         return data
     limit = min(MAX_PACKET_BYTES, max(4 << 20, MAX_RATIO * len(data)))
-    out = bytearray()
     try:
-        if compression == "lz4":
-            d = lz4.frame.LZ4FrameDecompressor()
-            piece = d.decompress(data, max_length=_PIECE)
-            while True:
-                out += piece
-                if d.eof or len(out) > limit or d.needs_input:
-                    break
-                piece = d.decompress(b"", max_length=_PIECE)
-            done = d.eof
-        else:  # fed 1 KiB at a time: at most ~32 MB out per KiB in (zstd's RLE blocks)
-            d = zstandard.ZstdDecompressor().decompressobj()
-            for i in range(0, len(data), 1024):
-                out += d.decompress(data[i : i + 1024])
-                if d.eof or len(out) > limit:
-                    break
-            done = d.eof
-    except (RuntimeError, ValueError, zstandard.ZstdError) as exc:
-        raise Corrupt(where, f"not a valid {compression} stream: {exc}") from None
-    if len(out) > limit:
-        raise Corrupt(where, f"it decompresses to more than {limit} bytes ({len(data)} stored)")
-    if not done:
-        raise Corrupt(where, f"its {compression} frame is truncated")
-    return bytes(out)
-
-
-_PIECE = 1 << 20
+        return inflate(data, compression, limit)
+    except Inflated as exc:
+        raise Corrupt(where, exc.reason) from None
 
 
 # ---------------------------------------------------------------- payloads

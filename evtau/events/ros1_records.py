@@ -18,12 +18,10 @@ Cost: one seek per record and, for compressed bags, one extra inflation of each 
 
 from __future__ import annotations
 
-import bz2
 import struct
 
-import lz4.frame
-
 from evtau.events.errors import EventFileError
+from evtau.events.inflate import Inflated, inflate
 
 __all__ = ["MAX_CHUNK_BYTES", "MAX_RATIO", "check_ros1_bag"]
 
@@ -58,36 +56,11 @@ def _uint(fields: dict[bytes, bytes], name: bytes, size: int, path: str, where: 
 
 
 def _inflated_size(data: bytes, compression: bytes, limit: int, path: str, where: str) -> int:
-    """The chunk's inflated size, counted a MiB at a time up to ``limit`` (then refused)."""
-    total = 0
+    """The chunk's inflated size, inflated a MiB at a time up to ``limit`` (then refused)."""
     try:
-        if compression == b"bz2":
-            d = bz2.BZ2Decompressor()
-            piece = d.decompress(data, max_length=1 << 20)
-            while True:
-                total += len(piece)
-                if d.eof or total > limit or d.needs_input:
-                    break
-                piece = d.decompress(b"", max_length=1 << 20)
-        elif compression == b"lz4":
-            d = lz4.frame.LZ4FrameDecompressor()
-            piece = d.decompress(data, max_length=1 << 20)
-            while True:
-                total += len(piece)
-                if d.eof or total > limit or d.needs_input:
-                    break
-                piece = d.decompress(b"", max_length=1 << 20)
-        else:
-            raise EventFileError(path, where, f"unknown chunk compression {compression!r}")
-    except (OSError, RuntimeError, ValueError, EOFError) as exc:
-        raise EventFileError(
-            path, where, f"a damaged {compression.decode()} chunk: {exc}"
-        ) from None
-    if total > limit:
-        raise EventFileError(path, where, f"a chunk that inflates to more than {limit} bytes")
-    if not d.eof:
-        raise EventFileError(path, where, f"a truncated {compression.decode()} chunk")
-    return total
+        return len(inflate(data, compression.decode("latin-1"), limit))
+    except Inflated as exc:
+        raise EventFileError(path, where, f"a chunk: {exc.reason}") from None
 
 
 def check_ros1_bag(path: str, file_size: int) -> None:

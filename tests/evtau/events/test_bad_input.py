@@ -183,7 +183,7 @@ def test_aedat4_decompression_bomb_is_refused_within_its_bound(tmp_path):
     out = data[: first + 4] + len(bomb).to_bytes(4, "little") + bomb  # the last packet
     (tmp_path / "b.aedat4").write_bytes(out)
     tracemalloc.start()
-    with pytest.raises(EventFileError, match=r"b\.aedat4, packet 0 .* decompresses to more than"):
+    with pytest.raises(EventFileError, match=r"b\.aedat4, packet 0 .* inflates to more than"):
         list(open_source(tmp_path / "b.aedat4"))
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
