@@ -122,6 +122,30 @@ _SEVERITY = {
 }
 
 
+class _CountingExecutor(ThreadPoolExecutor):
+    """The link's pool for MAVSDK's blocking C calls, knowing which are still running."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._running: set[Future] = set()
+        self._running_lock = threading.Lock()
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        fut = super().submit(fn, *args, **kwargs)
+        with self._running_lock:
+            self._running.add(fut)
+        fut.add_done_callback(self._done)
+        return fut
+
+    def _done(self, fut: Future) -> None:
+        with self._running_lock:
+            self._running.discard(fut)
+
+    def in_flight(self) -> set[Future]:
+        with self._running_lock:
+            return set(self._running)
+
+
 def _udp_port_in_use(url: str) -> str:
     """Why a ``udpin://HOST:PORT`` cannot be ours (another process listens there), or "".
 
@@ -193,6 +217,7 @@ class MavsdkVehicle:
         self._command_timeout_s = command_timeout_s
         self._nice = int(nice)
         """The link thread's priority (groundstation/priority.py); MAVSDK's threads inherit it."""
+        self._executor: _CountingExecutor | None = None
         self._log = MessageLog()
         self._lock = threading.Lock()
         self._command = _ZERO
@@ -404,7 +429,8 @@ class MavsdkVehicle:
         asyncio.set_event_loop(self._loop)
         # MAVSDK's asyncio wrapper runs each (blocking) C call in the default executor; a pool of
         # our own keeps a slow action (waiting for its ack) from starving the setpoint stream.
-        executor = ThreadPoolExecutor(8, thread_name_prefix="mavsdk-call")
+        executor = _CountingExecutor(8, thread_name_prefix="mavsdk-call")
+        self._executor = executor
         self._loop.set_default_executor(executor)
         try:
             self._loop.run_forever()
@@ -672,5 +698,19 @@ class MavsdkVehicle:
         for task in self._tasks:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
-        if self._mavsdk is not None:
+        # A cancelled task leaves its C call running in the executor (a setpoint, a parameter
+        # read waiting for its retries): destroying MAVSDK under it crashed the process (seen:
+        # a segfault in set_velocity_body beside destroy). Let them end first; one that does
+        # not (a dead link's ack) keeps the instance alive rather than freed under it.
+        deadline = time.monotonic() + 5.0
+        while self._executor is not None and self._executor.in_flight():
+            if time.monotonic() > deadline:
+                break
+            await asyncio.sleep(0.02)
+        if self._executor is not None and self._executor.in_flight():
+            self._log.add(
+                "warning",
+                "MAVSDK left running at close: a call to it did not return within 5 s",
+            )
+        elif self._mavsdk is not None:
             self._mavsdk.destroy()

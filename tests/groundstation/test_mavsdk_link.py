@@ -380,3 +380,44 @@ def test_bad_url_and_silent_port_are_clear_errors():
         vehicle.arm().result(timeout=TIMEOUT_S)
     with pytest.raises(ValueError, match="setpoint_rate_hz must be a positive number, got 0"):
         MavsdkVehicle("udpin://127.0.0.1:1", setpoint_rate_hz=0)
+
+
+_CLOSE_WHILE_STREAMING = """
+import sys, time
+sys.path.insert(0, sys.argv[2])
+from px4_peer import Px4PeerProcess, free_udp_port
+from groundstation.vehicles.mavsdk_link import MavsdkVehicle
+
+for i in range(int(sys.argv[1])):
+    port = free_udp_port()
+    peer = Px4PeerProcess(port).start()
+    v = MavsdkVehicle(f"udpin://127.0.0.1:{port}", connect_timeout_s=5, link_timeout_s=0.5)
+    v.connected.result(6)
+    t0 = time.monotonic()
+    while not v.state().link_ok and time.monotonic() - t0 < 5:
+        time.sleep(0.01)
+    v.arm().result(5)
+    v.takeoff(2.0).result(5)
+    v.start_offboard().result(5)
+    v.set_velocity_body(0.1, 0.0, 0.0, 0.0)
+    time.sleep(0.05 * (i % 4))  # close at different points of the 50 Hz stream
+    v.close()
+    peer.stop()
+print("closed", sys.argv[1])
+"""
+
+
+def test_closing_while_setpoints_stream_does_not_crash_the_process():
+    """close() destroyed MAVSDK under a set_velocity_body still running in the link's pool: a
+    segfault (seen once under load). The calls in flight end first now; 8 closes mid-stream."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = subprocess.run(
+        [sys.executable, "-c", _CLOSE_WHILE_STREAMING, "8", str(Path(__file__).parent)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert out.returncode == 0 and "closed 8" in out.stdout, (out.returncode, out.stderr[-1500:])
