@@ -380,7 +380,7 @@ def test_after_a_flight_track_pattern_lines_tracks_again_and_a_second_flight_is_
     wait_for(lambda: state(station) in ("done", "aborted"), timeout=120, what="the first flight")
     assert state(station) == "done", why(station)
     rt = station.runtime
-    assert rt.vehicle.state().height_above_ground_m < 1.2
+    assert rt.vehicle.state().height_above_ground_m < 1.2, rt.vehicle.state()
     old = rt.tracker
     page.click("Track pattern lines")
     wait_for(lambda: rt.tracker is not old or None, what="the new tracker")
@@ -390,7 +390,12 @@ def test_after_a_flight_track_pattern_lines_tracks_again_and_a_second_flight_is_
         out = rt.output
         return out is not None and rt.tracker is not old and bool(out.tracked.all()) or None
 
-    wait_for(all_tracked, timeout=30, what="the four lines tracked again")
+    wait_for(
+        all_tracked,
+        timeout=30,
+        what="the four lines tracked again",
+        explain=lambda: f"tracked {rt.output.tracked if rt.output else None}; {why(station)}",
+    )
     assert rt.source.now() - t0 <= 1.0, f"tracked after {rt.source.now() - t0:.2f} s"
     set_goal_and_wait_ready(page, station)  # climbs back to 2.5 m, tracks, sets the goal
     launch(page, station)
@@ -471,7 +476,8 @@ def test_recording_from_the_dashboard_writes_a_replayable_file(page, station, tm
     time.sleep(0.3)  # the field's value reaches the server
     page.click("Start recording")
     wait_for(lambda: station.runtime.recorder, what="the recording to start")
-    page.page.get_by_text("recording session.h5").first.wait_for(timeout=5000)
+    # the status line says so (its text refreshes a few times a second; slower under load)
+    page.page.get_by_text("recording session.h5").first.wait_for(timeout=30000)
     # a second of the loop's (sim) time: on a loaded machine the paced loop runs behind the
     # wall clock (0.82 s of steps in one wall second, seen in CI)
     t_start = station.runtime.vehicle.state().t_s
