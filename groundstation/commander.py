@@ -57,6 +57,8 @@ class Commander:
         self.watchdog_trips = 0
         self._clock = clock
         self._beat = clock()
+        self.where: Callable[[], str] | None = None
+        """Where the loop is now (its thread's innermost frames), said when the watchdog trips."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -118,5 +120,6 @@ class Commander:
                     f"(watchdog {self.watchdog_s * 1e3:.0f} ms)"
                 )
                 self.watchdog_trips += 1
-                self.log.add("error", f"maneuver aborted: {reason}")
                 self.abort(reason)
+                at = f"; the loop was in {self.where()}" if self.where is not None else ""
+                self.log.add("error", f"maneuver aborted: {reason}{at}")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import gc
 import itertools
 import json
 import math
@@ -295,7 +296,16 @@ class Runtime:
         self._thread = threading.Thread(target=self._run, name="evtau-runtime", daemon=True)
         self._thread.start()
         if self.paced and is_live(self.source):  # a simulated world stops with the loop
+            self.commander.where = self._loop_frames
             self.commander.start_watchdog()
+
+    def _loop_frames(self) -> str:
+        """The loop thread's three innermost frames (file:line function), innermost last."""
+        frame = sys._current_frames().get(self._thread.ident) if self._thread else None
+        if frame is None:
+            return "no frame"
+        stack = traceback.extract_stack(frame)[-3:]
+        return " → ".join(f"{f.filename.rsplit('/', 1)[-1]}:{f.lineno} {f.name}" for f in stack)
 
     def stop(self, timeout: float = 5.0) -> None:
         self.commander.stop_watchdog()
@@ -378,8 +388,13 @@ class Runtime:
         return fut
 
     def _run(self) -> None:
-        if is_live(self.source) and (why := raise_this_thread(self.config.loop.nice)):
-            self.log.add("warning", f"control loop: {why}")
+        if is_live(self.source):
+            if why := raise_this_thread(self.config.loop.nice):
+                self.log.add("warning", f"control loop: {why}")
+            # what exists now (the station, its kernels, a test run's heap) is never collected
+            # again: a full collection of a large heap holds the GIL for 100+ ms, a loop stall
+            gc.collect()
+            gc.freeze()
         self._wall0 = time.monotonic()
         self._t0 = self.source.now()
         t = self._t0

@@ -112,6 +112,13 @@ def test_a_frozen_loop_mid_maneuver_gets_zero_and_hold_within_the_watchdog():
         time.sleep(0.2)  # the loop resumes: its backlog must not fly the vehicle again
         assert vehicle.nonzero_after_hold == 0
         assert rt.commander.watchdog_trips == 1
+
+        def said():  # the operator is told where the loop was stuck
+            snap = rt.latest.get()[1]
+            return [m for m in snap.messages if "the loop was in" in m] if snap else []
+
+        wait_for(said, "the watchdog's message", timeout_s=5.0)
+        assert "test_commander.py" in said()[0] and "read" in said()[0], said()
     finally:
         source.thaw.set()
         rt.stop()
