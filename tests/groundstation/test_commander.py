@@ -89,12 +89,17 @@ def flying_station():
     return rt, world, source, vehicle
 
 
+def goal_ready(rt, world):
+    """A 1 m descent and 0.2 rad of yaw from where the vehicle is; waits for the preflight."""
+    s = world.state()
+    rt.set_goal(np.array([*s.position_ned_m[:2], -1.5]), s.yaw + 0.2).result(5)
+    wait_for(lambda: rt.maneuver.state.value == "ready", f"ready ({rt.maneuver.reason})")
+
+
 def test_a_frozen_loop_mid_maneuver_gets_zero_and_hold_within_the_watchdog():
     rt, world, source, vehicle = flying_station()
     try:
-        s = world.state()
-        rt.set_goal(np.array([*s.position_ned_m[:2], -1.5]), s.yaw + 0.2).result(5)
-        wait_for(lambda: rt.maneuver.state.value == "ready", f"ready ({rt.maneuver.reason})")
+        goal_ready(rt, world)
         rt.launch().result(5)
         wait_for(lambda: rt.maneuver.state.value == "running", "running")
         time.sleep(0.3)
@@ -148,9 +153,7 @@ def test_abort_reaches_the_link_at_once_while_the_loop_is_busy():
 def test_a_launch_pressed_before_an_abort_does_not_start_after_it():
     rt, world, source, vehicle = flying_station()
     try:
-        s = world.state()
-        rt.set_goal(np.array([*s.position_ned_m[:2], -1.5]), s.yaw + 0.2).result(5)
-        wait_for(lambda: rt.maneuver.state.value == "ready", f"ready ({rt.maneuver.reason})")
+        goal_ready(rt, world)
         source.read_s = 0.2  # the loop is slow to take the launch
         launch = rt.launch()
         rt.abort("operator abort")
