@@ -192,9 +192,10 @@ def fly_mavsdk(
     The simulated camera rides the vehicle (groundstation/vehicles/sim_camera.py: the pattern on
     the ground under home, rendered from the simulator's truth where PX4 SITL sends it). Pose
     errors are measured against the goal from PX4's estimate (``pose_error_*``, what PX4 reports)
-    and, on SITL, from SIH's truth (``true_pose_error_*``). ``command_rate_hz`` and
-    ``realtime_factor`` are measured on the wall clock over the maneuver; with ``px4_log_dir``
-    (PX4 SITL's run directory) the setpoints PX4 itself received are read from its ULog.
+    and, on SITL, from SIH's truth (``true_pose_error_*``). ``command_rate_hz``, ``loop_rate_hz``
+    and ``event_age_p99_ms`` (how old the newest events were when a step ended) are measured on
+    the wall clock over the maneuver; with ``px4_log_dir`` (PX4 SITL's run directory) the
+    setpoints PX4 itself received are read from its ULog.
     """
     from groundstation.app import build_station
 
@@ -259,7 +260,7 @@ def fly_mavsdk(
             return {
                 "state": "idle",
                 "error": f"the control loop did not take the pattern within {_LOOP_WAIT_S:g} s "
-                f"(it ran at ×{rt._rates.realtime_factor:.2f} real time)",
+                f"(it made {rt._rates.loop_hz:.0f} steps/s)",
             }
         time.sleep(spec.warmup_s)
         center = rt.reference_segments.reshape(-1, 3).mean(axis=0)
@@ -336,12 +337,13 @@ def fly_mavsdk(
         out["predicted_arrival_error_m"] = float(rt.summary.get("predicted_arrival_m", np.nan))
         out["peak_speed_m_s"] = float(rt.summary.get("peak_speed", 0.0))
         out["command_rate_hz"] = len(commands) / wall if wall > 0 else 0.0
-        out["realtime_factor"] = steps * rt.packet_s / wall if wall > 0 else float("nan")
+        out["loop_rate_hz"] = steps / wall if wall > 0 else float("nan")
         lat = np.fromiter(rt._latency_ms, float) if rt._latency_ms else np.array([np.nan])
         out["latency_p50_ms"] = float(np.percentile(lat, 50))
         out["latency_p99_ms"] = float(np.percentile(lat, 99))
         late = np.fromiter(rt.lateness_s, float)[-max(1, steps) :] if rt.lateness_s else [np.nan]
-        out["step_late_p99_ms"] = float(np.percentile(late, 99) * 1e3)
+        # the age of the newest events a step acted on, at its end (the loop steps to now)
+        out["event_age_p99_ms"] = float(np.percentile(late, 99) * 1e3)
         out["camera_load"] = source.render_s / max(source.now(), 1e-9)
         out["camera_dropped_events"] = source.dropped_events
         out["camera_truth"] = source.truth

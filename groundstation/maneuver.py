@@ -79,12 +79,13 @@ class Facts:
     R_body_cam: np.ndarray = field(default_factory=lambda: np.eye(3))
     telemetry_age_s: float = float("inf")
     """Age of the vehicle's state (the older of position/velocity and attitude; inf: none yet)."""
-    realtime_factor: float = float("nan")
-    """Loop: stream seconds processed per wall-clock second over the last second (NaN: a
-    simulated world, which waits for the loop — lockstep or paced — so there is no wall clock to
-    keep)."""
+    loop_pace: float = float("nan")
+    """Loop: its steps over the last wall-clock second, as a fraction of its nominal rate
+    1 / ``loop.packet_ms`` (NaN: a simulated world, which waits for the loop — lockstep or paced
+    — so there is no wall clock to keep)."""
     step_late_s: float = 0.0
-    """Loop: the latest a step finished after its schedule over the last second, s."""
+    """Loop: the latest a step finished after its schedule over the last second, s; on a live
+    source, the age of the newest events a step acted on at its end."""
 
 
 def stale_state(age_s: float, limit_s: float) -> str:
@@ -193,24 +194,26 @@ def _lines_check(facts: Facts) -> Check:
     )
 
 
-MIN_REALTIME_FACTOR = 0.95
-"""A paced loop slower than this (stream s per wall s) does not launch."""
+MIN_LOOP_PACE = 0.25
+"""A live loop making fewer than this fraction of its nominal steps per second does not launch:
+125 of 500 a second, 2.5 times the 50 Hz of setpoints the vehicle link streams to PX4."""
 
 
 def _realtime_check(facts: Facts, limits: LimitsConfig) -> Check:
     """A loop paced by the wall clock must keep it: one that falls behind flies on old events
-    (issue 17: 1076 steps of 2 ms took 6 s on PX4). Its steps may be late by at most half the
-    watchdog."""
-    rf, late = facts.realtime_factor, facts.step_late_s
-    if not np.isfinite(rf):
+    (issue 17: 1076 steps of 2 ms took 6 s on PX4). A live loop steps to now after a step that
+    overran (runtime.py), so what it costs is steps, not lag: it must make a quarter of its
+    steps, and act on events at most half the watchdog old."""
+    pace, late = facts.loop_pace, facts.step_late_s
+    if not np.isfinite(pace):
         return Check("real_time", True, "simulated time: the world waits for the loop")
-    if rf <= 0.0:
+    if pace <= 0.0:
         return Check("real_time", False, "measuring the loop's pace (its first second)")
     late_max = limits.watchdog_s / 2
-    ok = rf >= MIN_REALTIME_FACTOR and late <= late_max
+    ok = pace >= MIN_LOOP_PACE and late <= late_max
     detail = (
-        f"loop at ×{rf:.2f} real time (need ≥ {MIN_REALTIME_FACTOR:g}), steps up to "
-        f"{late * 1e3:.0f} ms late (need ≤ {late_max * 1e3:.0f})"
+        f"loop at {pace:.0%} of its steps (need ≥ {MIN_LOOP_PACE:.0%}), on events up to "
+        f"{late * 1e3:.0f} ms old (need ≤ {late_max * 1e3:.0f})"
     )
     if not ok:
         detail += ": this computer cannot keep up with the events and the tracker"

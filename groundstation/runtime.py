@@ -251,6 +251,7 @@ class Runtime:
         self.steps = 0
         """Loop iterations so far."""
         self._wall0 = 0.0
+        self._step_t = float("nan")  # the last step's t
         self._behind_warned = -1e9
         self._t0 = 0.0
         self._pending_start: Future | None = None
@@ -395,6 +396,7 @@ class Runtime:
             # again: a full collection of a large heap holds the GIL for 100+ ms, a loop stall
             gc.collect()
             gc.freeze()
+        live = is_live(self.source)
         self._wall0 = time.monotonic()
         self._t0 = self.source.now()
         t = self._t0
@@ -405,12 +407,21 @@ class Runtime:
             intents_s = time.monotonic() - w0
             t += self.packet_s
             if self.paced:
-                delay = (t - self._t0) - (time.monotonic() - self._wall0)
+                now = self._t0 + (time.monotonic() - self._wall0)  # on the source's clock
+                delay = t - now
                 if delay > 0:
                     time.sleep(delay)
+                elif live:
+                    # a live world does not wait: after a step that overran, the next one takes
+                    # every event up to now and commands once on the newest, so the loop acts
+                    # on events one step old at most, never on a queue of late steps (issue 17:
+                    # a 0.5 s queue flew the vehicle on old images and lost the lines)
+                    t = now
+                    if -delay > 0.5:
+                        self._warn_behind(-delay, intents_s, step_s)
                 elif delay < -0.5:
-                    # fell behind by more than 0.5 s: move the schedule to now rather than
-                    # catch up in a burst (a shorter lag is caught up)
+                    # a simulated world fell behind by more than 0.5 s: move the schedule to
+                    # now rather than catch up in a burst (a shorter lag is caught up)
                     self._t0 += delay
                     self._warn_behind(-delay, intents_s, step_s)
             w0 = time.monotonic()
@@ -443,14 +454,25 @@ class Runtime:
         if now - self._behind_warned < 60.0:
             return
         self._behind_warned = now
+        parts = (
+            f"its last step took {step_s * 1e3:.0f} ms and the requests before it "
+            f"{intents_s * 1e3:.0f} ms"
+        )
+        if is_live(self.source):
+            self.log.add(
+                "warning",
+                f"the loop stood still for {lag_s:.1f} s behind the wall clock ({parts}): its "
+                "next step acted on the events of that time at once; this computer is "
+                "overloaded (or the process was stopped)",
+            )
+            return
         rf = self._rates.realtime_factor
         pace = f" (×{rf:.2f} real time)" if rf > 0 else ""
         self.log.add(
             "warning",
-            f"the loop fell {lag_s:.1f} s behind the wall clock{pace}; its last step took "
-            f"{step_s * 1e3:.0f} ms and the requests before it {intents_s * 1e3:.0f} ms: this "
+            f"the loop fell {lag_s:.1f} s behind the wall clock{pace}; {parts}: this "
             "computer cannot keep up with the source and the tracker (or stood still); a "
-            "simulation just runs slower, live events are processed late",
+            "simulation just runs slower",
         )
 
     def _fail_safe(self, reason: str) -> None:
@@ -468,6 +490,8 @@ class Runtime:
         """Process the events up to ``t`` and act on them (public for lockstep use)."""
         events = self.source.read(t)
         self.steps += 1
+        dt = t - self._step_t if np.isfinite(self._step_t) and t > self._step_t else self.packet_s
+        self._step_t = t
         wall_in = time.perf_counter()  # latency: events in hand → command sent
         self._meter.add("loop")
         rec = self.recorder
@@ -510,7 +534,7 @@ class Runtime:
             )
         if len(self._trail) == 0 or t - self._trail[-1][3] > 0.05:
             self._trail.append(np.array([*state.position_ned_m, t]))
-        self._meter.add("sim_s", self.packet_s)
+        self._meter.add("sim_s", dt)
         if self._meter.tick():
             r = self._meter.rates
             self._rates = Rates(
@@ -519,6 +543,7 @@ class Runtime:
                 commands_hz=r.get("commands", 0.0),
                 loop_hz=r.get("loop", 0.0),
                 realtime_factor=r.get("sim_s", 0.0),
+                lag_ms=self._recent_lateness() * 1e3 if self.paced else math.nan,
                 latency_p99_ms=_percentile(self._latency_ms, 99),
             )
         now = time.monotonic()
@@ -647,14 +672,16 @@ class Runtime:
             R_body_cam=self.R_body_cam,
             telemetry_age_s=state.telemetry_age_s,
             # real time matters where the world does not wait for the loop (maneuver.py)
-            realtime_factor=(
-                self._rates.realtime_factor if self.paced and is_live(self.source) else math.nan
+            loop_pace=(
+                self._rates.loop_hz * self.packet_s if self.paced and is_live(self.source)
+                else math.nan
             ),
             step_late_s=self._recent_lateness(),
         )
 
     def _recent_lateness(self) -> float:
-        """How late the latest of the last second's steps finished, s (0 before any)."""
+        """How late the latest of the last second's steps finished, s (0 before any): on a live
+        source, the age of the newest events the step acted on, at its end."""
         n = min(len(self.lateness_s), int(round(1.0 / self.packet_s)))
         if n == 0:
             return 0.0

@@ -53,6 +53,10 @@ class Rates:
     commands_hz: float = 0.0
     loop_hz: float = 0.0
     realtime_factor: float = 0.0
+    """Stream seconds per wall second: a simulated world runs slower on a slow machine; a live
+    one is 1 by construction (its loop steps to now, runtime.py), which ``lag_ms`` measures."""
+    lag_ms: float = float("nan")
+    """Paced: the oldest the newest events were when a step ended, over the last second, ms."""
     latency_p99_ms: float = float("nan")
 
 

@@ -31,7 +31,7 @@ from groundstation.dashboard.overlay import draw_event_view
 from groundstation.dashboard.picking import PICK_RADIUS_PX, Screen, pick_line
 from groundstation.dashboard.scene3d import Scene3D
 from groundstation.maneuver import stale_state
-from groundstation.runtime import Runtime
+from groundstation.runtime import Runtime, is_live
 from groundstation.snapshots import Snapshot
 
 __all__ = ["Dashboard", "GuidanceField", "is_loopback", "validate_guidance_text"]
@@ -229,6 +229,7 @@ class Dashboard:
         )
         self.log_md = s.gui.add_markdown("", order=60)
         self._log: list[str] = []
+        self.refusals: collections.Counter[str] = collections.Counter()  # per control, ever
         self._messages_seen = 0
         self._last_text = 0.0
         self._last_state_text = ""
@@ -512,6 +513,7 @@ class Dashboard:
                     f"{what} refused", str(exc), color="red", auto_close_seconds=8.0
                 )
                 self._log.append(f"[error] {what}: {exc}")
+                self.refusals[what] += 1
             else:
                 res = f.result()
                 if isinstance(res, Future):  # a vehicle action: report its own outcome
@@ -631,8 +633,13 @@ class Dashboard:
         self.status_md.content = (
             f"**{state.upper()}**{tm} — {snap.maneuver_reason[:160]}\n\n"
             f"events {r.events_hz / 1e3:.0f} k/s · tracker {r.estimates_hz:.0f} Hz · "
-            f"commands {r.commands_hz:.0f} Hz · loop {r.loop_hz:.0f} Hz · display {self.delivered_fps():.0f} fps · "
-            f"×{r.realtime_factor:.2f} real time"
+            f"commands {r.commands_hz:.0f} Hz · loop {r.loop_hz:.0f} Hz · "
+            f"display {self.delivered_fps():.0f} fps · "
+            + (  # a live loop keeps the clock by construction: how old its events are counts
+                f"events {r.lag_ms:.0f} ms old at the command"
+                if self.runtime.paced and is_live(self.runtime.source)
+                else f"×{r.realtime_factor:.2f} real time"
+            )
             + (f"\n\nREC {rec.status}" if (rec := self.runtime.recorder) is not None else "")
         )
         checks = "**Preflight**\n\n" + "\n".join(

@@ -342,12 +342,19 @@ def launch(page, station, attempts=3):
             page.click("Launch", timeout_ms=2000)
         except PlaywrightTimeoutError:
             continue
-        try:
-            wait_for(lambda: state(station) == "running", timeout=5, what="running")
+        # the press is answered either way: the maneuver leaves "ready" (it may even be done
+        # by the time a slow machine looks), or the launch is refused with a logged reason
+        refusals = station.refusals["launch"]
+        outcome = wait_for(
+            lambda: (state(station) not in ("idle", "ready") and "started")
+            or (station.refusals["launch"] > refusals and "refused"),  # noqa: B023 - waited on here
+            timeout=60,
+            what="the launch accepted or refused",
+            explain=lambda: why(station),
+        )
+        if outcome == "started":
+            assert state(station) in ("running", "done"), why(station)
             return
-        except AssertionError:
-            if state(station) not in ("idle", "ready"):
-                raise
     raise AssertionError(f"the maneuver did not start: {why(station)}")
 
 

@@ -53,7 +53,7 @@ def test_all_checks_pass_for_a_good_setup():
 
 
 def test_a_paced_loop_that_keeps_the_wall_clock_may_launch():
-    checks = by_name(preflight_checks(facts(realtime_factor=1.0), CFG.guidance, CFG.limits))
+    checks = by_name(preflight_checks(facts(loop_pace=1.0), CFG.guidance, CFG.limits))
     assert checks["real_time"].ok, checks["real_time"]
 
 
@@ -85,9 +85,9 @@ def test_a_paced_loop_that_keeps_the_wall_clock_may_launch():
         ({"arrival_error_m": 0.4, "reaching_tg_s": np.inf}, "arrival", "does not reach"),
         ({"arrival_error_m": np.nan}, "arrival", "not predicted yet"),
         ({"rotation_to_goal_rad": np.radians(50)}, "rotation", "must be < 45°"),
-        ({"realtime_factor": 0.8}, "real_time", "×0.80 real time (need ≥ 0.95)"),
-        ({"realtime_factor": 1.0, "step_late_s": 0.3}, "real_time", "300 ms late (need ≤ 100)"),
-        ({"realtime_factor": 0.0}, "real_time", "measuring the loop's pace"),
+        ({"loop_pace": 0.2}, "real_time", "loop at 20% of its steps (need ≥ 25%)"),
+        ({"loop_pace": 1.0, "step_late_s": 0.3}, "real_time", "events up to 300 ms old (need ≤ 100)"),
+        ({"loop_pace": 0.0}, "real_time", "measuring the loop's pace"),
     ],
 )
 def test_each_failing_check_is_named_with_its_reason(kw, name, words):

@@ -274,10 +274,10 @@ def test_a_paced_loop_that_stalled_keeps_the_wall_clock_afterwards():
 
 
 class _SlowClock(_StallingClock):
-    """Every read takes twice its packet: the loop cannot keep real time."""
+    """Every read takes five times its packet: the loop cannot keep real time."""
 
     def read(self, t_until_s: float) -> np.ndarray:
-        time.sleep(0.004)
+        time.sleep(0.010)
         return super().read(t_until_s)
 
 
@@ -306,8 +306,10 @@ def test_a_loop_that_cannot_keep_real_time_tells_the_operator():
 @pytest.mark.parametrize("live", [False, True])
 def test_only_a_live_world_refuses_a_loop_behind_the_wall_clock(live):
     """A simulated world waits for the loop (a slow machine only slows it): the dashboard on the
-    simulator launches at any pace. A live one (a camera, a vehicle outside) does not: a loop at
-    half speed fails the preflight's real-time check."""
+    simulator launches at any pace. A live one (a camera, a vehicle outside) does not: a loop
+    making a fifth of its steps fails the preflight's real-time check. It still acts on events
+    at most a step old: after each step that overran, the next one steps to now (before, its
+    schedule fell up to 0.5 s behind, and it flew on events that old)."""
     cfg = load_config()
     world = SimWorld(cfg)
     clock = _SlowClock(world.camera, stall_at_call=-1, stall_s=0.0)
@@ -316,8 +318,9 @@ def test_only_a_live_world_refuses_a_loop_behind_the_wall_clock(live):
     rt.start()
     try:
         deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and rt._rates.realtime_factor <= 0:
+        while time.monotonic() < deadline and rt._rates.loop_hz <= 0:
             time.sleep(0.05)
+        time.sleep(1.0)  # a second more: a schedule falling behind would now be 0.6 s late
         facts = rt.call(lambda: rt._facts(world.state())).result(5)
         nice = os.getpriority(os.PRIO_PROCESS, rt._thread.native_id)
         warned = [m.text for m in rt.log.drain() if "nice" in m.text]
@@ -325,11 +328,15 @@ def test_only_a_live_world_refuses_a_loop_behind_the_wall_clock(live):
         rt.stop()
     check = {c.name: c for c in preflight_checks(facts, cfg.guidance, cfg.limits)}["real_time"]
     if live:
-        assert facts.realtime_factor < 0.8 and not check.ok, check
+        assert facts.loop_pace < 0.25 and not check.ok, check
+        assert "of its steps" in check.detail, check
+        # the newest events a step acts on are one step old at most: a slow read (10 ms) and
+        # the step, with room for a loaded machine; a schedule 0.5 s behind fails by far
+        assert facts.step_late_s < 0.1, facts.step_late_s
         # the live loop's thread asks for priority (loop.nice); only root may have it
         assert (nice == cfg.loop.nice and not warned) if os.geteuid() == 0 else warned, warned
     else:
-        assert np.isnan(facts.realtime_factor) and check.ok, check
+        assert np.isnan(facts.loop_pace) and check.ok, check
         assert nice == os.getpriority(os.PRIO_PROCESS, 0) and not warned
 
 
