@@ -673,7 +673,8 @@ class Runtime:
             telemetry_age_s=state.telemetry_age_s,
             # real time matters where the world does not wait for the loop (maneuver.py)
             loop_pace=(
-                self._rates.loop_hz * self.packet_s if self.paced and is_live(self.source)
+                self._rates.loop_hz * self.packet_s
+                if self.paced and is_live(self.source)
                 else math.nan
             ),
             step_late_s=self._recent_lateness(),

@@ -342,12 +342,16 @@ def launch(page, station, attempts=3):
             page.click("Launch", timeout_ms=2000)
         except PlaywrightTimeoutError:
             continue
+
         # the press is answered either way: the maneuver leaves "ready" (it may even be done
         # by the time a slow machine looks), or the launch is refused with a logged reason
-        refusals = station.refusals["launch"]
+        def answered(refusals=station.refusals["launch"]):
+            if state(station) not in ("idle", "ready"):
+                return "started"
+            return "refused" if station.refusals["launch"] > refusals else None
+
         outcome = wait_for(
-            lambda: (state(station) not in ("idle", "ready") and "started")
-            or (station.refusals["launch"] > refusals and "refused"),  # noqa: B023 - waited on here
+            answered,
             timeout=60,
             what="the launch accepted or refused",
             explain=lambda: why(station),

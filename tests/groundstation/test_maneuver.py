@@ -86,7 +86,11 @@ def test_a_paced_loop_that_keeps_the_wall_clock_may_launch():
         ({"arrival_error_m": np.nan}, "arrival", "not predicted yet"),
         ({"rotation_to_goal_rad": np.radians(50)}, "rotation", "must be < 45°"),
         ({"loop_pace": 0.2}, "real_time", "loop at 20% of its steps (need ≥ 25%)"),
-        ({"loop_pace": 1.0, "step_late_s": 0.3}, "real_time", "events up to 300 ms old (need ≤ 100)"),
+        (
+            {"loop_pace": 1.0, "step_late_s": 0.3},
+            "real_time",
+            "events up to 300 ms old (need ≤ 100)",
+        ),
         ({"loop_pace": 0.0}, "real_time", "measuring the loop's pace"),
     ],
 )
