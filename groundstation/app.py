@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import signal
+import socket
 import sys
 import threading
 import time
@@ -66,6 +68,7 @@ def make_dashboard(
     connect: str | None = None,
     replay: str | None = None,
     speed: float = 1.0,
+    allow_hosts: tuple[str, ...] = (),
 ):
     """Build (not start) the runtime and the dashboard over it, tracking the scene's pattern
     (or, replaying a file, the recording's own lines / the lines the operator picks)."""
@@ -74,7 +77,9 @@ def make_dashboard(
 
     runtime, source = build_station(config, connect, replay, speed)
     if replay:
-        return _replay_dashboard(runtime, replay, host=host, port=port, token=token)
+        return _replay_dashboard(
+            runtime, replay, host=host, port=port, token=token, allow_hosts=allow_hosts
+        )
     pattern = source.pattern
 
     def choose_pattern(name: str) -> Future:
@@ -100,6 +105,7 @@ def make_dashboard(
         host=host,
         port=port,
         token=token,
+        allow_hosts=allow_hosts,
         patterns=names,
         choose_pattern=choose_pattern,
         world={"segments": pattern.segments_m, "colors": colors},
@@ -160,6 +166,19 @@ def _replay_dashboard(runtime: Runtime, path: str, **kw):
     return dash
 
 
+def lan_addresses() -> list[str]:
+    """This computer's non-loopback IPv4 addresses (the route to a documentation address, no
+    packet sent, and the host name's), for the URL other computers open."""
+    found = set()
+    with contextlib.suppress(OSError), socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.connect(("192.0.2.1", 9))  # TEST-NET-1: picks the outgoing interface, sends nothing
+        found.add(s.getsockname()[0])
+    with contextlib.suppress(OSError):
+        for info in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET):
+            found.add(info[4][0])
+    return sorted(a for a in found if not a.startswith("127."))
+
+
 def serve(
     config: Config,
     *,
@@ -170,14 +189,22 @@ def serve(
     record: str | None = None,
     replay: str | None = None,
     speed: float = 1.0,
+    allow_hosts: tuple[str, ...] = (),
 ) -> int:
     """Run the dashboard until interrupted (Ctrl-C); with ``record``, record the session; with
     ``replay``, show an event file as if live (tracking only)."""
     try:
         dash = make_dashboard(
-            config, host=host, port=port, token=token, connect=connect, replay=replay, speed=speed
+            config,
+            host=host,
+            port=port,
+            token=token,
+            connect=connect,
+            replay=replay,
+            speed=speed,
+            allow_hosts=allow_hosts,
         )
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:
         print(f"groundstation: {exc}", file=sys.stderr)
         return 2
     runtime = dash.runtime
@@ -202,6 +229,9 @@ def serve(
             else "simulated vehicle"
         ) + f" over {runtime.source.pattern.name!r}"
     print(f"evtau ground station: {dash.url}  ({where})", flush=True)
+    if host in ("0.0.0.0", "::"):
+        for address in lan_addresses():
+            print(f"  from other computers: http://{address}:{dash.door.port}", flush=True)
     if dash.require_token:
         print(f"operator token (enter it in the dashboard to command): {dash.token}", flush=True)
     stop = threading.Event()

@@ -8,11 +8,12 @@ Subcommands: ``maneuver --headless`` (fly one maneuver or a Tg sweep), ``bench u
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from evtau._cli import add_common, load_from_args
 
-__all__ = ["main", "vehicle_profile"]
+__all__ = ["main", "operator_token", "vehicle_profile"]
 
 PX4_PROFILE = "vehicles/px4.toml"
 """The configuration layered over the defaults for a MAVSDK vehicle (its header says why)."""
@@ -21,6 +22,32 @@ PX4_PROFILE = "vehicles/px4.toml"
 def vehicle_profile(connect: str | None) -> str | None:
     """The profile under config/ that ``--connect`` brings when no --config is given."""
     return PX4_PROFILE if connect else None
+
+
+TOKEN_ENV = "EVTAU_OPERATOR_TOKEN"
+
+
+def operator_token(token: str | None, token_file: str | None) -> str | None:
+    """The operator token from --token, --token-file or $EVTAU_OPERATOR_TOKEN (one of them);
+    ValueError naming the flag if it is empty, unreadable or given twice."""
+    given = [w for w, v in (("--token", token), ("--token-file", token_file)) if v is not None]
+    if os.environ.get(TOKEN_ENV):
+        given.append(f"${TOKEN_ENV}")
+    if len(given) > 1:
+        raise ValueError(f"the operator token is given twice ({' and '.join(given)}): give one")
+    if token_file is not None:
+        try:
+            with open(token_file, encoding="utf-8") as f:
+                token = f.readline().strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"--token-file {token_file}: {exc}") from None
+        if not token:
+            raise ValueError(f"--token-file {token_file}: its first line is empty")
+    elif token is None:
+        token = os.environ.get(TOKEN_ENV) or None
+    elif not token.strip():
+        raise ValueError("--token is empty")
+    return token.strip() if token is not None else None
 
 
 SUBCOMMANDS = {
@@ -43,7 +70,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--host", default="127.0.0.1", help="dashboard bind address (default 127.0.0.1)"
     )
     parser.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
-    parser.add_argument("--token", help="operator token (default: generated when not on loopback)")
+    parser.add_argument(
+        "--token",
+        help="operator token (visible in ps: prefer --token-file or $EVTAU_OPERATOR_TOKEN; "
+        "default: generated when not on loopback)",
+    )
+    parser.add_argument(
+        "--token-file", metavar="FILE", help="read the operator token from this file's first line"
+    )
+    parser.add_argument(
+        "--allow-host",
+        metavar="NAME",
+        action="append",
+        default=[],
+        help="a host name the dashboard may be opened by, besides IP addresses, localhost and "
+        "this computer's name (repeatable; other names are refused against DNS rebinding)",
+    )
     parser.add_argument(
         "--connect",
         metavar="URL",
@@ -77,6 +119,10 @@ def main(argv: list[str] | None = None) -> int:
             )
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        token = operator_token(args.token, args.token_file)
+    except ValueError as exc:
+        parser.error(str(exc))
     config = load_from_args(args, default_profile=vehicle_profile(args.connect))
     from groundstation.app import serve
 
@@ -84,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
         config,
         host=args.host,
         port=args.port,
-        token=args.token,
+        token=token,
+        allow_hosts=tuple(args.allow_host),
         connect=args.connect,
         record=args.record,
         replay=args.replay,

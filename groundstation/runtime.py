@@ -1109,9 +1109,18 @@ class Runtime:
         def apply() -> np.ndarray:
             pos, goal_yaw = compute()
             if pos[2] > -0.2:
-                raise ValueError(
-                    f"goal is {-pos[2]:.2f} m above the ground; it must be at least 0.2 m"
+                where = (
+                    f"{-pos[2]:.2f} m above the ground"
+                    if pos[2] <= 0
+                    else f"{pos[2]:.2f} m below the ground"
                 )
+                up = -self.vehicle.state().position_ned_m[2]
+                hint = (
+                    f" (the vehicle is {up:.2f} m up: D = {offset[2]:g} m goes down by that much)"
+                    if mode == "relative to now"
+                    else ""
+                )
+                raise ValueError(f"the goal would be {where}{hint}; it must be at least 0.2 m up")
             return self._set_goal_now(pos, goal_yaw, mode)
 
         with self._reference_lock:

@@ -12,9 +12,12 @@ the server for every intent); other browsers are read-only viewers.
 from __future__ import annotations
 
 import collections
+import contextlib
 import hmac
 import html
+import io
 import secrets
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -27,6 +30,7 @@ import viser
 import viser.uplot
 
 from evtau.config import ConfigError
+from groundstation.dashboard.frontdoor import FrontDoor, blocked_port, is_ip
 from groundstation.dashboard.overlay import draw_event_view
 from groundstation.dashboard.picking import PICK_RADIUS_PX, Screen, pick_line
 from groundstation.dashboard.scene3d import Scene3D
@@ -42,6 +46,29 @@ GUIDANCE_FIELDS = {
     "kappa": ("κ", "tau coupling, > 0"),
     "K": ("K [1/s]", "IBVS gain, > 0"),
 }
+
+
+NEXT_STEP = {
+    "idle": "next: Goal → Track pattern lines (or pick lines on the image), then Set goal",
+    "ready": "next: Launch",
+    "running": "Abort (space) stops the vehicle and holds",
+    "settling": "Abort (space) stops the vehicle and holds",
+    "done": "holding at the goal; next: Set goal for another maneuver, or Land",
+    "aborted": "the vehicle holds; next: Track pattern lines, Set goal, Launch again — or Land",
+}
+"""What the operator can do next, under the state line (issue 19: after an abort nothing said)."""
+
+
+def _open_door(host: str, port: int, upstream: int, allowed: tuple[str, ...]) -> FrontDoor:
+    """The front door on ``port``, or (taken) on the next free one of the 100 after it, as
+    viser itself would; port 0: any free port."""
+    last: OSError | None = None
+    for p in [0] if port == 0 else range(port, port + 100):
+        try:
+            return FrontDoor(host, p, upstream, allowed_hosts=allowed)
+        except OSError as exc:
+            last = exc
+    raise OSError(f"{last} (and the 99 ports after {port})")
 
 
 def is_loopback(host: str) -> bool:
@@ -114,6 +141,7 @@ class Dashboard:
         choose_pattern: Callable[[str], Future] | None = None,
         world: dict[str, Any] | None = None,
         fps: float = 30.0,
+        allow_hosts: tuple[str, ...] = (),
     ) -> None:
         self.runtime = runtime
         self.host, self.port = host, port
@@ -131,7 +159,21 @@ class Dashboard:
             width_px=cam.width,
             height_px=cam.height,
         )
-        self.server = viser.ViserServer(host=host, port=port, label="evtau ground station")
+        # viser behind the front door (frontdoor.py): on loopback, on a port browsers refuse
+        try:
+            inner = blocked_port()
+        except OSError as exc:
+            inner = 0
+            runtime.log.add("warning", f"{exc}: a page could reach it around the Origin check")
+        with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: the inner port
+            self.server = viser.ViserServer(
+                host="127.0.0.1", port=inner, label="evtau ground station", verbose=False
+            )
+        allowed = {socket.gethostname().lower(), f"{socket.gethostname().lower()}.local"}
+        allowed |= {h.lower() for h in allow_hosts}
+        if not is_ip(host):
+            allowed.add(host.lower())
+        self.door = _open_door(host, port, self.server.get_port(), tuple(sorted(allowed)))
         self.server.scene.set_up_direction("-z")
         self.picked_px: list[np.ndarray] = []
         self.window_mode = "count"
@@ -154,14 +196,16 @@ class Dashboard:
     @property
     def url(self) -> str:
         host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
-        return f"http://{host}:{self.server.get_port()}"
+        return f"http://{host}:{self.door.port}"
 
     def start(self) -> None:
         self._thread.start()
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(2.0)
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+        self.door.close()
         self.server.stop()
 
     # ------------------------------------------------------------------ shared view
@@ -318,6 +362,18 @@ class Dashboard:
                     fut.set_exception(exc)
                 else:
                     c.pick_note = ""
+                    taken = list(self.picked_px)
+
+                    def tracked(f: Future) -> None:
+                        # tracked now, drawn as tracked lines: the picks are done (issue 19:
+                        # they stayed drawn over the tracked lines and after the flight)
+                        same = len(self.picked_px) == len(taken) and all(
+                            a is b for a, b in zip(self.picked_px, taken, strict=True)
+                        )
+                        if f.exception() is None and same:  # unless picked anew meanwhile
+                            self.picked_px.clear()
+
+                    fut.add_done_callback(tracked)
                 self._report(c, fut, "picked lines")
 
             @clear_pick.on_click
@@ -331,6 +387,7 @@ class Dashboard:
             goal_xyz = g.add_vector3("Offset F/R/D [m]", (0.0, 0.0, -1.0), step=0.05)
             goal_yaw = g.add_number("Goal yaw [deg]", 0.0, step=1.0)
             set_goal = g.add_button("Set goal", icon=viser.Icon.TARGET)
+            goal_note = g.add_markdown("")
             c.handles.update(set_goal=set_goal)
             mode_hint = g.add_markdown(
                 "*above pattern: D is the height above the pattern (negative up)*"
@@ -353,16 +410,20 @@ class Dashboard:
                     fut = self.runtime.set_goal_spec(
                         mode.value, np.array(goal_xyz.value), np.radians(goal_yaw.value)
                     )
-                    self._report(c, fut, "goal")
+                    self._report(c, fut, "goal", note=goal_note)
 
+        # Launch and Abort right under the state line, above the fold whatever is expanded
+        # below (issue 19: at 1400x900 they were under the gap plots' folder)
+        launch = g.add_button(
+            "Launch", color="green", icon=viser.Icon.ROCKET, disabled=True, order=1
+        )
+        abort = g.add_button("Abort (space)", color="red", icon=viser.Icon.HAND_STOP, order=2)
         with g.add_folder("Maneuver", order=30):
             for key, (label, hint) in GUIDANCE_FIELDS.items():
                 h = g.add_text(label, f"{getattr(self.runtime.guidance, key):g}", hint=hint)
                 c.fields[key] = GuidanceField(key, h)
             err = g.add_markdown("")
             apply = g.add_button("Apply parameters")
-            launch = g.add_button("Launch", color="green", icon=viser.Icon.ROCKET, disabled=True)
-            abort = g.add_button("Abort (space)", color="red", icon=viser.Icon.HAND_STOP)
             c.handles.update(err_md=err, apply=apply, launch=launch, abort=abort)
 
             def validate(_=None) -> dict[str, float] | None:
@@ -505,9 +566,18 @@ class Dashboard:
             )
         return c.operator
 
-    def _report(self, c: _Client, fut: Future, what: str) -> None:
+    def _report(self, c: _Client, fut: Future, what: str, note=None) -> None:
+        """Tell the operator how a request ended: a refusal as a notification, in Messages
+        and, with ``note`` (a markdown handle next to the control), there until the next try."""
+
         def done(f: Future) -> None:
             exc = f.exception()
+            if note is not None:
+                note.content = (
+                    f"<span style='color:{_RED}'>refused: {html.escape(str(exc))}</span>"
+                    if exc is not None
+                    else ""
+                )
             if exc is not None:
                 c.client.add_notification(
                     f"{what} refused", str(exc), color="red", auto_close_seconds=8.0
@@ -631,7 +701,8 @@ class Dashboard:
         v = snap.vehicle
         tm = f" t = {snap.t_maneuver:.2f} s" if np.isfinite(snap.t_maneuver) else ""
         self.status_md.content = (
-            f"**{state.upper()}**{tm} — {snap.maneuver_reason[:160]}\n\n"
+            f"**{state.upper()}**{tm} — {snap.maneuver_reason}\n\n"
+            f"*{NEXT_STEP.get(state, '')}*\n\n"
             f"events {r.events_hz / 1e3:.0f} k/s · tracker {r.estimates_hz:.0f} Hz · "
             f"commands {r.commands_hz:.0f} Hz · loop {r.loop_hz:.0f} Hz · "
             f"display {self.delivered_fps():.0f} fps · "

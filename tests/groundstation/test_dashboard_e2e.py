@@ -7,9 +7,11 @@ to it over viser's websocket like any operator's. Screenshots of the main states
 
 from __future__ import annotations
 
+import http.server
 import os
 import re
 import socket
+import threading
 import time
 from pathlib import Path
 
@@ -97,7 +99,7 @@ class Page:
         )
         self.page.on("pageerror", lambda e: self.errors.append(str(e)))
         n = len(dash._clients)
-        self.page.goto(url or f"http://127.0.0.1:{dash.server.get_port()}")
+        self.page.goto(url or dash.url)
         wait_for(lambda: len(dash._clients) > n, what="the browser to connect")
         self.client = max(dash._clients.values(), key=lambda c: c.client.client_id)
         self.page.get_by_role("button", name="Launch").wait_for(timeout=20000)
@@ -278,6 +280,19 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
     station.picked_px.clear()
 
 
+def test_picked_lines_once_tracked_are_no_longer_drawn_as_picks(page, station):
+    """Issue 19: the picks stayed drawn over the tracked lines, and after the flight."""
+    reset(station)
+    truth = station.runtime.source.sim.ground_truth()
+    station.picked_px[:] = [np.array(h) for h in truth.hough_px[truth.tracked & truth.visible]]
+    assert len(station.picked_px) >= 3
+    page.page.get_by_text(f"picked: {len(station.picked_px)}").wait_for(timeout=10000)
+    page.click("Track picked lines")
+    wait_for(lambda: not station.picked_px or None, what="the picks cleared once tracked")
+    assert station.runtime.tracker is not None
+    page.page.get_by_text("picked: 0 lines").wait_for(timeout=10000)
+
+
 def test_invalid_tg_is_refused_with_its_reason(page, station):
     before = station.runtime.guidance.Tg_s
     field = page.field("Tg [s]")
@@ -336,12 +351,6 @@ def launch(page, station, attempts=3):
             what="Launch enabled",
             explain=lambda: why(station),
         )
-        try:
-            # the button can be disabled again between the check and the press (a failing
-            # preflight check): then wait for it once more, saying why
-            page.click("Launch", timeout_ms=2000)
-        except PlaywrightTimeoutError:
-            continue
 
         # the press is answered either way: the maneuver leaves "ready" (it may even be done
         # by the time a slow machine looks), or the launch is refused with a logged reason
@@ -350,6 +359,16 @@ def launch(page, station, attempts=3):
                 return "started"
             return "refused" if station.refusals["launch"] > refusals else None
 
+        try:
+            # the button can be disabled again between the check and the press (a failing
+            # preflight check): then wait for it once more, saying why
+            page.click("Launch", timeout_ms=2000)
+        except PlaywrightTimeoutError:
+            # on a slow machine a press can land after Playwright stopped waiting for it
+            try:
+                wait_for(lambda: answered() == "started", timeout=3, what="a late press")
+            except AssertionError:
+                continue
         outcome = wait_for(
             answered,
             timeout=60,
@@ -518,10 +537,69 @@ def test_recording_from_the_dashboard_writes_a_replayable_file(page, station, tm
     assert len(rec.lines) >= 4 * 20 and np.isin(rec.lines["t"], rec.steps["t"]).all()
 
 
+_OPEN_WS = """([url, proto]) => new Promise(resolve => {
+    const ws = new WebSocket(url, [proto]);
+    ws.onopen = () => { resolve("open"); ws.close(); };
+    ws.onerror = () => resolve("refused");
+    setTimeout(() => resolve("no answer"), 10000);
+})"""
+
+
+def test_a_foreign_page_in_the_operators_browser_cannot_reach_the_dashboard(browser, station):
+    """Cross-site WebSocket hijacking (issue 19): a page of another web app on this computer
+    (another port on loopback: the browser's local-network checks let it reach loopback, as they
+    let a page on the LAN reach the LAN; a public site they block), open in the same browser, opens the dashboard's
+    WebSocket through the front door (refused: its Origin) and viser's own port around it
+    (refused by the browser: a bad port). The dashboard's own page opens it."""
+    import viser
+
+    proto = f"viser-v{viser.__version__}"
+    door = station.url.replace("http://", "ws://")
+    inner = f"ws://127.0.0.1:{station.server.get_port()}"
+
+    class Page(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 - the handler's name
+            body = b"<p>another web app</p>"
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    other = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Page)
+    threading.Thread(target=other.serve_forever, daemon=True).start()
+    origin = f"http://127.0.0.1:{other.server_address[1]}"
+    foreign = browser.new_page()
+    console = []
+    foreign.on("console", lambda m: console.append(m.text))
+    try:
+        foreign.goto(origin + "/")
+        n = len(station.door.refused)
+        assert foreign.evaluate(_OPEN_WS, [door, proto]) == "refused"
+        assert any(f"'{origin}'" in r for r in station.door.refused[n:]), (
+            station.door.refused,
+            console,
+        )
+        assert foreign.evaluate(_OPEN_WS, [inner, proto]) == "refused"
+        assert any("ERR_UNSAFE_PORT" in m for m in console), console
+    finally:
+        foreign.close()
+        other.shutdown()
+    own = browser.new_page()
+    try:
+        own.goto(station.url)
+        assert own.evaluate(_OPEN_WS, [door, proto]) == "open"
+    finally:
+        own.close()
+
+
 def test_viewer_without_the_token_cannot_command(browser):
     dash = start_station(host="0.0.0.0", token="s3cret-token")
     try:
-        viewer = Page(browser, dash, url=f"http://127.0.0.1:{dash.server.get_port()}")
+        viewer = Page(browser, dash)
         assert dash.require_token and not viewer.client.operator
         assert viewer.page.get_by_role("button", name="Launch").is_disabled()
         # even a forged click on the server side is refused: the server checks the client
