@@ -41,7 +41,7 @@ def test_a_bad_token_source_is_named(tmp_path, monkeypatch, token, content, env,
     if content is not None:
         path.write_text(content)
     file_arg = str(path) if content is not None or token is None else None
-    with pytest.raises(ValueError, match="") as e:
+    with pytest.raises(ValueError) as e:
         operator_token(token, file_arg)
     assert words in str(e.value), e.value
 
