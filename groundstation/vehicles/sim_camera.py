@@ -266,8 +266,11 @@ class SimCameraSource:
 def _camera_process(address: str) -> None:
     """The camera process: connect, then render every ``period_s`` from the newest pose sample
     and send the events."""
-    conn = Client(address, family="AF_UNIX", authkey=sys.stdin.buffer.read(32))
-    config, pattern, t0, period_s, T_body_cam = conn.recv()
+    try:
+        conn = Client(address, family="AF_UNIX", authkey=sys.stdin.buffer.read(32))
+        config, pattern, t0, period_s, T_body_cam = conn.recv()
+    except (OSError, EOFError):
+        return  # the station closed before the camera connected: nothing to render for
     # a camera is hardware: its stand-in must not queue behind other work either (a refusal is
     # the control loop's to report, which asks the same)
     raise_this_thread(config.loop.nice)
