@@ -98,10 +98,16 @@ class Page:
             ),
         )
         self.page.on("pageerror", lambda e: self.errors.append(str(e)))
-        n = len(dash._clients)
+        # this tab's client is the one newer than every client so far (a closed tab's
+        # disconnect can arrive after this, so counting clients could miss the new one)
+        newest = max((c.client.client_id for c in list(dash._clients.values())), default=-1)
+
+        def connected():
+            mine = [c for c in list(dash._clients.values()) if c.client.client_id > newest]
+            return max(mine, key=lambda c: c.client.client_id) if mine else None
+
         self.page.goto(url or dash.url)
-        wait_for(lambda: len(dash._clients) > n, what="the browser to connect")
-        self.client = max(dash._clients.values(), key=lambda c: c.client.client_id)
+        self.client = wait_for(connected, what="the browser to connect")
         self.page.get_by_role("button", name="Launch").wait_for(timeout=20000)
 
     def field(self, label):
