@@ -40,6 +40,35 @@ class ManeuverSpec:
     """Tracking before launch."""
 
 
+SELF_REPORTED = ("gap_error_rho_px", "gap_error_theta_deg", "gap_error_rho_px_max", "lifetime")
+"""Figures the station measures on itself (the servo's gaps from the tracked lines, the
+tracker's own health flag); every ``true_*`` and the simulator's ``pose_error_*`` are against
+the truth."""
+
+
+def _gap_figures(out: dict[str, Any], prefix: str, gaps: np.ndarray | None, f: float) -> None:
+    """ρ (px, mean and max) and θ (°, mean) gap errors of a gap vector [θ₁, ρ₁, …]."""
+    if gaps is None:
+        return
+    out[f"{prefix}gap_error_rho_px"] = float(np.mean(np.abs(gaps[1::2])) * f)
+    out[f"{prefix}gap_error_theta_deg"] = float(np.degrees(np.mean(np.abs(gaps[0::2]))))
+    out[f"{prefix}gap_error_rho_px_max"] = float(np.max(np.abs(gaps[1::2])) * f)
+
+
+def _true_gaps(rt, truth, state) -> np.ndarray | None:
+    """The gaps as they truly were: the analytic lines of the true pose (``truth``, a
+    LineTruth) on the virtual plane of the true attitude (``state``), against the goal lines."""
+    from evtau.guidance.gaps import features_near_goal
+
+    if truth is None or state is None or rt.goal_lines is None:
+        return None
+    lines_px = truth.hough_px[truth.tracked]
+    if len(lines_px) != len(rt.goal_lines):
+        return None
+    lines = rt.virtual_lines(lines_px, state)
+    return (features_near_goal(lines, rt.goal_lines) - rt.goal_lines).reshape(-1)
+
+
 def _pose_error(state, goal) -> tuple[float, float]:
     d = float(np.linalg.norm(state.position_ned_m - goal.position_ned_m))
     yaw = float(np.degrees(abs((state.yaw - goal.yaw + np.pi) % (2 * np.pi) - np.pi)))
@@ -109,7 +138,7 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
         n_commands += 1
 
     rt.on_command = on_command
-    state_at_tg = None
+    state_at_tg = truth_at_tg = None
     Tg = rt.guidance.Tg_s
     t_end = None
     while True:
@@ -118,7 +147,7 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
         st = rt.maneuver.state
         tm = rt.maneuver.elapsed(t)
         if state_at_tg is None and np.isfinite(tm) and tm >= Tg:
-            state_at_tg = world.true_state()
+            state_at_tg, truth_at_tg = world.true_state(), world.ground_truth()
         if st in (ManeuverState.DONE, ManeuverState.ABORTED):
             t_end = t
             break
@@ -132,12 +161,9 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
     goal = rt.goal
     end = world.true_state()
     f = rt.camera.fx
-    gaps = rt.summary.get("gaps_at_tg")
     out: dict[str, Any] = {"state": rt.maneuver.state.value, "reason": rt.maneuver.reason}
-    if gaps is not None:
-        out["gap_error_rho_px"] = float(np.mean(np.abs(gaps[1::2])) * f)
-        out["gap_error_theta_deg"] = float(np.degrees(np.mean(np.abs(gaps[0::2]))))
-        out["gap_error_rho_px_max"] = float(np.max(np.abs(gaps[1::2])) * f)
+    _gap_figures(out, "", rt.summary.get("gaps_at_tg"), f)
+    _gap_figures(out, "true_", _true_gaps(rt, truth_at_tg, state_at_tg), f)
     if state_at_tg is not None:
         d, y = _pose_error(state_at_tg, goal)
         out["pose_error_tg_m"], out["yaw_error_tg_deg"] = d, y
@@ -146,7 +172,8 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
     out["predicted_arrival_error_m"] = float(rt.summary.get("predicted_arrival_m", np.nan))
     out["peak_speed_m_s"] = float(rt.summary.get("peak_speed", 0.0))
     sim_dur = (t_end - rt.summary.get("t0", t_end)) if t_end is not None else float("nan")
-    out["command_rate_hz"] = n_commands / sim_dur if sim_dur > 0 else 0.0
+    # one command per loop step: loop.packet_ms sets this, it is not a measured speed
+    out["commands_per_sim_s"] = n_commands / sim_dur if sim_dur > 0 else 0.0
     lat = np.fromiter(rt._latency_ms, float) if rt._latency_ms else np.array([np.nan])
     out["latency_p50_ms"] = float(np.percentile(lat, 50))
     out["latency_p99_ms"] = float(np.percentile(lat, 99))
@@ -156,6 +183,7 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
     out["lifetime"] = [min(1.0, h.tracked_us / elapsed_us) for h in health]
     out["Tg_s"] = Tg
     out["seed"] = rt.config.sim.seed
+    out["self_reported"] = [k for k in SELF_REPORTED if k in out]
     return out
 
 
@@ -288,22 +316,21 @@ def fly_mavsdk(
                 "messages": list(rt._messages)[-20:],
             }
         Tg = rt.guidance.Tg_s
-        at_tg = true_at_tg = None
+        at_tg = true_at_tg = lines_at_tg = None
         _wait(lambda: rt.maneuver.state != ManeuverState.READY, 10, 0.002)
         steps0, wall0 = rt.steps, time.monotonic()
         while rt.maneuver.state not in (ManeuverState.DONE, ManeuverState.ABORTED):
             if at_tg is None and rt.maneuver.elapsed(rt.source.now()) >= Tg:
                 at_tg, true_at_tg = vehicle.state(), vehicle.true_state()
+                lines_at_tg = source.ground_truth() if source.truth else None
             if time.monotonic() - wall0 > Tg + rt.guidance.settle_s + 30:
                 rt.abort("headless timeout").result(5)
             time.sleep(0.002)
         wall = time.monotonic() - wall0
         steps = rt.steps - steps0
         out: dict[str, Any] = {"state": rt.maneuver.state.value, "reason": rt.maneuver.reason}
-        gaps = rt.summary.get("gaps_at_tg")
-        if gaps is not None:
-            out["gap_error_rho_px"] = float(np.mean(np.abs(gaps[1::2])) * rt.camera.fx)
-            out["gap_error_theta_deg"] = float(np.degrees(np.mean(np.abs(gaps[0::2]))))
+        _gap_figures(out, "", rt.summary.get("gaps_at_tg"), rt.camera.fx)
+        _gap_figures(out, "true_", _true_gaps(rt, lines_at_tg, true_at_tg), rt.camera.fx)
         if at_tg is not None:
             out["pose_error_tg_m"], out["yaw_error_tg_deg"] = _pose_error(at_tg, rt.goal)
         out["pose_error_settled_m"], out["yaw_error_settled_deg"] = _pose_error(
@@ -351,6 +378,10 @@ def fly_mavsdk(
         out["Tg_s"] = Tg
         rt._take_messages()
         out["messages"] = list(rt._messages)[-20:]
+        # PX4's estimate, not the truth: pose_error_*; the servo's own gaps
+        out["self_reported"] = [
+            k for k in (*SELF_REPORTED, "pose_error_tg_m", "pose_error_settled_m") if k in out
+        ]
         if px4_log_dir:
             from groundstation.px4_log import setpoint_timing
 
@@ -362,14 +393,25 @@ def fly_mavsdk(
         vehicle.close()
 
 
+def _mean(values: list[float]) -> float:
+    """The mean of the finite values, NaN if none."""
+    a = np.asarray(values, dtype=float)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else float("nan")
+
+
 def _table(rows: dict[float, dict[str, float]]) -> str:
-    head = f"{'Tg [s]':>7} {'runs':>5} {'pose err Tg [cm]':>17} {'± std':>7} {'model [cm]':>11} {'settled [cm]':>13} {'ρ gap [px]':>11} {'θ gap [°]':>10} {'peak [m/s]':>11}"
+    """The sweep's table: pose errors against the truth, the gaps the servo saw (self) and the
+    gaps of the true pose (true)."""
+    head = f"{'Tg [s]':>7} {'runs':>5} {'pose err Tg [cm]':>17} {'± std':>7} {'model [cm]':>11} {'settled [cm]':>13} {'ρ gap self/true [px]':>21} {'θ gap self/true [°]':>20} {'peak [m/s]':>11}"
     lines = [head, "-" * len(head)]
     for Tg, r in rows.items():
         lines.append(
             f"{Tg:>7g} {r['runs']:>5d} {100 * r['pose_error_tg_m']:>17.1f} {100 * r['pose_error_tg_std_m']:>7.1f} "
             f"{100 * r['predicted_arrival_error_m']:>11.1f} "
-            f"{100 * r['pose_error_settled_m']:>13.1f} {r['gap_error_rho_px']:>11.2f} {r['gap_error_theta_deg']:>10.2f} "
+            f"{100 * r['pose_error_settled_m']:>13.1f} "
+            f"{r['gap_error_rho_px']:>14.2f}/{r.get('true_gap_error_rho_px', np.nan):<6.2f} "
+            f"{r['gap_error_theta_deg']:>13.2f}/{r.get('true_gap_error_theta_deg', np.nan):<6.2f} "
             f"{r['peak_speed_m_s']:>11.2f}"
         )
     return "\n".join(lines)
@@ -503,10 +545,12 @@ def main(argv: list[str]) -> int:
             "pose_error_settled_m",
             "gap_error_rho_px",
             "gap_error_theta_deg",
+            "true_gap_error_rho_px",
+            "true_gap_error_theta_deg",
             "peak_speed_m_s",
             "predicted_arrival_error_m",
         )
-        row = {k: float(np.mean([r[k] for r in ok])) if ok else float("nan") for k in key}
+        row = {k: _mean([r.get(k, np.nan) for r in ok]) for k in key}
         row["pose_error_tg_std_m"] = (
             float(np.std([r["pose_error_tg_m"] for r in ok])) if ok else float("nan")
         )

@@ -23,11 +23,25 @@ import numpy as np
 
 from evtau._cli import add_common, emit, fail, load_from_args
 
-__all__ = ["main", "numpy_command", "pad_case"]
+__all__ = ["command_fn", "ground_segments", "main", "numpy_command", "pad_case"]
 
 
-def pad_case(config: Any) -> dict[str, Any]:
-    """Start and goal lines of the landing pad, planes and attitude of the benchmark command."""
+def ground_segments(n: int, radius_m: float = 0.25, half_length_m: float = 0.3) -> np.ndarray:
+    """``n`` segments (n, 2, 3) on the ground (NED z = 0) at n directions around the origin: a
+    pattern of any size for timing the command against the number of lines."""
+    a = np.pi * (np.arange(n) + 0.5) / n
+    d = half_length_m * np.stack([np.cos(a), np.sin(a)], axis=1)
+    # the line's distance from the origin varies as cos 3a: no point lies on every line
+    centre = radius_m * np.cos(3.0 * a + 0.4)[:, None] * np.stack([-np.sin(a), np.cos(a)], axis=1)
+    seg = np.zeros((n, 2, 3))
+    seg[:, 0, :2] = centre - d
+    seg[:, 1, :2] = centre + d
+    return seg
+
+
+def pad_case(config: Any, segments: np.ndarray | None = None) -> dict[str, Any]:
+    """Start and goal lines of the landing pad (or of ``segments`` on the ground), planes and
+    attitude of the benchmark command."""
     from evtau.geometry.frames import (
         matrix_from_euler,
         transform_from,
@@ -38,7 +52,8 @@ def pad_case(config: Any) -> dict[str, Any]:
     from evtau.sim.patterns import load_pattern
 
     R_bc = np.asarray(config.mounting.R_body_cam, dtype=float)
-    segments = load_pattern("landing_pad").tracked_segments_m  # on the ground, NED z = 0
+    if segments is None:
+        segments = load_pattern("landing_pad").tracked_segments_m  # on the ground, NED z = 0
     ground = np.array([0.0, 0.0, 1.0, 0.0])
 
     def virtual_pose(pos: np.ndarray, yaw: float) -> np.ndarray:
@@ -62,6 +77,24 @@ def pad_case(config: Any) -> dict[str, Any]:
         "fx": fx,
         "fy": fy,
     }
+
+
+def command_fn(config: Any, segments: np.ndarray | None = None) -> Any:
+    """A zero-argument callable computing the runtime's command for :func:`pad_case`'s case
+    (the same kernels and servo the loop runs), for timing one command per tracker packet."""
+    from evtau.guidance.kernels import virtual_lines
+    from evtau.guidance.servo import TauServo
+
+    case = pad_case(config, segments)
+    servo = TauServo(case["goal"], case["lines0"], config.guidance, config.limits, case["R_bc"])
+    t = 0.5 * config.guidance.Tg_s
+    weights = np.ones(len(case["goal"]))
+
+    def command() -> Any:
+        lines = virtual_lines(case["lines_px"], case["fx"], case["fy"], case["R_vc"])
+        return servo.command(t, lines, case["planes"], weights=weights)
+
+    return command
 
 
 def numpy_command(servo: Any, case: dict[str, Any], t: float) -> tuple[np.ndarray, float]:

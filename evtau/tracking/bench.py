@@ -1,17 +1,37 @@
-"""``evtau bench tracker``: throughput, estimate rate and latency of the line tracker, side by side
-with the paper's two baselines on the same recording (paper Section V-A, Table II).
+"""``evtau bench tracker``: the line tracker beside the paper's two baselines, the same work on
+the same recording, compute-bound on one core (paper Section V-A, Table II).
 
-- Tracker: the whole pipeline (split + Algorithm 1 + event frames + EKFs) fed 1 ms packets; input
-  events per second of wall time on one core, with 4, 8, 16 and 32 lines (cost per event should
-  grow linearly with the number of lines).
-- ``rate_hz``: fused line estimates (one per EKF prediction or update) per second of stream time,
-  limited by the real-time factor when the tracker is slower than the recording.
-- ``latency_p99_ms``: wall time from handing a packet to the tracker to its estimate, 99th pct.
-- Method1: OpenCV Canny + HoughLines on APS-like frames at 30 fps; Method2: OpenCV HoughLines on
-  images of 2000 events. Their rates are the lower of the data rate and the compute rate.
+Every method keeps the same 4-line set current over the same recording, as fast as it can
+(nothing waits for the data), and is timed on the wall clock in this one process:
+
+- **ours**: the whole pipeline (split + Algorithm 1 + event frames + EKFs), fed packets of
+  ``--packet-us`` of the recording; every event updates a line, every packet ends with the whole
+  line set current.
+- **Method 2**: OpenCV Hough on binary images of 2000 events, peaks associated with the lines by
+  the tracker's own rule (:mod:`evtau.tracking.baselines`).
+- **Method 1**: OpenCV Canny + Hough on the recording's APS frames (30 fps), same association.
+
+Figures per method, all measured:
+
+- ``*events_per_s``: events of the recording digested per second of compute. Method 1 reads APS
+  frames, not events: its figure is the recording's events per second of the compute it needs to
+  keep up with the recording's frames (data rate × compute frame rate / fps).
+- ``*cpu_s_per_s``: compute seconds per second of recording at its event rate (< 1 keeps up).
+- ``*refresh_hz``: line-set refreshes per second of compute (ours: packets; baselines: frames).
+- ``*latency_ms``: compute per refresh (p99), and event-to-estimate (p99): the wait for the
+  refresh's data at the recording's rate (a packet, 2000 events, a frame period) plus compute.
+- ``*commands_per_s``: refreshes per second of compute with one velocity command each
+  (:func:`evtau.guidance.bench.command_fn`, the runtime's servo): Table II's second row.
+- ``*error_px`` against the analytic lines, and ``*lifetime_truth``: the fraction of refreshes
+  each line is within ``TRUTH_GATE_PX`` of its true line, worst line (measured against truth,
+  unlike ``lifetime_self``, the tracker's own health flag).
+
+``ratio_vs_method1`` and ``ratio_vs_method2`` are ratios of ``events_per_s``: compute-bound, the
+same recording, one run. The per-stage costs (tracker per packet, servo, whole step) and the
+tracker's cost per event are given for 4, 8, 16 and 32 lines (the paper's linear-cost claim).
 
 The recording is synthetic (:mod:`evtau.tracking.synthetic`): moving segments, edge noise and
-background noise, with analytic ground truth; the tracking error against it is reported too.
+background noise, with analytic ground truth.
 """
 
 from __future__ import annotations
@@ -19,14 +39,20 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from typing import Any
 
 import numpy as np
 
+from evtau.tracking.baselines import HoughBaseline
 from evtau.tracking.params import TrackerConfig
 from evtau.tracking.synthetic import MovingSegments, grid_pattern, line_error_px
 from evtau.tracking.tracker import LineTracker
 
-__all__ = ["main", "run"]
+__all__ = ["TRUTH_GATE_PX", "main", "run"]
+
+TRUTH_GATE_PX = 2.0  # a line within this of its true line (mean distance along it) is tracked
+APS_FPS = 30.0
+LINES = (4, 8, 16, 32)
 
 
 def _packets(events: np.ndarray, packet_us: int) -> list[np.ndarray]:
@@ -36,110 +62,198 @@ def _packets(events: np.ndarray, packet_us: int) -> list[np.ndarray]:
     return [events[a:b] for a, b in zip(idx[:-1], idx[1:], strict=True) if b > a]
 
 
-def _run_tracker(scene: MovingSegments, events: np.ndarray, cfg: TrackerConfig, packet_us: int):
+def _truth(scene: MovingSegments, estimates: list[tuple[float, np.ndarray]]) -> dict[str, float]:
+    """Error and lifetime against the analytic lines, skipping the first refreshes (10, or a
+    fifth of a short run)."""
+    errs = np.array([line_error_px(l, scene.segments_at(t), scene.camera) for t, l in estimates])
+    errs = errs[min(10, len(errs) // 5) :]
+    if errs.size == 0:
+        return {"error_px": float("nan"), "lifetime_truth": float("nan")}
+    within = np.nan_to_num(errs, nan=np.inf) <= TRUTH_GATE_PX
+    return {
+        "error_px": float(np.nanmean(errs)),
+        "lifetime_truth": float(within.mean(axis=0).min()),
+    }
+
+
+def _figures(
+    wall: np.ndarray, n_events: int, stream_s: float, wait_s: float, servo_s: float
+) -> dict[str, float]:
+    """The shared figures of one method from its per-refresh compute times ``wall`` (s)."""
+    total = float(wall.sum())
+    return {
+        "events_per_s": n_events / total,
+        "cpu_s_per_s": total / stream_s,
+        "refresh_hz": len(wall) / total,
+        "compute_p99_ms": float(np.percentile(wall, 99) * 1e3),
+        "event_to_estimate_p99_ms": float((wait_s + np.percentile(wall, 99)) * 1e3),
+        "commands_per_s": len(wall) / (total + len(wall) * servo_s),
+    }
+
+
+def _ours(scene, events, cfg, packet_us, command) -> dict[str, Any]:
     packets = _packets(events, packet_us)
     warm = LineTracker(cfg, scene.camera, scene.lines_at(0))
     warm.process(packets[0])  # compile / load the cache outside the timing
     tracker = LineTracker(cfg, scene.camera, scene.lines_at(0))
-    lat = np.empty(len(packets))
-    n_est = 0
-    outs = []
+    track_s = np.empty(len(packets))
+    step_s = np.empty(len(packets))
+    estimates = []
     for i, p in enumerate(packets):
         t0 = time.perf_counter()
         out = tracker.process(p)
-        lat[i] = time.perf_counter() - t0
-        n_est += out.n_estimates
-        outs.append((out.t_us, out.lines_px))
-    wall = float(lat.sum())
-    errs = [line_error_px(lines, scene.segments_at(t), scene.camera) for t, lines in outs[10:]]
+        t1 = time.perf_counter()
+        command()
+        step_s[i] = time.perf_counter() - t0
+        track_s[i] = t1 - t0
+        estimates.append((out.t_us, out.lines_px))
     return {
-        "events_per_s": len(events) / wall,
-        "n_estimates": n_est,
-        "latency_p99_ms": float(np.percentile(lat, 99) * 1e3),
-        "error_px": float(np.nanmean(errs)) if errs else float("nan"),
-        "lifetime_min": float(min(h.lifetime for h in tracker.health())),
+        "track_s": track_s,
+        "step_s": step_s,
+        "lifetime_self": float(min(h.lifetime for h in tracker.health())),
+        **_truth(scene, estimates),
     }
 
 
-def _method2(events: np.ndarray, camera, n: int = 2000) -> tuple[float, int]:
-    """OpenCV Hough on binary images of n events; returns (compute Hz, frames)."""
-    import cv2
-
-    img = np.zeros((camera.height, camera.width), dtype=np.uint8)
+def _method2(scene, events, cfg) -> tuple[np.ndarray, dict[str, float]]:
+    n = cfg.frame_events
+    base = HoughBaseline(cfg, scene.camera, scene.lines_at(int(events["t"][0])), min_votes=40)
+    base.event_frame(events[:n])  # OpenCV's first call allocates
+    base.lines = scene.lines_at(int(events["t"][0]))
     frames = len(events) // n
-    t0 = time.perf_counter()
+    wall = np.empty(frames)
+    estimates = []
     for f in range(frames):
         e = events[f * n : (f + 1) * n]
-        img[:] = 0
-        img[e["y"], e["x"]] = 255
-        cv2.HoughLines(img, 1, np.pi / 180, 40)
-    return frames / (time.perf_counter() - t0), frames
+        t0 = time.perf_counter()
+        lines = base.event_frame(e)
+        wall[f] = time.perf_counter() - t0
+        estimates.append((float(e["t"][-1]), lines.copy()))
+    return wall, _truth(scene, estimates)
 
 
-def _method1(scene: MovingSegments, duration_s: float, fps: float = 30.0) -> float:
-    """OpenCV Canny + Hough on APS-like frames; returns the compute Hz."""
-    import cv2
-
-    times = np.arange(0.0, duration_s, 1.0 / fps) * 1e6
+def _method1(scene, duration_s, cfg) -> tuple[np.ndarray, dict[str, float]]:
+    times = np.arange(0.0, duration_s, 1.0 / APS_FPS) * 1e6
     images = [scene.render_aps(t, seed=i) for i, t in enumerate(times)]
-    t0 = time.perf_counter()
-    for im in images:
-        cv2.HoughLines(cv2.Canny(im, 50, 150), 1, np.pi / 180, 60)
-    return len(images) / (time.perf_counter() - t0)
+    base = HoughBaseline(cfg, scene.camera, scene.lines_at(0), min_votes=60)
+    base.aps_frame(images[0])
+    base.lines = scene.lines_at(0)
+    wall = np.empty(len(images))
+    estimates = []
+    for i, (t, im) in enumerate(zip(times, images, strict=True)):
+        t0 = time.perf_counter()
+        lines = base.aps_frame(im)
+        wall[i] = time.perf_counter() - t0
+        estimates.append((float(t), lines.copy()))
+    return wall, _truth(scene, estimates)
+
+
+def _linear_fit(xs: tuple[int, ...], ys: list[float]) -> dict[str, float]:
+    x, y = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
+    slope, intercept = np.polyfit(x, y, 1)
+    r2 = 1.0 - np.sum((y - (slope * x + intercept)) ** 2) / np.sum((y - y.mean()) ** 2)
+    return {"per_line": float(slope), "intercept": float(intercept), "r2": float(r2)}
 
 
 def run(
     duration_s: float = 1.0, event_rate_hz: float = 1.2e6, packet_us: int = 1000, seed: int = 0
-):
+) -> dict[str, Any]:
     """Everything in one run; returns the result dictionary."""
+    from evtau.config import load_config
+    from evtau.guidance.bench import command_fn, ground_segments
+
+    config = load_config()
     cfg = TrackerConfig()
-    by_lines: dict[str, float] = {}
-    ns_per_event: dict[str, float] = {}
-    main_res = None
-    scene4 = ev4 = None
-    for n in (4, 8, 16, 32):
-        segs = grid_pattern(n)
-        scene = MovingSegments(segs)
+    stages: dict[str, dict[str, float]] = {}
+    ours = scene4 = ev4 = None
+    for n in LINES:
+        scene = MovingSegments(grid_pattern(n))
         noise = 0.1 * event_rate_hz
         ev = scene.events(duration_s, (event_rate_hz - noise) / n, noise, seed=seed)
-        res = _run_tracker(scene, ev, cfg, packet_us)
-        by_lines[str(n)] = res["events_per_s"]
-        ns_per_event[str(n)] = 1e9 / res["events_per_s"]
+        command = command_fn(config, ground_segments(n))
+        command()  # compile / load the servo kernels outside the timing
+        res = _ours(scene, ev, cfg, packet_us, command)
+        track, step = res["track_s"], res["step_s"]
+        stages[str(n)] = {
+            "ns_per_event": float(track.sum() / len(ev) * 1e9),
+            "events_per_s": float(len(ev) / track.sum()),
+            "tracker_us_per_packet": float(track.mean() * 1e6),
+            "servo_us": float((step - track).mean() * 1e6),
+            "step_us": float(step.mean() * 1e6),
+        }
         if n == 4:
-            main_res, scene4, ev4 = res, scene, ev
-    assert main_res is not None and scene4 is not None and ev4 is not None
+            ours, scene4, ev4 = res, scene, ev
+    assert ours is not None and scene4 is not None and ev4 is not None
     stream_s = (int(ev4["t"][-1]) - int(ev4["t"][0])) * 1e-6
     data_rate = len(ev4) / stream_s
-    realtime = min(1.0, main_res["events_per_s"] / data_rate)
-    rate_hz = main_res["n_estimates"] / stream_s * realtime
-    m2_compute, m2_frames = _method2(ev4, scene4.camera, cfg.frame_events)
-    method2 = min(m2_frames / stream_s, m2_compute)
-    m1_compute = _method1(scene4, duration_s)
-    method1 = min(30.0, m1_compute)
-    ls = np.array([4, 8, 16, 32], dtype=float)
-    cost = np.array([ns_per_event[k] for k in ("4", "8", "16", "32")])
-    slope, intercept = np.polyfit(ls, cost, 1)
-    r2 = 1.0 - np.sum((cost - (slope * ls + intercept)) ** 2) / np.sum((cost - cost.mean()) ** 2)
-    return {
+    servo_s = stages["4"]["servo_us"] * 1e-6
+    mine = _figures(ours["track_s"], len(ev4), stream_s, packet_us * 1e-6, servo_s)
+    w2, truth2 = _method2(scene4, ev4, cfg)
+    m2 = _figures(
+        w2,
+        len(w2) * cfg.frame_events,
+        len(w2) * cfg.frame_events / data_rate,
+        cfg.frame_events / data_rate,
+        servo_s,
+    )
+    w1, truth1 = _method1(scene4, duration_s, cfg)
+    m1 = _figures(w1, int(data_rate * len(w1) / APS_FPS), len(w1) / APS_FPS, 1.0 / APS_FPS, servo_s)
+    result: dict[str, Any] = {
         "source": "synthetic",
         "duration_s": stream_s,
         "recording_events_per_s": data_rate,
-        "events_per_s": main_res["events_per_s"],
-        "events_per_s_by_lines": by_lines,
-        "ns_per_event_by_lines": ns_per_event,
-        "cost_fit_ns": {"per_line": float(slope), "intercept": float(intercept), "r2": float(r2)},
-        "rate_hz": rate_hz,
-        "latency_p99_ms": main_res["latency_p99_ms"],
         "packet_us": packet_us,
-        "method1_rate_hz": method1,
-        "method1_compute_hz": m1_compute,
-        "method2_rate_hz": method2,
-        "method2_compute_hz": m2_compute,
-        "ratio_vs_method1": rate_hz / method1,
-        "ratio_vs_method2": rate_hz / method2,
-        "tracking_error_px": main_res["error_px"],
-        "lifetime_min": main_res["lifetime_min"],
+        "lines": 4,
+        **mine,
+        "error_px": ours["error_px"],
+        "lifetime_truth": ours["lifetime_truth"],
+        "lifetime_self": ours["lifetime_self"],
+        "truth_gate_px": TRUTH_GATE_PX,
     }
+    for name, figs, truth in (("method2", m2, truth2), ("method1", m1, truth1)):
+        result.update({f"{name}_{k}": v for k, v in figs.items()})
+        result.update({f"{name}_{k}": v for k, v in truth.items()})
+    result["ratio_vs_method2"] = mine["events_per_s"] / m2["events_per_s"]
+    result["ratio_vs_method1"] = mine["events_per_s"] / m1["events_per_s"]
+    result["stages_by_lines"] = stages
+    result["tracker_cost_fit_ns"] = _linear_fit(
+        LINES, [stages[str(n)]["ns_per_event"] for n in LINES]
+    )
+    result["step_cost_fit_us"] = _linear_fit(LINES, [stages[str(n)]["step_us"] for n in LINES])
+    return result
+
+
+def _text(r: dict[str, Any]) -> str:
+    rows = [
+        f"recording: synthetic, {r['duration_s']:.2f} s, {r['recording_events_per_s'] / 1e6:.2f} M "
+        f"events/s, 4 lines; compute-bound on one core, same run",
+        f"{'':10}{'M events/s':>11}{'CPU s/s':>9}{'refresh/s':>10}{'commands/s':>11}"
+        f"{'event→est p99':>15}{'error':>8}{'lifetime':>9}",
+    ]
+    for label, p in (("ours", ""), ("Method 2", "method2_"), ("Method 1", "method1_")):
+        rows.append(
+            f"{label:10}{r[p + 'events_per_s'] / 1e6:11.2f}{r[p + 'cpu_s_per_s']:9.3f}"
+            f"{r[p + 'refresh_hz']:10.0f}{r[p + 'commands_per_s']:11.0f}"
+            f"{r[p + 'event_to_estimate_p99_ms']:12.2f} ms{r[p + 'error_px']:6.2f}px"
+            f"{100 * r[p + 'lifetime_truth']:8.0f}%"
+        )
+    rows.append(
+        f"ratios (events/s): ours/Method 2 = {r['ratio_vs_method2']:.2f}×, "
+        f"ours/Method 1 = {r['ratio_vs_method1']:.1f}×   (lifetime: within "
+        f"{r['truth_gate_px']:.0f} px of the truth, worst line; the tracker's own flag says "
+        f"{100 * r['lifetime_self']:.0f}%)"
+    )
+    rows.append("per stage, by lines: ns/event, tracker µs/packet, servo µs, whole step µs")
+    for n, st in r["stages_by_lines"].items():
+        rows.append(
+            f"  {n:>2} lines: {st['ns_per_event']:6.0f} {st['tracker_us_per_packet']:9.1f} "
+            f"{st['servo_us']:9.1f} {st['step_us']:9.1f}"
+        )
+    f = r["tracker_cost_fit_ns"]
+    rows.append(
+        f"  tracker ≈ {f['intercept']:.0f} + {f['per_line']:.1f}·L ns/event (R² = {f['r2']:.3f})"
+    )
+    return "\n".join(rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -155,30 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     if ns.duration <= 0 or ns.rate <= 0 or ns.packet_us <= 0:
         parser.error("--duration, --rate and --packet-us must be > 0")
     r = run(ns.duration, ns.rate, ns.packet_us, ns.seed)
-    print(
-        f"recording: synthetic, {r['duration_s']:.2f} s, {r['recording_events_per_s'] / 1e6:.2f} M events/s"
-    )
-    for n, eps in r["events_per_s_by_lines"].items():
-        print(
-            f"  {n:>2} lines: {eps / 1e6:6.2f} M events/s  ({r['ns_per_event_by_lines'][n]:.0f} ns/event)"
-        )
-    f = r["cost_fit_ns"]
-    print(
-        f"  cost ≈ {f['intercept']:.0f} + {f['per_line']:.1f}·L ns/event (linear fit R² = {f['r2']:.3f})"
-    )
-    print(
-        f"fused estimates: {r['rate_hz']:.0f} Hz, packet→estimate latency p99 {r['latency_p99_ms']:.3f} ms"
-    )
-    print(
-        f"Method1 (Hough on APS, 30 fps): {r['method1_rate_hz']:.1f} Hz (compute {r['method1_compute_hz']:.0f} Hz)"
-    )
-    print(
-        f"Method2 (Hough on 2000-event frames): {r['method2_rate_hz']:.1f} Hz (compute {r['method2_compute_hz']:.0f} Hz)"
-    )
-    print(
-        f"ratios: tracker/Method1 = {r['ratio_vs_method1']:.0f}×, tracker/Method2 = {r['ratio_vs_method2']:.0f}×"
-    )
-    print(f"tracking error vs analytic lines (4 lines): {r['tracking_error_px']:.3f} px")
+    print(_text(r))
     if ns.json:
         print(json.dumps(r))
     return 0

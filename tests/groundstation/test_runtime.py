@@ -94,7 +94,7 @@ def test_oracle_maneuver_closes_the_gaps_and_reaches_the_goal():
     assert out["pose_error_tg_m"] < 0.06 and out["yaw_error_tg_deg"] < 0.5
     assert out["pose_error_settled_m"] < 0.03
     assert out["peak_speed_m_s"] <= cfg.limits.max_speed_m_s + 1e-9
-    assert out["command_rate_hz"] >= 300
+    assert out["commands_per_sim_s"] >= 300
     # the vehicle model's prediction at launch was within a few cm of what the vehicle did
     assert abs(out["predicted_arrival_error_m"] - out["pose_error_tg_m"]) < 0.03, out
 
@@ -126,7 +126,7 @@ def test_the_loop_packet_sets_the_command_rate():
     cfg = load_config(overrides=["loop.packet_ms=1.0", "sim.wind.gust_sigma_m_s=0"])
     out = fly(cfg, ManeuverSpec(), oracle=True)
     assert out["state"] == "done", out
-    assert out["command_rate_hz"] == pytest.approx(1000.0, rel=0.01)
+    assert out["commands_per_sim_s"] == pytest.approx(1000.0, rel=0.01)
     assert out["pose_error_tg_m"] < 0.01, out
 
 

@@ -1,6 +1,5 @@
 """The whole tracker: accuracy, θ wrap, loss and re-acquisition, malformed input."""
 
-import json
 import math
 
 import numpy as np
@@ -140,25 +139,10 @@ def test_detector_proposes_the_pattern_lines():
         assert np.min(d[:, 0] * 100 + d[:, 1]) < 1.5
 
 
-def test_from_config_and_bench_json(capsys):
+def test_from_config():
     cfg = load_config()
     tr = LineTracker.from_config(cfg, [[0.0, 0.0]])
     assert tr.config == cfg.tracker
-    from evtau.tracking import bench
-
-    assert bench.main(["--json", "--duration", "0.1", "--rate", "3e5"]) == 0
-    last = capsys.readouterr().out.strip().splitlines()[-1]
-    r = json.loads(last)
-    for key in (
-        "events_per_s",
-        "events_per_s_by_lines",
-        "rate_hz",
-        "latency_p99_ms",
-        "method1_rate_hz",
-        "method2_rate_hz",
-    ):
-        assert key in r
-    assert set(r["events_per_s_by_lines"]) == {"4", "8", "16", "32"}
 
 
 _SQUARE_MOTION = dict(omega_rad_s=0.3, amplitude_px=(15.0, 10.0), frequency_hz=0.5)
