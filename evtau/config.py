@@ -115,7 +115,7 @@ class GuidanceConfig(Section):
         2.0, "IBVS hold after Tg to remove the residual (0 disables settling)", unit="s", ge=0.0
     )
     settle_K: float = param(
-        1.5,
+        5.0,
         "IBVS gain while settling after Tg (the reference is then the goal)",
         unit="1/s",
         gt=0.0,
@@ -135,17 +135,17 @@ class GuidanceConfig(Section):
         ge=0.0,
     )
     velocity_kp: float = param(
-        2.0, "Outer velocity loop P gain on the measured velocity (0: off)", ge=0.0, le=10.0
+        0.0, "Outer velocity loop P gain on the measured velocity (0: off)", ge=0.0, le=10.0
     )
     velocity_ki: float = param(
-        10.0,
+        0.0,
         "Outer velocity loop I gain (0: off); the integral is clamped at ±0.5 m/s",
         unit="1/s²",
         ge=0.0,
         le=20.0,
     )
     visual_ki: float = param(
-        0.0,
+        0.5,
         "Integral gain on the gap error, Eq. 3 made PI: ν = J⁺(ṡ* − K e − Ki ∫e). It removes what "
         "a proportional servo leaves: a vehicle whose velocity estimate is biased (PX4 SITL's "
         "EKF2 drifts 0.1–0.2 m/s while holding) flies its estimate, so with K alone the gaps "
@@ -156,13 +156,22 @@ class GuidanceConfig(Section):
         le=5.0,
     )
     velocity_lead_s: float = param(
-        0.1,
+        0.3,
         "Eq. 3's feedforward takes the reference closure velocity this far ahead, ṡ*(t + lead): "
         "the command leads the vehicle's velocity lag (a per-airframe value, tuned with "
         "velocity_kp/velocity_ki; keep it well below Tg, the arrival check flies it; 0: off)",
         unit="s",
         ge=0.0,
         le=0.5,
+    )
+    velocity_bias_tau_s: float = param(
+        0.25,
+        "The vehicle's horizontal velocity bias is measured against the velocity the tracked "
+        "lines show (evtau/guidance/visual_velocity.py), low-passed with this time constant, "
+        "and flown out: PX4 flies its estimate, off by 0.1–0.2 m/s for seconds; 0: off",
+        unit="s",
+        ge=0.0,
+        le=10.0,
     )
     max_condition: float = param(
         200.0, "Largest condition number of J accepted before launch", gt=1.0

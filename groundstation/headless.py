@@ -69,6 +69,16 @@ def _true_gaps(rt, truth, state) -> np.ndarray | None:
     return (features_near_goal(lines, rt.goal_lines) - rt.goal_lines).reshape(-1)
 
 
+def _true_goal(rt):
+    """The goal in the truth's frame: the truth is measured against the goal relative to the
+    pattern, which the camera truly sees at the origin; the estimate's frame may hold it
+    elsewhere (the pattern's fit, ``reference_fit``)."""
+    if rt.reference_fit is None:
+        return rt.goal
+    pos, yaw = rt.reference_fit.pattern_from_world(rt.goal.position_ned_m, rt.goal.yaw)
+    return dataclasses.replace(rt.goal, position_ned_m=pos, yaw=yaw)
+
+
 def _pose_error(state, goal) -> tuple[float, float]:
     d = float(np.linalg.norm(state.position_ned_m - goal.position_ned_m))
     yaw = float(np.degrees(abs((state.yaw - goal.yaw + np.pi) % (2 * np.pi) - np.pi)))
@@ -95,13 +105,23 @@ def fly(
     rt = Runtime(config, world, world, paced=False)
     pattern = world.pattern
     seg = pattern.tracked_segments_m
-    rt.set_reference(seg, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))).result()
+    # as on a live vehicle (fly_mavsdk), the pattern is found in the camera's first events: the
+    # vehicle's estimate alone (sim.estimate) puts it decimetres and degrees off
+    if record:
+        rt.start_recording(record).result()
+    t = world.now()
+    for _ in range(int(round(_FIRST_EVENTS_S / rt.packet_s))):
+        t += rt.packet_s
+        rt.step(t)
+    rt.set_reference(
+        seg,
+        np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1)),
+        stroke_width_m=pattern.tracked_width_m,
+    ).result()
     if oracle:
         from groundstation.oracle import OracleTracker
 
         rt.tracker = OracleTracker(world)
-    if record:
-        rt.start_recording(record).result()
     try:
         return _fly_lockstep(rt, world, spec, seg, wall_timeout_s)
     finally:
@@ -116,7 +136,7 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
     for _ in range(int(round(spec.warmup_s / dt))):
         t += dt
         rt.step(t)
-    center = seg.reshape(-1, 3).mean(axis=0)
+    center = rt.reference_segments.reshape(-1, 3).mean(axis=0)  # where the pattern was found
     goal_pos = np.array(
         [
             center[0] + spec.goal_offset_m[0],
@@ -124,7 +144,7 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
             center[2] - spec.goal_height_m,
         ]
     )
-    goal_yaw = world.true_state().yaw + np.radians(spec.yaw_offset_deg)
+    goal_yaw = world.state().yaw + np.radians(spec.yaw_offset_deg)  # as the operator sees it
     rt.set_goal(goal_pos, goal_yaw, "headless").result()
     rt._evaluate(world.state())
     try:
@@ -158,7 +178,7 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
             t_end = t
             break
     wall = time.perf_counter() - wall0
-    goal = rt.goal
+    goal = _true_goal(rt)
     end = world.true_state()
     f = rt.camera.fx
     out: dict[str, Any] = {"state": rt.maneuver.state.value, "reason": rt.maneuver.reason}
@@ -188,6 +208,8 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> 
 
 
 _LOOP_WAIT_S = 30.0
+_FIRST_EVENTS_S = 0.3
+"""Events the simulated camera makes before the pattern is looked for in them."""
 """How long the headless flight waits for the control loop to take an intent."""
 
 
@@ -336,12 +358,7 @@ def fly_mavsdk(
         out["pose_error_settled_m"], out["yaw_error_settled_deg"] = _pose_error(
             vehicle.state(), rt.goal
         )
-        # the truth is measured against the goal relative to the pattern, which the camera
-        # truly sees at the origin; the estimate's frame may hold it elsewhere (reference_fit)
-        true_goal = rt.goal
-        if rt.reference_fit is not None:
-            pos, yaw = rt.reference_fit.pattern_from_world(rt.goal.position_ned_m, rt.goal.yaw)
-            true_goal = dataclasses.replace(rt.goal, position_ned_m=pos, yaw=yaw)
+        true_goal = _true_goal(rt)
         fit = rt.reference_fit
         if fit is not None:
             out["pattern_fit"] = {

@@ -51,6 +51,7 @@ from evtau.guidance.ibvs import ServoError, saturate
 from evtau.guidance.kernels import virtual_lines
 from evtau.guidance.servo import TauServo
 from evtau.guidance.tau import peak_speed
+from evtau.guidance.visual_velocity import VelocityBias, VisualVelocity
 from evtau.tracking.tracker import LineTracker, TrackerOutput
 from groundstation.commander import ACTIVE, Commander
 from groundstation.maneuver import (
@@ -216,6 +217,8 @@ class Runtime:
         self.goal_lines: np.ndarray | None = None  # normalized, virtual plane
         self.reference_segments: np.ndarray | None = None
         self.reference_planes: np.ndarray | None = None
+        self.visual_velocity = VisualVelocity(self.R_body_cam)
+        self.velocity_bias = VelocityBias(self.guidance.velocity_bias_tau_s)
         self.reference_fit = None
         """Where the pattern was found against the estimate (evtau/tracking/locate.py), or None."""
         self.servo: TauServo | None = None
@@ -507,6 +510,8 @@ class Runtime:
             if self.output.n_estimates:
                 self._last_estimate_t = t
                 self._meter.add("estimates", self.output.n_estimates)
+        if self.guidance.velocity_bias_tau_s > 0 and self.output is not None:
+            self._observe_velocity_bias(t, state)
         self._maybe_started(t)
         fault = self._fault(t, state)
         with self.commander.lock:  # an abort from another thread is not undone by this step
@@ -554,6 +559,31 @@ class Runtime:
                 self._next_snapshot_wall + self.snapshot_period, now - self.snapshot_period
             )
             self._publish(t, state)
+
+    def _observe_velocity_bias(self, t: float, state: VehicleState) -> None:
+        """Measure the velocity estimate's bias against the lines' motion
+        (evtau/guidance/visual_velocity.py), on the tracked reference lines."""
+        out, vv = self.output, self.visual_velocity
+        n = 0 if self.reference_planes is None else len(self.reference_planes)
+        if len(out.lines_px) != n or n < 3 or not np.all(np.isfinite(state.velocity_ned_m_s)):
+            vv.reset()
+            return
+        v_level = rot_z(state.yaw).T @ state.velocity_ned_m_s
+        if not vv.due(t):
+            vv.add(v_level)
+            return
+        seen = vv.update(
+            t,
+            self.virtual_lines(out.lines_px, state),
+            out.tracked,
+            self.planes(state),
+            float(state.angular_velocity_body[2]),
+            v_level,
+        )
+        if seen is not None:
+            v_visual, v_estimate = seen
+            self.velocity_bias.update(t, v_estimate, v_visual)
+        self.velocity_bias.tau_s = self.guidance.velocity_bias_tau_s
 
     def _fault(self, t: float, state: VehicleState) -> str:
         if self.maneuver.state not in (ManeuverState.RUNNING, ManeuverState.SETTLING):
@@ -765,10 +795,14 @@ class Runtime:
         tm = self.maneuver.elapsed(t)
         cmd = self.servo.command(tm, lines, self.planes(state), weights=self._steering_weights(t))
         v = cmd.v_body
+        # the vehicle flies its velocity estimate: its bias, seen in the lines, is flown out
+        bias = self.velocity_bias.value if self.guidance.velocity_bias_tau_s > 0 else None
         if self.guidance.velocity_kp > 0 or self.guidance.velocity_ki > 0:
             v_level = rot_z(state.yaw).T @ state.velocity_ned_m_s
-            v = self.compensator.update(t, v, v_level)
+            v = self.compensator.update(t, v, v_level if bias is None else v_level - bias)
             v = saturate(v, 0.0, self.config.limits.max_speed_m_s, 1.0).v_body
+        elif bias is not None:
+            v = saturate(v + bias, 0.0, self.config.limits.max_speed_m_s, 1.0).v_body
         self.command = np.array([*v, cmd.yawspeed_deg_s])
         if not self.commander.command(*self.command):  # aborted meanwhile, from elsewhere
             self.command = np.zeros(4)
@@ -1006,6 +1040,8 @@ class Runtime:
         ``half_width_px`` their strokes' half widths when known."""
         self.reference_segments = np.asarray(segments_world, dtype=float)
         self.reference_planes = np.asarray(planes_world, dtype=float)
+        self.visual_velocity.reset()
+        self.velocity_bias.reset()
         self.tracker = LineTracker.from_config(
             self.config, lines_px, segments_px=segments_px, half_width_px=half_width_px
         )

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from evtau._configbase import ConfigError, Section, param
 
 __all__ = [
+    "EstimateConfig",
     "EventCameraConfig",
     "LightingConfig",
     "LightingPresets",
@@ -134,6 +135,41 @@ class WindConfig(Section):
 
 
 @dataclass(frozen=True)
+class EstimateConfig(Section):
+    """The state estimate the simulated vehicle reports and flies, as PX4's EKF2 does: the truth
+    plus slowly varying errors (first-order Gauss–Markov per axis) and a little white noise.
+    Fitted to PX4 v1.15.4 SITL (SIH quadrotor, EKF2 estimate against SIH's truth, 80 s of hover
+    and 0.5 m/s velocity steps, 2026-12-18): velocity off by 0.10 / 0.23 / 0.09 m/s rms (N / E /
+    D) with a correlation time of 2–4 s, position by 0.08 / 0.13 / 0.27 m (up to 0.7 m down),
+    roll and pitch by 1.1–1.4°, yaw by 2.8° (5–10 s). The vehicle's own controllers track the
+    estimate (PX4 flies what it believes), the ground station hears it, the camera sees the
+    truth. ``enabled = false``: the perfect state."""
+
+    enabled: bool = param(True, "Report and fly an estimate (false: the true state)")
+    velocity_xy_std_m_s: float = param(
+        0.15, "Horizontal velocity error, per axis", unit="m/s", ge=0.0
+    )
+    velocity_z_std_m_s: float = param(0.09, "Vertical velocity error", unit="m/s", ge=0.0)
+    velocity_tau_s: float = param(3.0, "Correlation time of the velocity error", unit="s", gt=0.0)
+    position_xy_std_m: float = param(0.10, "Horizontal position error, per axis", unit="m", ge=0.0)
+    position_z_std_m: float = param(
+        0.25, "Altitude error (slow drift of the estimate's down)", unit="m", ge=0.0
+    )
+    position_tau_s: float = param(6.0, "Correlation time of the position error", unit="s", gt=0.0)
+    attitude_std_deg: float = param(1.0, "Roll and pitch error", unit="deg", ge=0.0)
+    yaw_std_deg: float = param(2.0, "Yaw error (slow drift)", unit="deg", ge=0.0)
+    attitude_tau_s: float = param(
+        6.0, "Correlation time of the attitude error (yaw: twice this)", unit="s", gt=0.0
+    )
+    velocity_noise_m_s: float = param(
+        0.01, "White noise on each velocity sample", unit="m/s", ge=0.0
+    )
+    attitude_noise_deg: float = param(
+        0.05, "White noise on each attitude sample", unit="deg", ge=0.0
+    )
+
+
+@dataclass(frozen=True)
 class VehicleConfig(Section):
     """PX4-like multicopter in offboard velocity mode (PX4 v1.15 names and stock defaults)."""
 
@@ -173,9 +209,11 @@ class VehicleConfig(Section):
         ge=0.0,
     )
     drag_z_per_s: float = param(
-        5.0,
-        "Lumped vertical damping (sim), fitted: 0.5 m/s descent → 0.32–0.36 m/s after 2–3 s "
-        "(PX4 SITL: 0.32–0.36 on short holds)",
+        0.5,
+        "Lumped vertical damping (sim), fitted to what PX4 SITL's controller tracks, its "
+        "estimate: 0.5 m/s descent → 0.38 / 0.45 / 0.49 m/s after 0.4 / 0.6 / 1 s (SITL 0.38 / "
+        "0.45 / 0.48). The truth lags further by the estimate's bias (sim.estimate); 5.0 fitted "
+        "the truth before that was modelled",
         unit="1/s",
         ge=0.0,
     )
@@ -212,6 +250,7 @@ class SimConfig(Section):
     presets: LightingPresets = field(default_factory=LightingPresets)
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     wind: WindConfig = field(default_factory=WindConfig)
+    estimate: EstimateConfig = field(default_factory=EstimateConfig)
 
     @property
     def light(self) -> LightingConfig:

@@ -9,10 +9,14 @@ RTL flies back above the start then lands; KILL disarms and zeroes the command (
 modelled).
 Like PX4, offboard can only start after a setpoint has been received.
 
-:meth:`SimWorld.state` is what a ground station hears: the kinematic state (position, velocity,
-attitude, rates) sampled at ``sim.telemetry_rate_hz`` in simulated time and delivered
-``sim.telemetry_latency_ms`` later, with its age in ``telemetry_age_s`` (the mode, armed and in-air
-flags are current). :meth:`SimWorld.true_state` is the simulator's truth, for scoring.
+:meth:`SimWorld.state` is what a ground station hears: the vehicle's estimate of its kinematic
+state (position, velocity, attitude, rates; the truth plus the errors of
+:mod:`evtau.sim.estimate`, ``sim.estimate``) sampled at ``sim.telemetry_rate_hz`` in simulated
+time and delivered ``sim.telemetry_latency_ms`` later, with its age in ``telemetry_age_s`` (the
+mode, armed and in-air flags are current). As PX4 does, the vehicle flies its estimate: a body
+velocity setpoint is turned into NED by the estimate's yaw and tracked against the estimate's
+velocity, HOLD holds the estimate's position and yaw. The camera sees the truth.
+:meth:`SimWorld.true_state` is the simulator's truth, for scoring.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from concurrent.futures import Future
 import numpy as np
 
 from evtau.config import Config
+from evtau.sim.estimate import EstimateErrors
 from evtau.sim.simulation import Simulation
 from groundstation.vehicles.base import (
     MessageLog,
@@ -58,15 +63,14 @@ class SimWorld:
         self._mode = "HOLD"
         self._armed = True
         self._setpoint: tuple[float, float, float, float] | None = None
-        s = self.sim.state()
-        self._hold_p = s.position_ned_m.copy()
-        self._hold_yaw = float(s.euler_rad[2])
+        self._errors = EstimateErrors(config.sim.estimate, config.sim.seed)
+        self._hold_p, self._hold_yaw = self._estimated_pose()
         self._target_alt = 0.0
         self._frozen = False
         self._last_packet = None
         self._tele_period_s = 1.0 / config.sim.telemetry_rate_hz
         self._tele_latency_s = config.sim.telemetry_latency_ms * 1e-3
-        first = self.true_state()
+        first = self._estimate()
         # samples not yet due, and one that is: older ones could never be delivered
         due = int(np.ceil(self._tele_latency_s / self._tele_period_s)) + 2
         self._tele_pending: collections.deque[VehicleState] = collections.deque(maxlen=due)
@@ -89,15 +93,35 @@ class SimWorld:
     def _sample_telemetry(self) -> None:
         now = self.sim.t_s
         if now + 1e-9 >= self._tele_next_s:
-            self._tele_pending.append(self.true_state())
+            self._errors.step(self._tele_period_s)
+            self._tele_pending.append(self._estimate())
             # on schedule; a long step (a stall, a big lockstep packet) samples once, not a burst
             self._tele_next_s = max(self._tele_next_s + self._tele_period_s, now)
 
+    def _estimated_pose(self) -> tuple[np.ndarray, float]:
+        """The estimate's position and yaw now (what HOLD holds)."""
+        s, e = self.sim.state(), self._errors.current
+        return s.position_ned_m + e.position_m, float(s.euler_rad[2] + e.attitude_rad[2])
+
+    def _estimate(self) -> VehicleState:
+        """The state as the vehicle estimates it now: the truth plus the estimate's errors."""
+        true, e = self.true_state(), self._errors.current
+        return dataclasses.replace(
+            true,
+            position_ned_m=true.position_ned_m + e.position_m,
+            velocity_ned_m_s=true.velocity_ned_m_s + e.velocity_m_s,
+            roll=true.roll + float(e.attitude_rad[0]),
+            pitch=true.pitch + float(e.attitude_rad[1]),
+            yaw=float((true.yaw + e.attitude_rad[2] + np.pi) % (2 * np.pi) - np.pi),
+        )
+
     def _apply_mode(self) -> None:
         s = self.sim.state()
-        p, yaw = s.position_ned_m, float(s.euler_rad[2])
+        p, yaw = self._estimated_pose()
         if self._mode == "OFFBOARD":
-            cmd = self._setpoint or (0.0, 0.0, 0.0, 0.0)
+            fwd, right, down, yawspeed = self._setpoint or (0.0, 0.0, 0.0, 0.0)
+            c, s_ = np.cos(yaw), np.sin(yaw)  # PX4 turns body setpoints by its own yaw
+            v_ned = np.array([c * fwd - s_ * right, s_ * fwd + c * right, down])
         elif self._mode in ("HOLD", "TAKEOFF", "RTL_FLY"):
             target = self._hold_p.copy()
             if self._mode == "TAKEOFF":
@@ -106,19 +130,22 @@ class SimWorld:
                     self._mode, self._hold_p = "HOLD", target
             if self._mode == "RTL_FLY" and np.linalg.norm((p - target)[:2]) < 0.1:
                 self._mode = "LAND"
-            e_ned = np.clip(HOLD_GAIN_PER_S * (target - p), -HOLD_MAX_M_S, HOLD_MAX_M_S)
-            c, s_ = np.cos(yaw), np.sin(yaw)
-            fwd, right = c * e_ned[0] + s_ * e_ned[1], -s_ * e_ned[0] + c * e_ned[1]
+            v_ned = np.clip(HOLD_GAIN_PER_S * (target - p), -HOLD_MAX_M_S, HOLD_MAX_M_S)
             dyaw = (self._hold_yaw - yaw + np.pi) % (2 * np.pi) - np.pi
-            cmd = (fwd, right, e_ned[2], np.degrees(np.clip(dyaw, -0.5, 0.5)))
+            yawspeed = np.degrees(np.clip(dyaw, -0.5, 0.5))
         elif self._mode == "LAND":
-            cmd = (0.0, 0.0, LAND_SPEED_M_S, 0.0)
+            v_ned, yawspeed = np.array([0.0, 0.0, LAND_SPEED_M_S]), 0.0
             if s.height_m < 0.05:
                 self._mode, self._armed, self._frozen = "LANDED", False, True
                 self._log.add("info", "landed, disarmed")
         else:  # LANDED, KILLED
-            cmd = (0.0, 0.0, 0.0, 0.0)
-        self.sim.set_velocity_body(*cmd)
+            self.sim.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+            return
+        # the velocity loop drives the estimate's velocity to v_ned: the truth's goes to v_ned − e
+        v_true = v_ned - self._errors.current.velocity_m_s
+        c, s_ = np.cos(s.euler_rad[2]), np.sin(s.euler_rad[2])
+        fwd, right = c * v_true[0] + s_ * v_true[1], -s_ * v_true[0] + c * v_true[1]
+        self.sim.set_velocity_body(float(fwd), float(right), float(v_true[2]), float(yawspeed))
 
     def ground_truth(self):
         """The analytic image lines now (:class:`evtau.sim.simulation.LineTruth`)."""
@@ -180,9 +207,7 @@ class SimWorld:
         )
 
     def _enter_hold(self) -> None:
-        s = self.sim.state()
-        self._hold_p = s.position_ned_m.copy()
-        self._hold_yaw = float(s.euler_rad[2])
+        self._hold_p, self._hold_yaw = self._estimated_pose()
         self._mode = "HOLD"
 
     def start_offboard(self) -> Future:
@@ -222,7 +247,7 @@ class SimWorld:
                 return self._refuse("takeoff refused: not armed")
             self._frozen = False
             self._target_alt = float(altitude_m)
-            self._hold_p = self.sim.state().position_ned_m.copy()
+            self._hold_p = self._estimated_pose()[0]
             self._mode = "TAKEOFF"
         return done_future()
 

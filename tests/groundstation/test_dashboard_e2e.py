@@ -409,8 +409,8 @@ def test_launch_flies_to_done_while_the_gap_plots_fill(page, station):
 
 
 def test_after_a_flight_track_pattern_lines_tracks_again_and_a_second_flight_is_done(page, station):
-    """Issue 19's flow: first flight → done at 1 m → *Track pattern lines* → every line tracked
-    within 1 s (of the simulated world's time) → a second flight done."""
+    """Issue 19's flow: first flight → done at 1 m → *Track pattern lines* → every line in view
+    tracked within 1 s (of the simulated world's time) → a second flight done."""
     set_goal_and_wait_ready(page, station)
     launch(page, station)
     wait_for(lambda: state(station) in ("done", "aborted"), timeout=120, what="the first flight")
@@ -422,15 +422,36 @@ def test_after_a_flight_track_pattern_lines_tracks_again_and_a_second_flight_is_
     wait_for(lambda: rt.tracker is not old or None, what="the new tracker")
     t0 = rt.source.now()
 
+    def in_view():
+        # the share of each line's stroke inside the image, 4 px in: the vehicle holds its
+        # estimate's position, which drifts, and at 1 m a side of the pad lies 20 px inside
+        gt = rt.source.ground_truth()
+        uv = gt.endpoints_px[gt.tracked]
+        s = np.linspace(0.0, 1.0, 41)[None, :, None]
+        pts = uv[:, :1] + s * (uv[:, 1:] - uv[:, :1])
+        cam, m = rt.camera, 4.0
+        inside = (
+            (pts[..., 0] >= m)
+            & (pts[..., 0] <= cam.width - 1 - m)
+            & (pts[..., 1] >= m)
+            & (pts[..., 1] <= cam.height - 1 - m)
+        )
+        return inside.mean(axis=1)
+
     def all_tracked():
         out = rt.output
-        return out is not None and rt.tracker is not old and bool(out.tracked.all()) or None
+        if out is None or rt.tracker is old:
+            return None
+        return bool(np.all(out.tracked | (in_view() < 0.5))) or None  # every line in view
 
     wait_for(
         all_tracked,
         timeout=30,
-        what="the four lines tracked again",
-        explain=lambda: f"tracked {rt.output.tracked if rt.output else None}; {why(station)}",
+        what="the lines in view tracked again",
+        explain=lambda: (
+            f"tracked {rt.output.tracked if rt.output else None}, in view "
+            f"{np.round(in_view(), 2)}; {why(station)}"
+        ),
     )
     assert rt.source.now() - t0 <= 1.0, f"tracked after {rt.source.now() - t0:.2f} s"
     set_goal_and_wait_ready(page, station)  # climbs back to 2.5 m, tracks, sets the goal

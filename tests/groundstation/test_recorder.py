@@ -15,7 +15,10 @@ from groundstation.vehicles.sim import SimWorld
 
 
 def test_a_recorded_maneuver_holds_its_events_steps_lines_gaps_and_messages(tmp_path):
-    cfg = load_config(overrides=["guidance.Tg_s=3.0", "guidance.settle_s=0.5"])
+    # the perfect state: the recorded positions are then the true ones (else the estimate's)
+    cfg = load_config(
+        overrides=["guidance.Tg_s=3.0", "guidance.settle_s=0.5", "sim.estimate.enabled=false"]
+    )
     world = SimWorld(cfg)
     seen = []
     read = world.read
@@ -60,12 +63,14 @@ def test_a_recorded_maneuver_holds_its_events_steps_lines_gaps_and_messages(tmp_
     assert any("maneuver done" in t for t in texts)
     assert '"Tg_s": 3.0' in rec.attrs["config"]
     # evtau track replays it from the recording's own first lines, and lands where the loop did
+    from evtau.geometry.lines import closest_representation
     from evtau.tracking.cli import run_file
 
-    replay = np.array(run_file(str(path), None)["final_lines_px"])
     last = rec.lines[rec.lines["t"] == rec.lines["t"][-1]]
-    assert np.abs(replay[:, 1] - last["rho"]).max() < 1.0
-    assert np.degrees(np.abs(replay[:, 0] - last["theta"])).max() < 0.5
+    live = np.column_stack([last["theta"], last["rho"]])
+    replay = closest_representation(np.array(run_file(str(path), None)["final_lines_px"]), live)
+    assert np.abs(replay[:, 1] - live[:, 1]).max() < 1.0
+    assert np.degrees(np.abs(replay[:, 0] - live[:, 0])).max() < 0.5
 
 
 def packets(n, size=10_000):
@@ -136,10 +141,11 @@ def test_bad_recording_paths_are_refused_naming_them(tmp_path):
 def test_a_recording_keeps_the_segments_its_tracker_votes_along(tmp_path):
     # a pattern reference gives the tracker its strokes' segments; the recording keeps them, so
     # `evtau track FILE.h5` (and the dashboard's replay) tracks as the loop did
+    from evtau.geometry.lines import closest_representation
     from evtau.tracking.cli import recorded_segments, run_file
     from groundstation.runtime import Runtime
 
-    cfg = load_config()
+    cfg = load_config(overrides=["sim.estimate.enabled=false"])  # projected through the truth
     world = SimWorld(cfg)
     rt = Runtime(cfg, world, world, paced=False)
     seg_m = world.pattern.tracked_segments_m
@@ -161,7 +167,8 @@ def test_a_recording_keeps_the_segments_its_tracker_votes_along(tmp_path):
     assert np.allclose(recorded_segments(str(path), len(want)), want, atol=1e-3)
     res = run_file(str(path), None)
     assert res["segments"] == len(want) and "note" not in res
-    assert np.abs(np.array(res["final_lines_px"])[:, 1] - live[:, 1]).max() < 1.0
+    replayed = closest_representation(np.array(res["final_lines_px"]), live)
+    assert np.abs(replayed[:, 1] - live[:, 1]).max() < 1.0
     # the same file with other segments given: checked against the recorded lines
     bad = ";".join(["10,10,20,20"] * len(want))
     with pytest.raises(ValueError, match=r"segments_px\[0\]: an endpoint is .* px from line 0"):

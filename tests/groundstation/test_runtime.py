@@ -21,6 +21,19 @@ from groundstation.runtime import Runtime
 from groundstation.vehicles.sim import SimWorld
 
 F450 = str(Path(__file__).resolve().parents[2] / "config" / "vehicles" / "f450.toml")
+PERFECT = "sim.estimate.enabled=false"  # the vehicle reports (and flies) its true state
+# A vehicle that lags its velocity command, flown with an outer velocity loop (the simulated
+# vehicle fitted to PX4 SITL's truth before the estimate's bias was modelled, and its tuning):
+# the guidance mechanisms that remove a vehicle's lag are tested on it, on a perfect state.
+LAGGING = [
+    PERFECT,
+    "sim.vehicle.drag_z_per_s=5.0",
+    "guidance.velocity_kp=2.0",
+    "guidance.velocity_ki=10.0",
+    "guidance.velocity_lead_s=0.1",
+    "guidance.settle_K=1.5",
+    "guidance.visual_ki=0.0",
+]
 
 
 def station(*overrides, oracle=True):
@@ -59,8 +72,8 @@ def test_launch_without_a_goal_is_refused_naming_the_checks():
 
 
 def test_a_tg_the_vehicle_model_cannot_fly_is_refused_with_the_shortest_that_it_can():
-    """Tg = 2 s for the 1.5 m descent: within the speed bound, beyond the SITL-fitted vehicle."""
-    out = fly(load_config(overrides=["guidance.Tg_s=2.0"]), ManeuverSpec(), oracle=True)
+    """Tg = 2 s for the 1.5 m descent: within the speed bound, beyond a lagging vehicle."""
+    out = fly(load_config(overrides=[*LAGGING, "guidance.Tg_s=2.0"]), ManeuverSpec(), oracle=True)
     assert out["state"] == "idle"
     assert re.search(
         r"arrival \(the vehicle model is up to 1[5-9]\.\d cm from the goal", out["error"]
@@ -87,8 +100,9 @@ def test_the_sweep_says_which_tg_was_not_launched_and_why():
 
 
 def test_oracle_maneuver_closes_the_gaps_and_reaches_the_goal():
-    """Guidance + PX4-like vehicle on perfect lines: the vehicle ends at the goal."""
-    cfg = load_config(overrides=["guidance.Tg_s=3.0", "sim.wind.gust_sigma_m_s=0"])
+    """Guidance + PX4-like vehicle on perfect lines and a perfect state: the vehicle ends at the
+    goal, where the vehicle model said it would."""
+    cfg = load_config(overrides=["guidance.Tg_s=3.0", "sim.wind.gust_sigma_m_s=0", PERFECT])
     out = fly(cfg, ManeuverSpec(goal_height_m=1.0, yaw_offset_deg=20.0), oracle=True)
     assert out["state"] == "done", out
     assert out["pose_error_tg_m"] < 0.06 and out["yaw_error_tg_deg"] < 0.5
@@ -102,7 +116,9 @@ def test_oracle_maneuver_closes_the_gaps_and_reaches_the_goal():
 def test_the_simulated_vehicle_is_heard_as_telemetry():
     """The station hears the simulated state as MAVLink telemetry: samples 20 ms apart (50 Hz),
     10 ms late, their age said; the truth stays available for scoring."""
-    cfg = load_config(overrides=["sim.telemetry_rate_hz=50", "sim.telemetry_latency_ms=10"])
+    cfg = load_config(
+        overrides=["sim.telemetry_rate_hz=50", "sim.telemetry_latency_ms=10", PERFECT]
+    )
     world = SimWorld(cfg)
     world.set_velocity_body(0.0, 0.0, 0.5, 0.0)
     world.start_offboard().result()
@@ -122,12 +138,14 @@ def test_the_simulated_vehicle_is_heard_as_telemetry():
 
 
 def test_the_loop_packet_sets_the_command_rate():
-    """One command per packet: 1 ms packets command at 1 kHz (the issue's aim), and fly as well."""
-    cfg = load_config(overrides=["loop.packet_ms=1.0", "sim.wind.gust_sigma_m_s=0"])
-    out = fly(cfg, ManeuverSpec(), oracle=True)
+    """One command per packet: 1 ms packets command at 1 kHz (the issue's aim), and fly as well
+    as the default 2 ms ones."""
+    still = ["sim.wind.gust_sigma_m_s=0", PERFECT]
+    out = fly(load_config(overrides=["loop.packet_ms=1.0", *still]), ManeuverSpec(), oracle=True)
     assert out["state"] == "done", out
     assert out["commands_per_sim_s"] == pytest.approx(1000.0, rel=0.01)
-    assert out["pose_error_tg_m"] < 0.01, out
+    base = fly(load_config(overrides=still), ManeuverSpec(), oracle=True)
+    assert out["pose_error_tg_m"] < base["pose_error_tg_m"] + 0.01, (out, base)
 
 
 def test_event_stall_mid_maneuver_stops_the_vehicle():
@@ -201,12 +219,13 @@ def test_abort_zeroes_the_command_then_holds():
     rt, world = station()
     t = ready(rt, world, 0.0)
     t = run(rt, 0.6, t)
-    v0 = np.linalg.norm(world.state().velocity_ned_m_s)
+    v0 = np.linalg.norm(world.true_state().velocity_ned_m_s)
     rt.abort("test").result()
     assert np.all(rt.command == 0.0) and rt.maneuver.state.value == "aborted"
     t = run(rt, 2.5, t)
     assert world.state().flight_mode == "HOLD"
-    assert np.linalg.norm(world.state().velocity_ned_m_s) < 0.25 * v0
+    # the truth stops; the estimate goes on reading its bias, as PX4's does while it holds
+    assert np.linalg.norm(world.true_state().velocity_ned_m_s) < 0.25 * v0
 
 
 def test_a_failing_step_is_reported_and_the_loop_goes_on():
@@ -386,18 +405,20 @@ def test_a_line_silent_a_moment_still_counts_for_launch_but_not_one_silent_long(
 
 
 def test_tau_gain_schedule_removes_the_vehicle_lag_at_tg():
-    """Still air, perfect lines, the F450 without the feedforward's lead (the schedule alone):
-    the error closing with the gaps' tau halves the ρ gap the PX4-like vehicle's lag leaves at Tg
-    with the constant K = 0.2 (and meets the paper's)."""
+    """Still air, perfect lines, the F450 with the outer velocity loop and without the
+    feedforward's lead (the schedule alone): the error closing with the gaps' tau halves the ρ gap
+    the vehicle's lag leaves at Tg with the constant K = 0.2 (and meets the paper's)."""
     out = {}
     for schedule in ("constant", "tau"):
         cfg = load_config(
             F450,
             [
+                *LAGGING[2:],
                 f"guidance.K_schedule={schedule}",
                 "guidance.Tg_s=4",
                 "guidance.velocity_lead_s=0",
                 "sim.wind.gust_sigma_m_s=0",
+                PERFECT,
             ],
         )
         out[schedule] = fly(cfg, ManeuverSpec(), oracle=True)
@@ -407,13 +428,14 @@ def test_tau_gain_schedule_removes_the_vehicle_lag_at_tg():
 
 
 def test_leading_the_feedforward_meets_the_papers_gap_error_in_still_air():
-    """The SITL-fitted vehicle lags its velocity command: fed the reference rates at t it arrives
-    late and overshoots (1.5 px at Tg = 4 s); fed them 0.1 s ahead (guidance.velocity_lead_s) the
-    ρ gap at Tg is within the paper's 0.32 px."""
+    """A lagging vehicle on a perfect state: fed the reference rates at t it arrives late and
+    overshoots (1.5 px at Tg = 4 s); fed them 0.1 s ahead (guidance.velocity_lead_s) the ρ gap
+    at Tg is within the paper's 0.32 px."""
     out = {}
     for lead in (0.0, 0.1):
         cfg = load_config(
             overrides=[
+                *LAGGING,
                 f"guidance.velocity_lead_s={lead}",
                 "guidance.Tg_s=4",
                 "sim.wind.gust_sigma_m_s=0",
@@ -428,18 +450,23 @@ def test_leading_the_feedforward_meets_the_papers_gap_error_in_still_air():
 
 @pytest.mark.parametrize("vehicle", [None, F450], ids=["sitl-fitted", "f450"])
 def test_settling_holds_the_goal_in_gusts(vehicle):
-    """After Tg the IBVS hold (settle_K, with the outer velocity loop) converges and rejects the
-    default 0.1 m/s gusts; a settling gain of 4 made this loop oscillate (3 cm, growing)."""
+    """After Tg the IBVS hold (settle_K, the bias flown out, the gap integral) converges and
+    holds in the default 0.1 m/s gusts on the vehicle's biased estimate (2.2 / 2.5 cm after 3 s,
+    seed 0): what is left is the estimate's roll and pitch error (1°: 1.7 cm at 1 m) and the
+    bias's changes. On a perfect state it holds within 1.7 cm."""
     cfg = load_config(vehicle, ["guidance.Tg_s=4", "guidance.settle_s=3"])
     out = fly(cfg, ManeuverSpec(), oracle=True)
     assert out["state"] == "done", out
-    assert out["pose_error_settled_m"] < 0.015, out
+    assert out["pose_error_settled_m"] < 0.035, out
+    settle = ["guidance.Tg_s=4", "guidance.settle_s=3", PERFECT]
+    perfect = fly(load_config(vehicle, settle), ManeuverSpec(), oracle=True)
+    assert perfect["pose_error_settled_m"] < 0.02, perfect
 
 
 def test_a_pattern_reference_gives_the_tracker_its_segments_in_the_image():
     # the tracker's Hough votes only along each stroke: the segments must be where the camera
     # sees the pattern's strokes (the simulator's projection), not just on the right lines
-    rt, world = station(oracle=False)
+    rt, world = station(PERFECT, oracle=False)  # projected through the true pose
     gt = world.ground_truth()
     sel = np.flatnonzero(gt.tracked)
     seg = rt.tracker.segments_px

@@ -134,7 +134,7 @@ def test_the_feedforward_leads_the_reference_rates_and_the_derivative_law_does_n
 
     def servo(lead, law="feedforward"):
         g = CFG.guidance.__class__(
-            Tg_s=3.0, K=1e-9, K_schedule="constant", velocity_lead_s=lead, law=law
+            Tg_s=3.0, K=1e-9, K_schedule="constant", velocity_lead_s=lead, law=law, visual_ki=0.0
         )
         return TauServo(goal, lines0, g, limits, R_BODY_CAM)
 

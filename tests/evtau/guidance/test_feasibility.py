@@ -11,17 +11,42 @@ from evtau.guidance.feasibility import predict_approach, shortest_reaching_tg
 
 F450 = str(Path(__file__).resolve().parents[3] / "config" / "vehicles" / "f450.toml")
 DESCENT = np.array([0.0, 0.0, 1.5])  # the paper's 1.5 m descent (forward, right, down)
+# A vehicle that lags, flown with an outer velocity loop: the simulated vehicle fitted to PX4
+# SITL's truth before the estimate's bias was modelled (drag_z 5/s: a 0.5 m/s descent at
+# 0.32–0.36 m/s), with the guidance tuned for it then. The prediction's mechanisms are tested on
+# it; the default vehicle no longer lags so.
+LAGGING = [
+    "sim.vehicle.drag_z_per_s=5.0",
+    "guidance.velocity_kp=2.0",
+    "guidance.velocity_ki=10.0",
+    "guidance.velocity_lead_s=0.1",
+    "guidance.settle_K=1.5",
+    "guidance.visual_ki=0.0",
+]
+F450_LOOP = [*LAGGING[1:], "guidance.velocity_lead_s=0.03"]  # its old tuning
+
+
+def lagging(*more):
+    return load_config(overrides=[*LAGGING, *more])
 
 
 def guidance(cfg, Tg):
     return replace(cfg.guidance, Tg_s=Tg)
 
 
-def test_the_sitl_fitted_vehicle_cannot_descend_1_5_m_in_2_s_but_can_in_4():
+def test_the_default_vehicle_flies_the_2_s_descent():
+    """Fitted to what PX4 SITL's controller tracks (its estimate), the default vehicle follows
+    the 2 s profile (peak 1.15 m/s) within the preflight's tolerance."""
+    cfg = load_config()
+    at2 = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), cfg.limits.max_speed_m_s)
+    assert at2.miss_m < cfg.limits.max_arrival_error_m and at2.saturated_s == 0.0, at2
+
+
+def test_a_lagging_vehicle_cannot_descend_1_5_m_in_2_s_but_can_in_4():
     """Its profile peaks at 1.15 m/s (within the 2 m/s bound), but the vehicle lags: the outer loop
     commands the bound for over a second, PX4 clamps it at 1.5 m/s, and the vehicle arrives well
-    short (18 cm at Tg = 2 s; the README's preflight refuses it)."""
-    cfg = load_config()
+    short (18 cm at Tg = 2 s)."""
+    cfg = lagging()
     at2 = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), cfg.limits.max_speed_m_s)
     at4 = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 4.0), cfg.limits.max_speed_m_s)
     assert 0.12 < at2.shortfall_m < 0.25, at2
@@ -47,9 +72,9 @@ def test_the_prediction_step_is_fine_enough():
 
 
 def test_leading_the_feedforward_removes_the_vehicles_lag_at_tg():
-    """Without the lead the SITL-fitted vehicle flies the profile late and overshoots the goal by
-    1.3–3.7 cm at Tg = 3–6 s; with the configured 0.1 s lead it arrives within 3 mm."""
-    cfg = load_config()
+    """Without the lead the lagging vehicle flies the profile late and overshoots the goal by
+    1.3–3.7 cm at Tg = 3–6 s; with a 0.1 s lead it arrives within 3 mm."""
+    cfg = lagging()
     assert cfg.guidance.velocity_lead_s == pytest.approx(0.1)
     for Tg in (3.0, 4.0, 6.0):
         led = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, Tg), 2.0)
@@ -63,15 +88,15 @@ def test_the_2_s_shortfall_is_px4s_descent_limit():
     """PX4 clamps descent setpoints at MPC_Z_VEL_MAX_DN (1.5 m/s): above it the outer loop's
     extra command is lost. With the limit raised, the same profile arrives within a third of the
     distance (the 2 m/s bound still binds for half a second)."""
-    cfg = load_config()
+    cfg = lagging()
     clamped = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), 2.0)
-    cfg = load_config(overrides=["sim.vehicle.MPC_Z_VEL_MAX_DN=3.0"])
+    cfg = lagging("sim.vehicle.MPC_Z_VEL_MAX_DN=3.0")
     raised = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), 2.0)
     assert raised.shortfall_m < 0.35 * clamped.shortfall_m, (raised, clamped)
 
 
 def test_the_shortest_reaching_tg_reaches_and_a_shorter_one_does_not():
-    cfg = load_config()
+    cfg = lagging()
     tol = 0.10
     tg = shortest_reaching_tg(cfg.sim.vehicle, DESCENT, guidance(cfg, 3.0), 2.0, tol)
     assert 2.0 < tg < 3.0
@@ -92,9 +117,9 @@ def test_no_motion_arrives_and_a_bad_displacement_is_refused():
 
 def test_a_vehicle_that_crosses_the_goal_at_tg_is_not_arriving():
     """The F450 at Tg = 1.6 s: 1 cm from the goal at Tg, passing it at speed, and 13 cm beyond it
-    0.3 s later (flown in the simulator, perfect lines: 0.9 cm at Tg, 14 cm past). The miss counts
-    the settling; at Tg = 2 s the F450 arrives and stays."""
-    cfg = load_config(F450)
+    0.3 s later (flown in the simulator, perfect lines: 0.9 cm at Tg, 14 cm past), with the outer
+    velocity loop. The miss counts the settling; at Tg = 2 s the F450 arrives and stays."""
+    cfg = load_config(F450, F450_LOOP)
     crossing = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 1.6), 2.0)
     assert crossing.shortfall_m < 0.03, crossing
     assert crossing.settle_miss_m > 0.10 and crossing.miss_m == crossing.settle_miss_m, crossing
@@ -106,6 +131,6 @@ def test_a_vehicle_that_crosses_the_goal_at_tg_is_not_arriving():
 
 
 def test_a_vehicle_short_at_tg_keeps_its_shortfall_as_its_miss():
-    cfg = load_config()
+    cfg = lagging()
     short = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 2.0), 2.0)
     assert short.miss_m == pytest.approx(short.shortfall_m), short  # it closes in afterwards

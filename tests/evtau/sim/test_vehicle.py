@@ -40,8 +40,12 @@ def test_horizontal_steps_follow_px4_sitl():
 
 
 def test_descent_follows_px4_sitl():
+    """As PX4 SITL's estimate (what its controller tracks) follows a 0.5 m/s descent: 0.38 /
+    0.45 / 0.48 m/s after 0.4 / 0.6 / 1 s (2026-12-18, against SIH's truth the vehicle is slower
+    by the estimate's bias: sim.estimate)."""
     log = fly(VelocityBodyYawspeed(down_m_s=0.5), 3.0)
-    assert 0.30 <= at(log, 2.0, 3) <= 0.38 and 0.30 <= at(log, 3.0, 3) <= 0.40
+    assert 0.33 <= at(log, 0.4, 3) <= 0.42 and 0.41 <= at(log, 0.6, 3) <= 0.48
+    assert 0.46 <= at(log, 1.0, 3) <= 0.51 and 0.48 <= at(log, 3.0, 3) <= 0.51
 
 
 def test_body_command_is_rotated_by_the_heading():

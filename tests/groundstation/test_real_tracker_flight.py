@@ -1,0 +1,53 @@
+"""The default maneuver on the real pipeline: the tracker on the simulated camera's events, the
+vehicle reporting (and flying) a PX4-like estimate, telemetry late and sampled. These are the
+figures the README states for it (5 seeds, Tg = 3 s, the default 0.1 m/s gusts), with a margin."""
+
+import numpy as np
+import pytest
+
+from evtau.config import load_config
+from groundstation.headless import ManeuverSpec, fly
+
+SEEDS = range(5)
+
+
+@pytest.fixture(scope="module")
+def flights():
+    return [fly(load_config(overrides=[f"sim.seed={s}"]), ManeuverSpec()) for s in SEEDS]
+
+
+def test_every_default_flight_is_done(flights):
+    assert [f["state"] for f in flights] == ["done"] * len(SEEDS), [
+        f.get("reason") for f in flights
+    ]
+
+
+def test_pose_errors_against_the_truth(flights):
+    """README: at Tg 3.5 cm mean, 6.1 worst; settled 3.8 / 5.1 cm."""
+    tg = np.array([f["pose_error_tg_m"] for f in flights])
+    settled = np.array([f["pose_error_settled_m"] for f in flights])
+    assert tg.mean() < 0.05 and tg.max() < 0.08, tg
+    assert settled.mean() < 0.05 and settled.max() < 0.07, settled
+
+
+def test_gap_errors_self_reported_and_true(flights):
+    """README: ρ 3.2 px mean (5.2 worst) as the servo sees it, 4.7 px (8.7) as the truth has
+    it; θ 0.66° (1.04°)."""
+    rho = np.array([f["gap_error_rho_px"] for f in flights])
+    true_rho = np.array([f["true_gap_error_rho_px"] for f in flights])
+    theta = np.array([f["gap_error_theta_deg"] for f in flights])
+    assert rho.mean() < 4.5 and rho.max() < 7.0, rho
+    assert true_rho.mean() < 6.5 and true_rho.max() < 11.0, true_rho
+    assert theta.mean() < 0.9 and theta.max() < 1.4, theta
+    assert all("gap_error_rho_px" in f["self_reported"] for f in flights)
+
+
+def test_flying_the_velocity_bias_out_is_what_keeps_the_vehicle_on_the_pattern():
+    """The same flight without the bias measured in the lines (velocity_bias_tau_s = 0): the
+    vehicle flies its estimate's bias and drifts decimetres, or loses the pattern."""
+    off = fly(
+        load_config(overrides=["sim.seed=1", "guidance.velocity_bias_tau_s=0"]), ManeuverSpec()
+    )
+    on = fly(load_config(overrides=["sim.seed=1"]), ManeuverSpec())
+    assert on["state"] == "done"
+    assert off["state"] == "aborted" or off["pose_error_tg_m"] > 2 * on["pose_error_tg_m"], off
