@@ -37,7 +37,7 @@ def wait_for(pred, what, timeout_s=TIMEOUT_S):
     raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
 
 
-ATTEMPTS = 3
+ATTEMPTS = 4
 """Flights of the default maneuver before giving up on one that is done (see flights())."""
 
 
@@ -45,9 +45,10 @@ ATTEMPTS = 3
 def flights(px4):
     """The default maneuver (Tg = 3 s, 1.5 m descent, 20° yaw) flown headless on PX4 with the
     real tracker, with the PX4 profile `--connect` brings: the JSON summaries of up to ATTEMPTS
-    flights, until one is done. On this build 2 of 3 were done: the others stopped safely with
-    "tracker lost" while PX4's attitude wobbled, and one in a later run was refused at launch with
-    2 healthy lines (the closing note of issue 17 says more)."""
+    flights, until one is done. On this build, with the velocity bias flown out and the profile's
+    settle_K = 3, 6 of 6 were done (2026-12-18; with settle_K = 5, 6 of 9: the others stopped
+    safely with "tracker lost" while settling at 1 m, where the pad's sides lie 20 px inside the
+    image)."""
     config = load_config(config_dir() / PX4_PROFILE)
     out = []
     for _ in range(ATTEMPTS):
@@ -101,7 +102,7 @@ def test_px4_received_the_setpoints_without_gaps(px4, flights):
 def test_the_maneuver_reaches_the_goal_on_px4(flights):
     """Done in one of ATTEMPTS flights, the vehicle truly (SIH's truth, relative to the pattern)
     near the goal; a flight that is not done was stopped by a safety check, with its reason.
-    The bounds guard against the failures of issue 17, not the paper's 10 cm: not met yet."""
+    The bounds are twice the worst done flight measured, not the paper's figures."""
     done = [f for f in flights if f["state"] == "done"]
     keys = ("state", "reason", "gap_error_rho_px", "true_pose_error_tg_m", "event_age_p99_ms")
     assert done, [{k: f.get(k) for k in keys} for f in flights]
@@ -109,12 +110,12 @@ def test_the_maneuver_reaches_the_goal_on_px4(flights):
         assert f["state"] in ("done", "aborted") or f.get("error", "").startswith(
             "cannot launch"
         ), f
-    # measured on this build: 3.6–33 cm at Tg, 4–45 cm settled (PX4's estimate drifts while the
-    # vehicle settles); with the pattern in the air (the local origin) or the camera on the
-    # loop's thread it was 0.9–1.9 m, or never launched
+    # measured on this build, 6 flights: 2.9–15 cm at Tg, 5–15 cm settled (before the bias was
+    # flown out: 6–28 cm and 10–41 cm; with the pattern in the air (the local origin) or the
+    # camera on the loop's thread it was 0.9–1.9 m, or never launched)
     f = done[0]
-    assert f["true_pose_error_tg_m"] <= 0.5, f
-    assert f["true_pose_error_settled_m"] <= 0.6, f
+    assert f["true_pose_error_tg_m"] <= 0.3, f
+    assert f["true_pose_error_settled_m"] <= 0.3, f
 
 
 def test_abort_gives_zero_velocity_then_hold(px4, flights):
