@@ -58,7 +58,8 @@ class EstimateErrors:
             ]
         )
         self._tau = np.array(
-            [c.position_tau_s] * 3
+            [c.position_tau_s] * 2
+            + [c.position_z_tau_s]
             + [c.velocity_tau_s] * 3
             + [c.attitude_tau_s] * 2
             + [2.0 * c.attitude_tau_s]

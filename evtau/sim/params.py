@@ -155,7 +155,16 @@ class EstimateConfig(Section):
     position_z_std_m: float = param(
         0.25, "Altitude error (slow drift of the estimate's down)", unit="m", ge=0.0
     )
-    position_tau_s: float = param(6.0, "Correlation time of the position error", unit="s", gt=0.0)
+    position_tau_s: float = param(
+        6.0, "Correlation time of the horizontal position error", unit="s", gt=0.0
+    )
+    position_z_tau_s: float = param(
+        30.0,
+        "Correlation time of the altitude error: PX4's changes 0.025 / 0.047 m in 0.5 / 1 s "
+        "(a first-order process of 0.25 m at 6 s would change twice as fast)",
+        unit="s",
+        gt=0.0,
+    )
     attitude_std_deg: float = param(1.0, "Roll and pitch error", unit="deg", ge=0.0)
     yaw_std_deg: float = param(2.0, "Yaw error (slow drift)", unit="deg", ge=0.0)
     attitude_tau_s: float = param(

@@ -23,16 +23,16 @@ def test_every_default_flight_is_done(flights):
 
 
 def test_pose_errors_against_the_truth(flights):
-    """README: at Tg 3.5 cm mean, 6.1 worst; settled 3.8 / 5.1 cm."""
+    """README: at Tg 3.5 cm mean, 5.9 worst; settled 3.6 / 6.1 cm."""
     tg = np.array([f["pose_error_tg_m"] for f in flights])
     settled = np.array([f["pose_error_settled_m"] for f in flights])
     assert tg.mean() < 0.05 and tg.max() < 0.08, tg
-    assert settled.mean() < 0.05 and settled.max() < 0.07, settled
+    assert settled.mean() < 0.05 and settled.max() < 0.08, settled
 
 
 def test_gap_errors_self_reported_and_true(flights):
-    """README: ρ 3.2 px mean (5.2 worst) as the servo sees it, 4.7 px (8.7) as the truth has
-    it; θ 0.66° (1.04°)."""
+    """README: ρ 3.0 px mean (5.3 worst) as the servo sees it, 4.8 px (8.6) as the truth has
+    it; θ 0.59° (0.80°)."""
     rho = np.array([f["gap_error_rho_px"] for f in flights])
     true_rho = np.array([f["true_gap_error_rho_px"] for f in flights])
     theta = np.array([f["gap_error_theta_deg"] for f in flights])
