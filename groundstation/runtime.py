@@ -565,8 +565,14 @@ class Runtime:
         (evtau/guidance/visual_velocity.py), on the tracked reference lines."""
         out, vv = self.output, self.visual_velocity
         n = 0 if self.reference_planes is None else len(self.reference_planes)
-        if len(out.lines_px) != n or n < 3 or not np.all(np.isfinite(state.velocity_ned_m_s)):
-            vv.reset()
+        yaw_rate = float(state.angular_velocity_body[2])
+        if (
+            len(out.lines_px) != n
+            or n < 3
+            or not np.all(np.isfinite(state.velocity_ned_m_s))
+            or not math.isfinite(yaw_rate + state.yaw + state.roll + state.pitch)
+        ):
+            vv.reset()  # a missing stream (or no reference) measures nothing
             return
         v_level = rot_z(state.yaw).T @ state.velocity_ned_m_s
         if not vv.due(t):
@@ -577,7 +583,7 @@ class Runtime:
             self.virtual_lines(out.lines_px, state),
             out.tracked,
             self.planes(state),
-            float(state.angular_velocity_body[2]),
+            yaw_rate,
             v_level,
         )
         if seen is not None:

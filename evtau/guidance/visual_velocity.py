@@ -115,12 +115,15 @@ class VelocityBias:
         self._t = math.nan
 
     def update(self, t: float, v_estimate: np.ndarray, v_visual: np.ndarray) -> np.ndarray:
+        """One measurement (level frame, m/s); a non-finite one is ignored. Returns b̂."""
+        diff = np.asarray(v_estimate, dtype=float) - np.asarray(v_visual, dtype=float)
+        if not np.all(np.isfinite(diff)):  # a missing stream never reaches the command
+            return self.value
         dt = t - self._t if np.isfinite(self._t) and t > self._t else 0.0
         self._t = t
         if dt <= 0.0:
             return self.value
         a = 1.0 - math.exp(-dt / self.tau_s)
-        diff = np.asarray(v_estimate, dtype=float) - np.asarray(v_visual, dtype=float)
         diff[2] = 0.0  # horizontal only (module docstring)
         self.value = np.clip(self.value + a * (diff - self.value), -self.limit_m_s, self.limit_m_s)
         return self.value

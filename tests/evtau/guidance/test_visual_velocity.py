@@ -68,3 +68,11 @@ def test_the_bias_follows_a_constant_offset_horizontally_only():
     for k in range(200, 400):  # a bias beyond the clamp stays at it
         b = bias.update(0.05 * k, np.array([2.0, 0.0, 0.0]), np.zeros(3))
     assert b[0] == pytest.approx(bias.limit_m_s)
+
+
+def test_a_missing_measurement_never_reaches_the_bias():
+    bias = VelocityBias(tau_s=0.25)
+    bias.update(0.0, np.array([0.2, 0.0, 0.0]), np.zeros(3))
+    b = bias.update(0.05, np.array([0.2, 0.0, 0.0]), np.zeros(3)).copy()
+    assert np.all(np.isfinite(bias.update(0.1, np.array([np.nan, 0.0, 0.0]), np.zeros(3))))
+    np.testing.assert_array_equal(bias.value, b)
