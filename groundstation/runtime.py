@@ -935,6 +935,7 @@ class Runtime:
             candidates_px=self.candidates_px.copy(),
             goal_pose=goal_pose,
             trail=np.array([p[:3] for p in self._trail]) if self._trail else np.zeros((0, 3)),
+            velocity_bias=self.velocity_bias.value.copy(),
         )
         self.latest.put(snap)
 

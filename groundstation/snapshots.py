@@ -92,6 +92,8 @@ class Snapshot:
     goal_pose: np.ndarray | None = None
     """Goal vehicle position NED (3,) and yaw, as (4,), when known."""
     trail: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    velocity_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """The velocity estimate's bias seen in the lines (forward, right, down; m/s), flown out."""
 
 
 class Latest(Generic[T]):

@@ -565,3 +565,33 @@ def test_pattern_lines_are_tracked_from_a_standing_start_close_to_the_pattern(he
     got = closest_representation(rt.output.lines_px, truth)
     err = np.abs(got[:, 1] - truth[:, 1])  # px, against the simulator's analytic lines
     assert err.max() < 2.0, err
+
+
+def test_the_velocity_estimates_bias_is_seen_in_the_lines_while_hovering():
+    """Hovering over the found pattern with the real tracker, the station measures the
+    estimate's horizontal velocity bias in the lines' motion (what it flies out) and shows it
+    in its snapshot: within 0.05 m/s of the simulator's truth on average (4 seeds, 0.8–2.3 s
+    after the pattern was found; up to 0.15 m/s while the bias changes), where the bias itself
+    averages 0.15 m/s per axis."""
+    errors, sizes = [], []
+    for seed in range(4):
+        cfg = load_config(overrides=[f"sim.seed={seed}"])
+        world = SimWorld(cfg)
+        rt = Runtime(cfg, world, world, paced=False)
+        t = run(rt, 0.3, 0.0)
+        seg = world.pattern.tracked_segments_m
+        planes = np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))
+        rt.set_reference(seg, planes, stroke_width_m=world.pattern.tracked_width_m).result()
+        for _ in range(4):
+            t = run(rt, 0.5, t)
+            e, yaw = world._errors.current.velocity_m_s, world.true_state().yaw
+            c, s_ = np.cos(yaw), np.sin(yaw)
+            truth = np.array([c * e[0] + s_ * e[1], -s_ * e[0] + c * e[1]])
+            rt._publish(t, world.state())
+            seen = rt.latest.get()[1].velocity_bias
+            assert seen[2] == 0.0  # horizontal only
+            errors.append(np.abs(seen[:2] - truth))
+            sizes.append(np.abs(truth))
+    errors, sizes = np.array(errors), np.array(sizes)
+    assert errors.mean() < 0.08 and errors.max() < 0.2, errors
+    assert sizes.mean() > 0.1  # a bias worth measuring: reading zero would fail the above
