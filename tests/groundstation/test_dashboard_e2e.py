@@ -497,14 +497,16 @@ def test_abort_stops_the_vehicle(page, station):
         return float(np.linalg.norm(vehicle.true_state().velocity_ned_m_s))
 
     # well into the descent, in sim time (a slow machine runs the simulation below real time)
-    wait_for(lambda: speed() > 0.6, timeout=30, what="the descent to be under way")
+    # (Tg = 4 s: the 1.5 m descent peaks at about 0.6 m/s)
+    wait_for(lambda: speed() > 0.4, timeout=30, what="the descent to be under way")
     moving = speed()
     page.click("Abort (space)")
     wait_for(lambda: state(station) == "aborted", timeout=5, what="aborted")
     assert np.all(station.runtime.command == 0.0)
     t_abort = vehicle.true_state().t_s
     # in Hold the vehicle holds its estimate's position, so it truly drifts with the estimate's
-    # bias and the gusts (0.07–0.22 m/s 1.5–2.5 s after an abort at 0.25 m/s, 8 seeds)
+    # bias and the gusts (0.07–0.22 m/s 1.5–2.5 s after an abort at 0.25 m/s, 8 seeds): stopped
+    # means slower than it flew and no faster than that drift
     held = []
 
     def hold_second_sampled():
@@ -516,7 +518,7 @@ def test_abort_stops_the_vehicle(page, station):
     wait_for(hold_second_sampled, timeout=30, what="2.5 s after the abort")
     assert held, "no state sampled 1.5-2.5 s after the abort"
     v = float(np.mean(held))
-    assert v < 0.5 * moving, (moving, v)
+    assert v < 0.75 * moving and v < 0.3, (moving, v)
     assert station.runtime.vehicle.state().flight_mode == "HOLD"
     page.shot("08_aborted")
 
