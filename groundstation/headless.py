@@ -123,13 +123,13 @@ def fly(
 
         rt.tracker = OracleTracker(world)
     try:
-        return _fly_lockstep(rt, world, spec, seg, wall_timeout_s)
+        return _fly_lockstep(rt, world, spec, wall_timeout_s)
     finally:
         if record:
             rt.stop_recording(wait=True).result()
 
 
-def _fly_lockstep(rt, world, spec: ManeuverSpec, seg, wall_timeout_s: float) -> dict[str, Any]:
+def _fly_lockstep(rt, world, spec: ManeuverSpec, wall_timeout_s: float) -> dict[str, Any]:
     t = world.now()
     dt = rt.packet_s
     wall0 = time.perf_counter()

@@ -23,7 +23,7 @@ import numpy as np
 
 from evtau._cli import add_common, emit, fail, load_from_args
 
-__all__ = ["command_fn", "ground_segments", "main", "numpy_command", "pad_case"]
+__all__ = ["command_fn", "ground_segments", "kernel_command", "main", "numpy_command", "pad_case"]
 
 
 def ground_segments(n: int, radius_m: float = 0.25, half_length_m: float = 0.3) -> np.ndarray:
@@ -79,22 +79,24 @@ def pad_case(config: Any, segments: np.ndarray | None = None) -> dict[str, Any]:
     }
 
 
+def kernel_command(servo: Any, case: dict[str, Any], t: float) -> Any:
+    """The runtime's command (a ServoCommand) for ``case``: the tracked pixel lines onto the
+    virtual plane (Eq. 6–7), then the servo's compiled kernels."""
+    from evtau.guidance.kernels import virtual_lines
+
+    lines = virtual_lines(case["lines_px"], case["fx"], case["fy"], case["R_vc"])
+    return servo.command(t, lines, case["planes"], weights=np.ones(len(lines)))
+
+
 def command_fn(config: Any, segments: np.ndarray | None = None) -> Any:
     """A zero-argument callable computing the runtime's command for :func:`pad_case`'s case
     (the same kernels and servo the loop runs), for timing one command per tracker packet."""
-    from evtau.guidance.kernels import virtual_lines
     from evtau.guidance.servo import TauServo
 
     case = pad_case(config, segments)
     servo = TauServo(case["goal"], case["lines0"], config.guidance, config.limits, case["R_bc"])
     t = 0.5 * config.guidance.Tg_s
-    weights = np.ones(len(case["goal"]))
-
-    def command() -> Any:
-        lines = virtual_lines(case["lines_px"], case["fx"], case["fy"], case["R_vc"])
-        return servo.command(t, lines, case["planes"], weights=weights)
-
-    return command
+    return lambda: kernel_command(servo, case, t)
 
 
 def numpy_command(servo: Any, case: dict[str, Any], t: float) -> tuple[np.ndarray, float]:
@@ -136,16 +138,14 @@ def main(argv: list[str]) -> int:
     if args.repeats < 10:
         fail(f"--repeats must be ≥ 10, got {args.repeats}")
     config = load_from_args(args)
-    from evtau.guidance.kernels import virtual_lines
     from evtau.guidance.servo import TauServo
 
     case = pad_case(config)
     servo = TauServo(case["goal"], case["lines0"], config.guidance, config.limits, case["R_bc"])
     t = 0.5 * config.guidance.Tg_s
 
-    def kernel_command(srv: Any = servo) -> tuple[np.ndarray, float]:
-        lines = virtual_lines(case["lines_px"], case["fx"], case["fy"], case["R_vc"])
-        cmd = srv.command(t, lines, case["planes"], weights=np.ones(len(lines)))
+    def kernel(srv: Any = servo) -> tuple[np.ndarray, float]:
+        cmd = kernel_command(srv, case, t)
         return cmd.v_body, cmd.yaw_rate
 
     # the same command, also unsaturated (the bound would hide a difference in magnitude)
@@ -153,7 +153,7 @@ def main(argv: list[str]) -> int:
     loose = TauServo(case["goal"], case["lines0"], config.guidance, unbounded, case["R_bc"])
     for srv in (servo, loose):
         v_np, w_np = numpy_command(srv, case, t)
-        v_k, w_k = kernel_command(srv)  # also loads the compiled kernels before the timing
+        v_k, w_k = kernel(srv)  # also loads the compiled kernels before the timing
         if not (np.allclose(v_np, v_k, atol=1e-9) and abs(w_np - w_k) < 1e-9):
             fail(f"kernel and numpy commands differ: {v_k}, {w_k} vs {v_np}, {w_np}")
 
@@ -168,7 +168,7 @@ def main(argv: list[str]) -> int:
     # interleaved rounds, so a slow spell of the machine hits both alike
     k_us, n_us = [], []
     for _ in range(5):
-        k_us.append(per_command_us(kernel_command))
+        k_us.append(per_command_us(kernel))
         n_us.append(per_command_us(lambda: numpy_command(servo, case, t)))
     k, n = np.concatenate(k_us), np.concatenate(n_us)
     result = {

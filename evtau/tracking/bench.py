@@ -44,7 +44,6 @@ from typing import Any
 import numpy as np
 
 from evtau.tracking.baselines import HoughBaseline
-from evtau.tracking.params import TrackerConfig
 from evtau.tracking.synthetic import MovingSegments, grid_pattern, line_error_px
 from evtau.tracking.tracker import LineTracker
 
@@ -163,7 +162,7 @@ def run(
     from evtau.guidance.bench import command_fn, ground_segments
 
     config = load_config()
-    cfg = TrackerConfig()
+    cfg = config.tracker
     stages: dict[str, dict[str, float]] = {}
     ours = scene4 = ev4 = None
     for n in LINES:

@@ -22,18 +22,9 @@ from groundstation.vehicles.sim import SimWorld
 
 F450 = str(Path(__file__).resolve().parents[2] / "config" / "vehicles" / "f450.toml")
 PERFECT = "sim.estimate.enabled=false"  # the vehicle reports (and flies) its true state
-# A vehicle that lags its velocity command, flown with an outer velocity loop (the simulated
-# vehicle fitted to PX4 SITL's truth before the estimate's bias was modelled, and its tuning):
-# the guidance mechanisms that remove a vehicle's lag are tested on it, on a perfect state.
-LAGGING = [
-    PERFECT,
-    "sim.vehicle.drag_z_per_s=5.0",
-    "guidance.velocity_kp=2.0",
-    "guidance.velocity_ki=10.0",
-    "guidance.velocity_lead_s=0.1",
-    "guidance.settle_K=1.5",
-    "guidance.visual_ki=0.0",
-]
+# a vehicle that lags its velocity command and its old tuning (the file's comment), flown on a
+# perfect state by the tests of the guidance's ways of removing a lag
+LAGGING = str(Path(__file__).resolve().parents[1] / "lagging_vehicle.toml")
 
 
 def station(*overrides, oracle=True):
@@ -45,6 +36,19 @@ def station(*overrides, oracle=True):
     if oracle:
         rt.tracker = OracleTracker(world)
     return rt, world
+
+
+def found_pattern(*overrides, first_events_s):
+    """A station whose pattern was found in the first events, as *Track pattern lines* and a
+    headless flight find it: (config, world, runtime, time)."""
+    cfg = load_config(overrides=list(overrides))
+    world = SimWorld(cfg)
+    rt = Runtime(cfg, world, world, paced=False)
+    t = run(rt, first_events_s, 0.0)
+    seg = world.pattern.tracked_segments_m
+    planes = np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))
+    rt.set_reference(seg, planes, stroke_width_m=world.pattern.tracked_width_m).result()
+    return cfg, world, rt, t
 
 
 def run(rt, seconds, t):
@@ -73,7 +77,8 @@ def test_launch_without_a_goal_is_refused_naming_the_checks():
 
 def test_a_tg_the_vehicle_model_cannot_fly_is_refused_with_the_shortest_that_it_can():
     """Tg = 2 s for the 1.5 m descent: within the speed bound, beyond a lagging vehicle."""
-    out = fly(load_config(overrides=[*LAGGING, "guidance.Tg_s=2.0"]), ManeuverSpec(), oracle=True)
+    cfg = load_config(LAGGING, [PERFECT, "guidance.Tg_s=2.0"])
+    out = fly(cfg, ManeuverSpec(), oracle=True)
     assert out["state"] == "idle"
     assert re.search(
         r"arrival \(the vehicle model is up to 1[5-9]\.\d cm from the goal", out["error"]
@@ -411,9 +416,9 @@ def test_tau_gain_schedule_removes_the_vehicle_lag_at_tg():
     out = {}
     for schedule in ("constant", "tau"):
         cfg = load_config(
-            F450,
+            LAGGING,
             [
-                *LAGGING[2:],
+                "sim.vehicle.drag_z_per_s=1.0",  # the F450's (config/vehicles/f450.toml)
                 f"guidance.K_schedule={schedule}",
                 "guidance.Tg_s=4",
                 "guidance.velocity_lead_s=0",
@@ -434,12 +439,13 @@ def test_leading_the_feedforward_meets_the_papers_gap_error_in_still_air():
     out = {}
     for lead in (0.0, 0.1):
         cfg = load_config(
-            overrides=[
-                *LAGGING,
+            LAGGING,
+            [
+                PERFECT,
                 f"guidance.velocity_lead_s={lead}",
                 "guidance.Tg_s=4",
                 "sim.wind.gust_sigma_m_s=0",
-            ]
+            ],
         )
         out[lead] = fly(cfg, ManeuverSpec(), oracle=True)
         assert out[lead]["state"] == "done", out[lead]
@@ -545,13 +551,8 @@ def test_pattern_lines_are_tracked_from_a_standing_start_close_to_the_pattern(he
     """Issue 19: after a flight down to 1 m, *Track pattern lines* lost every line for good
     (the strokes are 7–10 px wide there, and the running half width, learned from 0, locked
     the pairs out). The pattern's stroke width, projected at each line's depth, seeds it."""
-    cfg = load_config(overrides=[f"sim.start_position_m=[0, 0, -{height_m}]"])
-    world = SimWorld(cfg)
-    rt = Runtime(cfg, world, world, paced=False)
-    t = run(rt, 0.2, 0.0)
-    seg = world.pattern.tracked_segments_m
-    planes = np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))
-    rt.set_reference(seg, planes, stroke_width_m=world.pattern.tracked_width_m).result()
+    start = f"sim.start_position_m=[0, 0, -{height_m}]"
+    cfg, world, rt, t = found_pattern(start, first_events_s=0.2)
     expected = 0.5 * world.pattern.tracked_width_m * cfg.camera.fx / height_m
     np.testing.assert_allclose(rt.tracker._hw, expected, rtol=0.15)
     tracked = []
@@ -575,13 +576,7 @@ def test_the_velocity_estimates_bias_is_seen_in_the_lines_while_hovering():
     averages 0.15 m/s per axis."""
     errors, sizes = [], []
     for seed in range(4):
-        cfg = load_config(overrides=[f"sim.seed={seed}"])
-        world = SimWorld(cfg)
-        rt = Runtime(cfg, world, world, paced=False)
-        t = run(rt, 0.3, 0.0)
-        seg = world.pattern.tracked_segments_m
-        planes = np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))
-        rt.set_reference(seg, planes, stroke_width_m=world.pattern.tracked_width_m).result()
+        _, world, rt, t = found_pattern(f"sim.seed={seed}", first_events_s=0.3)
         for _ in range(4):
             t = run(rt, 0.5, t)
             e, yaw = world._errors.current.velocity_m_s, world.true_state().yaw

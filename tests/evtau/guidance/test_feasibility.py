@@ -11,23 +11,11 @@ from evtau.guidance.feasibility import predict_approach, shortest_reaching_tg
 
 F450 = str(Path(__file__).resolve().parents[3] / "config" / "vehicles" / "f450.toml")
 DESCENT = np.array([0.0, 0.0, 1.5])  # the paper's 1.5 m descent (forward, right, down)
-# A vehicle that lags, flown with an outer velocity loop: the simulated vehicle fitted to PX4
-# SITL's truth before the estimate's bias was modelled (drag_z 5/s: a 0.5 m/s descent at
-# 0.32–0.36 m/s), with the guidance tuned for it then. The prediction's mechanisms are tested on
-# it; the default vehicle no longer lags so.
-LAGGING = [
-    "sim.vehicle.drag_z_per_s=5.0",
-    "guidance.velocity_kp=2.0",
-    "guidance.velocity_ki=10.0",
-    "guidance.velocity_lead_s=0.1",
-    "guidance.settle_K=1.5",
-    "guidance.visual_ki=0.0",
-]
-F450_LOOP = [*LAGGING[1:], "guidance.velocity_lead_s=0.03"]  # its old tuning
+LAGGING = str(Path(__file__).resolve().parents[2] / "lagging_vehicle.toml")  # (its comment)
 
 
 def lagging(*more):
-    return load_config(overrides=[*LAGGING, *more])
+    return load_config(LAGGING, more)
 
 
 def guidance(cfg, Tg):
@@ -119,7 +107,7 @@ def test_a_vehicle_that_crosses_the_goal_at_tg_is_not_arriving():
     """The F450 at Tg = 1.6 s: 1 cm from the goal at Tg, passing it at speed, and 13 cm beyond it
     0.3 s later (flown in the simulator, perfect lines: 0.9 cm at Tg, 14 cm past), with the outer
     velocity loop. The miss counts the settling; at Tg = 2 s the F450 arrives and stays."""
-    cfg = load_config(F450, F450_LOOP)
+    cfg = lagging("sim.vehicle.drag_z_per_s=1.0", "guidance.velocity_lead_s=0.03")  # F450
     crossing = predict_approach(cfg.sim.vehicle, DESCENT, guidance(cfg, 1.6), 2.0)
     assert crossing.shortfall_m < 0.03, crossing
     assert crossing.settle_miss_m > 0.10 and crossing.miss_m == crossing.settle_miss_m, crossing
