@@ -109,3 +109,14 @@ def test_track_file_takes_the_lines_segments_and_names_a_bad_one(tmp_path, capsy
     ):
         assert main([str(path), "--lines", lines, "--segments", segments]) == 2
         assert re.search(why, capsys.readouterr().err), segments
+
+
+def test_the_papers_canny_measure_on_the_default_descent_is_the_strokes_half_width():
+    """README: `canny_error_px` 2.65 px in good light, above the paper's 2.23 px because the
+    pad's strokes are 5.2 px wide and Canny marks their edges; the line fitted to those edge
+    pixels is 0.32 px from ours, the analytic line 0.30 px."""
+    from evtau.tracking.cli import run_sim
+
+    r = run_sim("landing_pad", "good", 2.2, record=False)
+    assert abs(r["canny_error_px"] - r["stroke_half_width_px"]) < 0.3, r["canny_error_px"]
+    assert r["canny_line_error_px"] < 0.6 and r["tracking_error_px"] < 0.5, r
