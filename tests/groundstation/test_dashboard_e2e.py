@@ -465,10 +465,10 @@ def test_a_tg_the_vehicle_cannot_fly_keeps_launch_disabled_and_names_one_it_can(
     before = station.runtime.guidance.Tg_s
     field = page.field("Tg [s]")
     try:
-        field.fill("2")
+        field.fill("1.5")  # (2 s is within the refitted vehicle's reach, by 1 cm)
         field.press("Enter")
         page.click("Apply parameters")
-        wait_for(lambda: station.runtime.guidance.Tg_s == 2.0, what="Tg = 2 s applied")
+        wait_for(lambda: station.runtime.guidance.Tg_s == 1.5, what="Tg = 1.5 s applied")
         wait_for(
             lambda: "arrival" in why(station) and state(station) == "idle",
             what="the arrival check to fail",
