@@ -31,7 +31,7 @@ import viser.uplot
 
 from evtau.config import ConfigError
 from groundstation.dashboard.frontdoor import FrontDoor, blocked_port, is_ip
-from groundstation.dashboard.overlay import draw_event_view
+from groundstation.dashboard.overlay import PICKED, clip_line, draw_event_view
 from groundstation.dashboard.picking import PICK_RADIUS_PX, Screen, pick_line
 from groundstation.dashboard.scene3d import Scene3D
 from groundstation.maneuver import stale_state
@@ -53,7 +53,8 @@ NEXT_STEP = {
     "ready": "next: Launch",
     "running": "Abort (space) stops the vehicle and holds",
     "settling": "Abort (space) stops the vehicle and holds",
-    "done": "holding at the goal; next: Set goal for another maneuver, or Land",
+    "done": "holding at the goal (on the lines while the line hold lasts: Abort or Hold hands "
+    "over to the vehicle's Hold); next: Set goal for another maneuver, or Land",
     "aborted": "the vehicle holds; next: Track pattern lines, Set goal, Launch again — or Land",
 }
 """What the operator can do next, under the state line (issue 19: after an abort nothing said)."""
@@ -125,6 +126,12 @@ class _Client:
     pick_note: str = ""
     """Why *Track picked lines* was refused, shown under the pick count until the picks change."""
     pick_note_n: int = -1
+    picked_px: list[np.ndarray] = field(default_factory=list)
+    """This browser's picks (pixel-centred Hough lines): each operator picks on their own."""
+    picks_drawn: tuple[int, ...] = ()
+    """Ids of the picks last drawn on this browser's event view."""
+    picks_node: Any = None
+    """The scene node (this browser's only) that draws them."""
 
 
 class Dashboard:
@@ -175,7 +182,6 @@ class Dashboard:
             allowed.add(host.lower())
         self.door = _open_door(host, port, self.server.get_port(), tuple(sorted(allowed)))
         self.server.scene.set_up_direction("-z")
-        self.picked_px: list[np.ndarray] = []
         self.window_mode = "count"
         self.window_value = 2000
         self.denoise = False
@@ -347,31 +353,31 @@ class Dashboard:
 
             @undo_pick.on_click
             def _(_) -> None:
-                if self._guard(c) and self.picked_px:
-                    self.picked_px.pop()
+                if self._guard(c) and c.picked_px:
+                    c.picked_px.pop()
 
             @use_pick.on_click
             def _(_) -> None:
                 if not self._guard(c):
                     return
                 try:
-                    fut = self.runtime.set_reference_from_picked(list(self.picked_px))
+                    fut = self.runtime.set_reference_from_picked(list(c.picked_px))
                 except ValueError as exc:  # refused before it reached the loop: say so here
-                    c.pick_note, c.pick_note_n = f"refused: {exc}", len(self.picked_px)
+                    c.pick_note, c.pick_note_n = f"refused: {exc}", len(c.picked_px)
                     fut = Future()
                     fut.set_exception(exc)
                 else:
                     c.pick_note = ""
-                    taken = list(self.picked_px)
+                    taken = list(c.picked_px)
 
                     def tracked(f: Future) -> None:
                         # tracked now, drawn as tracked lines: the picks are done (issue 19:
                         # they stayed drawn over the tracked lines and after the flight)
-                        same = len(self.picked_px) == len(taken) and all(
-                            a is b for a, b in zip(self.picked_px, taken, strict=True)
+                        same = len(c.picked_px) == len(taken) and all(
+                            a is b for a, b in zip(c.picked_px, taken, strict=True)
                         )
                         if f.exception() is None and same:  # unless picked anew meanwhile
-                            self.picked_px.clear()
+                            c.picked_px.clear()
 
                     fut.add_done_callback(tracked)
                 self._report(c, fut, "picked lines")
@@ -379,7 +385,7 @@ class Dashboard:
             @clear_pick.on_click
             def _(_) -> None:
                 if self._guard(c):
-                    self.picked_px.clear()
+                    c.picked_px.clear()
 
             mode = g.add_dropdown(
                 "Goal pose", ("above pattern", "relative to now"), initial_value="above pattern"
@@ -621,9 +627,9 @@ class Dashboard:
                 auto_close_seconds=3.0,
             )
             return
-        if any(np.allclose(line, p) for p in self.picked_px):
+        if any(np.allclose(line, p) for p in c.picked_px):
             return
-        self.picked_px.append(line.copy())
+        c.picked_px.append(line.copy())
         self.last_pick["line"] = line.copy()
 
     # ------------------------------------------------------------------ update loop
@@ -675,7 +681,6 @@ class Dashboard:
 
     def _update(self, snap: Snapshot) -> None:
         cam = self.runtime.camera
-        picked = np.array(self.picked_px) if self.picked_px else None
         img = draw_event_view(
             self.event_counts(snap),
             cx=cam.cx,
@@ -685,7 +690,6 @@ class Dashboard:
             tracked=snap.lines.lines_px,
             healthy=snap.lines.healthy,
             goal=snap.goal_lines_px,
-            picked=picked,
             denoise=self.denoise,
         )
         self.event_node.image = img
@@ -746,7 +750,8 @@ class Dashboard:
             if c.last_state != state:
                 c.last_state = state
                 c.handles["launch"].disabled = not (launch_ok and c.operator)
-            n = len(self.picked_px)
+            self._draw_picks(c)
+            n = len(c.picked_px)
             if c.pick_note and n != c.pick_note_n:
                 c.pick_note = ""  # the picks changed since the refusal
             text = f"picked: {n} line{'s' if n != 1 else ''}"
@@ -754,6 +759,32 @@ class Dashboard:
                 text += f" — **{html.escape(c.pick_note)}**"
             if c.handles["picked_md"].content != text:
                 c.handles["picked_md"].content = text
+
+    def _draw_picks(self, c: _Client) -> None:
+        """This browser's picks, as lines on its own view of the event image (the image itself
+        is one for all browsers: one encoding per frame, however many watch)."""
+        picks = list(c.picked_px)
+        ids = tuple(id(p) for p in picks)
+        if ids == c.picks_drawn:
+            return
+        c.picks_drawn = ids
+        cam = self.runtime.camera
+        segs = [
+            seg
+            for p in picks
+            if (seg := clip_line(p, cam.cx, cam.cy, cam.width, cam.height)) is not None
+        ]
+        if c.picks_node is not None:
+            c.picks_node.remove()
+            c.picks_node = None
+        if not segs:
+            return
+        # on the image, a millimetre towards the viewer so that the image does not hide them
+        lift = -1e-3 * self.screen.R_world_screen[:, 2]
+        pts = np.array([[self.screen.world_from_pixel(q) + lift for q in seg] for seg in segs])
+        c.picks_node = c.client.scene.add_line_segments(
+            "/event_view_picks", pts, PICKED, thickness=3.0, thickness_units="screen"
+        )
 
     def _link_text(self, v) -> str:
         """Link and state age in words and colour: LINK (fresh), STALE (up but the state too old

@@ -31,7 +31,10 @@ from evtau.config import load_config  # noqa: E402
 from evtau.geometry.lines import closest_representation, point_line_distance  # noqa: E402
 from groundstation.app import make_dashboard  # noqa: E402
 
-SHOTS = Path(__file__).resolve().parents[2] / "artifacts" / "screenshots"
+ROOT = Path(__file__).resolve().parents[2]
+SHOTS = ROOT / "artifacts" / "screenshots"
+# EVTAU_DOCS_SHOTS=1 also writes them to docs/screenshots/, the README's pictures of each state
+DOCS_SHOTS = ROOT / "docs" / "screenshots" if os.environ.get("EVTAU_DOCS_SHOTS") else None
 # WebGL on software rendering prints performance warnings; they are not errors of ours
 BENIGN = ("GPU stall", "WebGL", "THREE.", "KHR_parallel", "favicon", "DevTools")
 
@@ -116,9 +119,21 @@ class Page:
             "xpath=ancestor::div[.//input][1]//input"
         )
 
-    def shot(self, name):
-        SHOTS.mkdir(parents=True, exist_ok=True)
-        self.page.screenshot(path=str(SHOTS / f"{name}.png"))
+    def dismiss_webgl_warning(self):
+        """Close viser's "Software WebGL rendering detected" toast (this browser has no GPU), as
+        the operator would: it covers the top left of every screenshot."""
+        note = self.page.locator(".mantine-Notification-root", has_text="Software WebGL")
+        for i in range(note.count()):
+            note.nth(i).locator("button").first.click(timeout=2000)
+        if note.count():
+            note.first.wait_for(state="detached", timeout=5000)
+
+    def shot(self, name, locator=None):
+        self.dismiss_webgl_warning()
+        for folder in (SHOTS, DOCS_SHOTS):
+            if folder is not None:
+                folder.mkdir(parents=True, exist_ok=True)
+                (locator or self.page).screenshot(path=str(folder / f"{name}.png"))
 
     def click(self, name, timeout_ms=30000):
         self.page.get_by_role("button", name=name).first.click(timeout=timeout_ms)
@@ -196,12 +211,12 @@ def test_preflight_and_link_read_in_words_and_colour_without_an_emoji_font(page,
     assert not any(ch in text for ch in "✅❌🟢🟡🔴"), text
     panel.scroll_into_view_if_needed()
     SHOTS.mkdir(parents=True, exist_ok=True)
-    panel.screenshot(path=str(SHOTS / "01_preflight_words.png"))
+    page.shot("01_preflight_words", panel)
 
 
 def test_track_picked_lines_with_too_few_picks_says_why_next_to_the_control(page, station):
     """Issue 19: it raised a traceback in the server log and showed the operator nothing."""
-    station.picked_px.clear()
+    page.client.picked_px.clear()
     page.click("Track picked lines")
     note = page.page.get_by_text("refused: pick at least 3 lines, got 0")
     note.first.wait_for(timeout=10000)
@@ -256,7 +271,7 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
 
     page.page.get_by_label("Pick lines on the image").check()
     wait_for(lambda: page.client.handles["pick"].value or None, what="pick mode on the server")
-    station.picked_px.clear()
+    page.client.picked_px.clear()
     # the vehicle drifts with the gusts (~10 px/s in the image) while the click travels: if the
     # stroke has left the click by the time it arrives, aim again (as an operator would)
     for _ in range(3):
@@ -271,7 +286,7 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
         stroke = rt.source.sim.ground_truth(t_pick).hough_px[i]
         if dist(stroke, pick["uv"])[0] < 2.0:
             break
-        station.picked_px.clear()
+        page.client.picked_px.clear()
     else:
         pytest.fail("the stroke kept moving away from the click")
     # and picked the line under it (the line fitted to the events around the click, or the
@@ -283,20 +298,46 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
     assert abs(c[0] - stroke[0]) < np.radians(3) and abs(c[1] - stroke[1]) < 3.0, (got, stroke)
     page.shot("02_picked")
     page.page.get_by_label("Pick lines on the image").uncheck()
-    station.picked_px.clear()
+    page.client.picked_px.clear()
 
 
 def test_picked_lines_once_tracked_are_no_longer_drawn_as_picks(page, station):
     """Issue 19: the picks stayed drawn over the tracked lines, and after the flight."""
     reset(station)
     truth = station.runtime.source.sim.ground_truth()
-    station.picked_px[:] = [np.array(h) for h in truth.hough_px[truth.tracked & truth.visible]]
-    assert len(station.picked_px) >= 3
-    page.page.get_by_text(f"picked: {len(station.picked_px)}").wait_for(timeout=10000)
+    page.client.picked_px[:] = [np.array(h) for h in truth.hough_px[truth.tracked & truth.visible]]
+    assert len(page.client.picked_px) >= 3
+    page.page.get_by_text(f"picked: {len(page.client.picked_px)}").wait_for(timeout=10000)
     page.click("Track picked lines")
-    wait_for(lambda: not station.picked_px or None, what="the picks cleared once tracked")
+    wait_for(lambda: not page.client.picked_px or None, what="the picks cleared once tracked")
     assert station.runtime.tracker is not None
     page.page.get_by_text("picked: 0 lines").wait_for(timeout=10000)
+
+
+def test_each_browser_picks_on_its_own(browser, page, station):
+    """Issue 19: the pick list was one for every browser while the pick checkbox was each one's:
+    a second operator's *Track picked lines* took the first one's half-made picks."""
+    other = Page(browser, station)
+    try:
+        truth = station.runtime.source.sim.ground_truth()
+        page.client.picked_px[:] = [
+            np.array(h) for h in truth.hough_px[truth.tracked & truth.visible]
+        ]
+        n = len(page.client.picked_px)
+        assert n >= 3
+        page.page.get_by_text(f"picked: {n} lines").wait_for(timeout=10000)
+        # drawn on this browser's view only
+        wait_for(lambda: page.client.picks_node is not None or None, what="the picks drawn")
+        other.page.get_by_text("picked: 0 lines").wait_for(timeout=10000)
+        assert other.client.picks_node is None and other.client.picked_px == []
+        other.click("Track picked lines")
+        other.page.get_by_text("refused: pick at least 3 lines, got 0").wait_for(timeout=10000)
+        assert len(page.client.picked_px) == n  # the first operator's picks are untouched
+        page.click("Clear picked")
+        wait_for(lambda: page.client.picks_node is None or None, what="the picks no longer drawn")
+    finally:
+        other.close()
+        page.client.picked_px.clear()
 
 
 def test_invalid_tg_is_refused_with_its_reason(page, station):
@@ -402,7 +443,7 @@ def test_launch_flies_to_done_while_the_gap_plots_fill(page, station):
     page.shot("06_done")
     plot = page.page.locator(".uplot").first
     plot.scroll_into_view_if_needed()
-    plot.screenshot(path=str(SHOTS / "06_gap_plot.png"))
+    page.shot("06_gap_plot", plot)
     # the main gap closed by far most of its initial value
     g0 = np.abs(snap.gap_history[0].gaps[snap.main_gap])
     assert np.abs(snap.gap_history[-1].gaps[snap.main_gap]) < 0.2 * g0
@@ -664,5 +705,6 @@ def test_readme_screenshot(page, station):
     set_goal_and_wait_ready(page, station)
     page.click("Launch")
     time.sleep(2.5)
-    out = Path(__file__).resolve().parents[2] / "static" / "img" / "dashboard.png"
+    out = ROOT / "static" / "img" / "dashboard.png"
+    page.dismiss_webgl_warning()
     page.page.screenshot(path=str(out))
