@@ -114,6 +114,14 @@ class GuidanceConfig(Section):
     settle_s: float = param(
         2.0, "IBVS hold after Tg to remove the residual (0 disables settling)", unit="s", ge=0.0
     )
+    line_hold_s: float = param(
+        30.0,
+        "After done, go on holding the tracked lines on the goal lines (IBVS at settle_K) for up "
+        "to this long, with every check of the maneuver; Abort, Hold, a new goal or any fault ends "
+        "it, and the vehicle then holds (0: Hold at once; PX4's Hold drifts with its estimate)",
+        unit="s",
+        ge=0.0,
+    )
     settle_K: float = param(
         5.0,
         "IBVS gain while settling after Tg (the reference is then the goal)",

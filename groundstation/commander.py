@@ -9,7 +9,7 @@ transitions a safety action makes:
   loop only learns of it at its next step. Before, an abort was queued through the loop
   (issue 19): a busy or hung loop delayed it, and the link streamed zero velocity but never
   switched to Hold.
-- **A velocity command is sent only while a maneuver runs**, checked under the same lock the
+- **A velocity command is sent only while a maneuver runs** (or holds its lines after done), checked under the same lock the
   abort takes, so a command the loop computed before an abort can never follow the abort's zero.
 - **A wall-clock watchdog** on its own thread aborts a running maneuver whose loop has not
   finished a step for ``limits.watchdog_s``. The loop's own checks (events, tracker, telemetry)
@@ -25,13 +25,10 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future
 
-from groundstation.maneuver import Maneuver, ManeuverState
+from groundstation.maneuver import Maneuver
 from groundstation.vehicles.base import MessageLog, Vehicle
 
-__all__ = ["ACTIVE", "Commander"]
-
-ACTIVE = (ManeuverState.RUNNING, ManeuverState.SETTLING)
-"""The states in which velocity commands fly the vehicle."""
+__all__ = ["Commander"]
 
 
 class Commander:
@@ -66,7 +63,7 @@ class Commander:
     def command(self, vx: float, vy: float, vz: float, yawspeed_deg_s: float) -> bool:
         """Send a velocity command if a maneuver is running; returns whether it was sent."""
         with self.lock:
-            if self.maneuver.state not in ACTIVE:
+            if not self.maneuver.commanding:
                 return False
             self.vehicle.set_velocity_body(vx, vy, vz, yawspeed_deg_s)
             return True
@@ -114,7 +111,7 @@ class Commander:
         period = min(0.01, self.watchdog_s / 10)
         while not self._stop.wait(period):
             silent = self._clock() - self._beat
-            if silent > self.watchdog_s and self.maneuver.state in ACTIVE:
+            if silent > self.watchdog_s and self.maneuver.commanding:
                 reason = (
                     f"control loop stalled: no step for {silent * 1e3:.0f} ms "
                     f"(watchdog {self.watchdog_s * 1e3:.0f} ms)"

@@ -38,6 +38,9 @@ class ManeuverSpec:
     """Goal yaw minus start yaw."""
     warmup_s: float = 0.3
     """Tracking before launch."""
+    hold_s: float = 0.0
+    """After done, go on this long (the line hold, or Hold without one) and report how far the
+    vehicle wandered from the goal meanwhile (``hold_error_*``, against the truth)."""
 
 
 SELF_REPORTED = ("gap_error_rho_px", "gap_error_theta_deg", "gap_error_rho_px_max", "lifetime")
@@ -180,6 +183,14 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, wall_timeout_s: float) -> dict[
     wall = time.perf_counter() - wall0
     goal = _true_goal(rt)
     end = world.true_state()
+    held = []
+    if spec.hold_s > 0 and rt.maneuver.state == ManeuverState.DONE:
+        t_hold = t
+        while t < t_hold + spec.hold_s:
+            t += dt
+            rt.step(t)
+            if len(held) < (t - t_hold) / 0.05:
+                held.append(_pose_error(world.true_state(), goal)[0])
     f = rt.camera.fx
     out: dict[str, Any] = {"state": rt.maneuver.state.value, "reason": rt.maneuver.reason}
     _gap_figures(out, "", rt.summary.get("gaps_at_tg"), f)
@@ -201,6 +212,10 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, wall_timeout_s: float) -> dict[
     health = rt.tracker.health() if rt.tracker is not None else ()
     elapsed_us = max(1, int((t - 0.0) * 1e6))
     out["lifetime"] = [min(1.0, h.tracked_us / elapsed_us) for h in health]
+    if held:
+        out["hold_error_max_m"] = float(np.max(held))
+        out["hold_error_mean_m"] = float(np.mean(held))
+        out["hold_reason"] = rt.maneuver.reason
     out["Tg_s"] = Tg
     out["seed"] = rt.config.sim.seed
     out["self_reported"] = [k for k in SELF_REPORTED if k in out]

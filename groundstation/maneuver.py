@@ -8,7 +8,13 @@ Tg, which the paper suggests to reduce the residual) → ``done``, or ``aborted`
 - ``running``/``settling``: the runtime computes a command at every line estimate. Tracker loss
   (< 3 healthy lines), an event or loop stall, a stale vehicle state, link loss or a servo error
   abort the maneuver.
-- ``done``/``aborted``: the command is zero and the vehicle is asked to hold.
+- ``done``: the maneuver's figures are final. With ``guidance.line_hold_s`` > 0 the servo goes
+  on holding the tracked lines on the goal lines (the line hold: settling's IBVS, every check of
+  a running maneuver) until that time is up, the operator aborts or holds, a new goal is set or a
+  fault ends it; then, or at once without a line hold, the command is zero and the vehicle is
+  asked to hold. PX4's Hold holds its estimate's position, which drifts (the lines drift off the
+  goal lines with it); the line hold holds what the camera sees.
+- ``aborted``: the command is zero and the vehicle is asked to hold.
 
 The machine holds no threads and does no I/O: the runtime calls :meth:`update` with the newest
 facts and executes the returned :class:`Action`.
@@ -244,6 +250,7 @@ class Action(enum.StrEnum):
 
     NONE = "none"
     COMMAND = "command"  # compute and send the servo command
+    DONE_COMMAND = "done_command"  # just done, and the line hold goes on commanding
     STOP = "stop"  # zero velocity, then hold
 
 
@@ -258,6 +265,23 @@ class Maneuver:
     """Start time (runtime clock, s)."""
     reason: str = ""
     """Why the machine is where it is (abort reason, failed checks)."""
+    line_hold: bool = False
+    """Done, and still holding the lines on the goal lines (see the module's docstring)."""
+
+    @property
+    def commanding(self) -> bool:
+        """Velocity commands fly the vehicle: running, settling, or done in a line hold."""
+        return self.state in (ManeuverState.RUNNING, ManeuverState.SETTLING) or (
+            self.state == ManeuverState.DONE and self.line_hold
+        )
+
+    def end_line_hold(self, why: str) -> bool:
+        """End a line hold (the runtime then zeroes and holds); returns whether one was on."""
+        if not self.line_hold:
+            return False
+        self.line_hold = False
+        self.reason = f"maneuver complete; line hold ended: {why}"
+        return True
 
     def evaluate(self, checks: list[Check]) -> None:
         """Preflight: idle ⇄ ready as the checks pass or fail (only before launch)."""
@@ -284,7 +308,10 @@ class Maneuver:
         return now - self.t0 if np.isfinite(self.t0) else float("nan")
 
     def abort(self, reason: str) -> bool:
-        """Abort from any active state; returns whether the state changed."""
+        """Abort from any active state (a line hold ends, its maneuver stays done); returns
+        whether the state changed."""
+        if self.end_line_hold(reason):
+            return True
         if self.state in (ManeuverState.DONE, ManeuverState.ABORTED, ManeuverState.IDLE):
             if self.state == ManeuverState.IDLE:
                 self.reason = reason
@@ -298,21 +325,38 @@ class Maneuver:
         self.state = ManeuverState.IDLE
         self.t0 = float("nan")
         self.reason = ""
+        self.line_hold = False
 
     def advance(self, now: float, *, fault: str = "") -> Action:
-        """Move running → settling → done by time; any ``fault`` aborts. Returns the action."""
+        """Move running → settling → done (→ the line hold's end) by time; any ``fault`` aborts
+        (or ends the line hold). Returns the action."""
+        t = self.elapsed(now)
+        Tg, settle = self.guidance.Tg_s, self.guidance.settle_s
+        if self.line_hold:
+            if fault:
+                self.end_line_hold(fault)
+                return Action.STOP
+            if t >= Tg + settle + self.guidance.line_hold_s:
+                self.end_line_hold(f"its {self.guidance.line_hold_s:g} s are over")
+                return Action.STOP
+            return Action.COMMAND
         if self.state not in (ManeuverState.RUNNING, ManeuverState.SETTLING):
             return Action.NONE
         if fault:
             self.abort(fault)
             return Action.STOP
-        t = self.elapsed(now)
-        Tg, settle = self.guidance.Tg_s, self.guidance.settle_s
         if self.state == ManeuverState.RUNNING and t >= Tg:
             self.state = ManeuverState.SETTLING if settle > 0 else ManeuverState.DONE
         if self.state == ManeuverState.SETTLING and t >= Tg + settle:
             self.state = ManeuverState.DONE
         if self.state == ManeuverState.DONE:
+            if self.guidance.line_hold_s > 0:
+                self.line_hold = True
+                self.reason = (
+                    "maneuver complete: holding the lines on the goal lines "
+                    f"(up to {self.guidance.line_hold_s:g} s; Abort or Hold ends it)"
+                )
+                return Action.DONE_COMMAND
             self.reason = "maneuver complete"
             return Action.STOP
         return Action.COMMAND

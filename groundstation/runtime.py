@@ -53,7 +53,7 @@ from evtau.guidance.servo import TauServo
 from evtau.guidance.tau import peak_speed
 from evtau.guidance.visual_velocity import VelocityBias, VisualVelocity
 from evtau.tracking.tracker import LineTracker, TrackerOutput
-from groundstation.commander import ACTIVE, Commander
+from groundstation.commander import Commander
 from groundstation.maneuver import (
     Action,
     Facts,
@@ -312,6 +312,12 @@ class Runtime:
         return " → ".join(f"{f.filename.rsplit('/', 1)[-1]}:{f.lineno} {f.name}" for f in stack)
 
     def stop(self, timeout: float = 5.0) -> None:
+        if self.maneuver.commanding:  # the link must not go on streaming the last command
+            self.command = np.zeros(4)
+            try:
+                self.commander.abort("ground station stopped").result(timeout)
+            except Exception as exc:  # noqa: BLE001 - stopping goes on; it is said
+                self.log.add("error", f"hold on stop failed: {exc}")
         self.commander.stop_watchdog()
         self._stop.set()
         if self._thread is not None:
@@ -482,7 +488,7 @@ class Runtime:
         self.log.add("error", reason)
         self.command = np.zeros(4)
         with self.commander.lock:
-            active = self.maneuver.state in ACTIVE
+            active = self.maneuver.commanding
             if active:
                 self.commander.abort(reason)
             else:
@@ -518,6 +524,10 @@ class Runtime:
             action = self.maneuver.advance(t, fault=fault)
         # a command at every step, on the newest estimate: the reference moves on between the
         # camera's packets (the loop, not the event source, sets the command rate)
+        if action == Action.DONE_COMMAND:
+            self.log.add("info", f"maneuver done: {self.maneuver.reason}")
+            self.summary["state_end"] = state
+            action = Action.COMMAND
         if action == Action.COMMAND and self.output is not None:
             try:
                 self._servo(t, state)
@@ -592,7 +602,7 @@ class Runtime:
         self.velocity_bias.tau_s = self.guidance.velocity_bias_tau_s
 
     def _fault(self, t: float, state: VehicleState) -> str:
-        if self.maneuver.state not in (ManeuverState.RUNNING, ManeuverState.SETTLING):
+        if not self.maneuver.commanding:
             return ""
         wd = self.config.limits.watchdog_s
         if not state.link_ok:
@@ -850,12 +860,23 @@ class Runtime:
 
     def _finish(self, t: float, state: VehicleState) -> None:
         self._send_zero()
-        if self.maneuver.state == ManeuverState.DONE:
-            self.log.add("info", "maneuver done: holding")
-        else:
+        if self.maneuver.state != ManeuverState.DONE:
             self.log.add("error", f"maneuver aborted: {self.maneuver.reason}")
-        self.summary["state_end"] = state
+            self.summary["state_end"] = state
+        elif "line hold ended" in self.maneuver.reason:  # its figures were taken at done
+            self.log.add("info", f"{self.maneuver.reason.split('; ', 1)[1]}: holding")
+        else:
+            self.log.add("info", "maneuver done: holding")
+            self.summary["state_end"] = state
         self._fut_report(self.vehicle.hold(), "hold")
+
+    def _reset_maneuver(self, why: str) -> None:
+        """Back to idle; a line hold in progress ends first, with zero velocity and Hold (the
+        link would otherwise go on streaming its last setpoint)."""
+        with self.commander.lock:
+            if self.maneuver.end_line_hold(why):
+                self._finish(self._step_t, self.vehicle.state())
+            self.maneuver.reset()
 
     def _send_zero(self) -> None:
         self.command = np.zeros(4)
@@ -1058,7 +1079,7 @@ class Runtime:
         self.goal = None
         self.goal_lines = None
         self.servo = None
-        self.maneuver.reset()
+        self._reset_maneuver("new reference lines")
         return len(lines_px)
 
     def set_goal(self, position_ned_m: np.ndarray, yaw: float, description: str = "") -> Future:
@@ -1074,7 +1095,7 @@ class Runtime:
         T = transform_from(rot_z(yaw) @ self.R_body_cam, pos)
         self.goal_lines = lines_from_segments(self.reference_segments, T)
         self.goal = Goal(self.reference_segments, self.reference_planes, pos, yaw, description)
-        self.maneuver.reset()
+        self._reset_maneuver("new goal")
         self.log.add(
             "info",
             f"goal set ({description}): NED {np.round(pos, 2)} m, yaw {np.degrees(yaw):.1f}°",
@@ -1186,8 +1207,7 @@ class Runtime:
                 raise ValueError("launch cancelled: aborted after Launch was pressed")
             state = self.vehicle.state()
             if self.maneuver.state in (ManeuverState.DONE, ManeuverState.ABORTED):
-                with self.commander.lock:
-                    self.maneuver.reset()
+                self._reset_maneuver("launch")
             self._evaluate(state)
             if self.maneuver.state != ManeuverState.READY:
                 names = ", ".join(f"{c.name} ({c.detail})" for c in self.maneuver.failing)
@@ -1223,6 +1243,9 @@ class Runtime:
             return _done(fut)
 
         def apply() -> Future:
+            with self.commander.lock:  # it takes the vehicle over: a line hold ends (zero)
+                if self.maneuver.end_line_hold(f"operator {name}"):
+                    self._send_zero()
             return self._fut_report(getattr(self.vehicle, name)(*args), name)
 
         return self.call(apply)

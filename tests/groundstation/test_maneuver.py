@@ -1,5 +1,7 @@
 """The maneuver state machine and its named preflight checks."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -109,7 +111,7 @@ def test_no_arrival_check_when_the_prediction_is_off():
 
 
 def test_state_machine_runs_through_settling_to_done():
-    m = Maneuver(CFG.guidance)
+    m = Maneuver(replace(CFG.guidance, line_hold_s=0.0))
     m.evaluate(preflight_checks(facts(goal_lines=None), CFG.guidance, CFG.limits))
     assert m.state == ManeuverState.IDLE
     with pytest.raises(ValueError, match="failing checks: goal"):
@@ -138,8 +140,43 @@ def test_fault_aborts_with_reason():
     assert m.state == ManeuverState.IDLE
 
 
+def test_done_holds_the_lines_until_its_time_is_up_or_a_fault_or_an_abort_ends_it():
+    """Issue 19: after done the vehicle sat in PX4's Hold, which holds its estimate's drifting
+    position, and the lines drifted off the goal lines. Done, the servo goes on holding them."""
+    g = replace(CFG.guidance, line_hold_s=10.0)
+    end = g.Tg_s + g.settle_s
+
+    def done_at(t0=0.0):
+        m = Maneuver(g)
+        m.evaluate(preflight_checks(facts(), g, CFG.limits))
+        m.launch(t0)
+        assert m.advance(t0 + end - 0.1) == Action.COMMAND and not m.line_hold
+        assert m.advance(t0 + end) == Action.DONE_COMMAND
+        assert m.state == ManeuverState.DONE and m.line_hold and m.commanding
+        assert "holding the lines" in m.reason
+        return m
+
+    m = done_at()
+    assert m.advance(end + 9.9) == Action.COMMAND and m.state == ManeuverState.DONE
+    assert m.advance(end + 10.0) == Action.STOP
+    assert m.state == ManeuverState.DONE and not m.commanding and "10 s are over" in m.reason
+    assert m.advance(end + 11.0) == Action.NONE
+    # a fault ends it (the maneuver stays done: its figures were taken)
+    m = done_at()
+    assert m.advance(end + 1.0, fault="tracker lost: 2 healthy lines") == Action.STOP
+    assert m.state == ManeuverState.DONE and not m.commanding and "tracker lost" in m.reason
+    # the operator's abort ends it
+    m = done_at()
+    assert m.abort("operator abort") and m.state == ManeuverState.DONE and not m.commanding
+    assert m.advance(end + 1.0) == Action.NONE
+    # and so does a reset (a new goal)
+    m = done_at()
+    m.reset()
+    assert m.state == ManeuverState.IDLE and not m.commanding
+
+
 def test_no_settling_when_disabled():
-    g = CFG.guidance.__class__(settle_s=0.0)
+    g = CFG.guidance.__class__(settle_s=0.0, line_hold_s=0.0)
     m = Maneuver(g)
     m.evaluate(preflight_checks(facts(), g, CFG.limits))
     m.launch(0.0)

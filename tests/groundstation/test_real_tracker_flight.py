@@ -9,11 +9,13 @@ from evtau.config import load_config
 from groundstation.headless import ManeuverSpec, fly
 
 SEEDS = range(5)
+HOLD_S = 5.0  # each flight goes on this long after done (the line hold)
 
 
 @pytest.fixture(scope="module")
 def flights():
-    return [fly(load_config(overrides=[f"sim.seed={s}"]), ManeuverSpec()) for s in SEEDS]
+    spec = ManeuverSpec(hold_s=HOLD_S)
+    return [fly(load_config(overrides=[f"sim.seed={s}"]), spec) for s in SEEDS]
 
 
 def test_every_default_flight_is_done(flights):
@@ -51,3 +53,20 @@ def test_flying_the_velocity_bias_out_is_what_keeps_the_vehicle_on_the_pattern()
     on = fly(load_config(overrides=["sim.seed=1"]), ManeuverSpec())
     assert on["state"] == "done"
     assert off["state"] == "aborted" or off["pose_error_tg_m"] > 2 * on["pose_error_tg_m"], off
+
+
+def test_done_the_line_hold_keeps_the_vehicle_on_the_goal_where_hold_lets_it_drift(flights):
+    """Issue 19: after done the vehicle sat in Hold, which holds the estimate's drifting
+    position, and the lines drifted off the goal lines. The line hold goes on servoing on them.
+    README: in the HOLD_S s after done it stayed 4.1 cm from the goal on average, 6.9 cm at most
+    (mean of the 5 seeds; 9.5 cm worst); without it (line_hold_s = 0), Hold let seed 0 wander
+    36 cm (2026-12-18)."""
+    held = np.array([f["hold_error_max_m"] for f in flights])
+    assert all("holding the lines" in f["hold_reason"] for f in flights), flights[0]["hold_reason"]
+    mean = np.array([f["hold_error_mean_m"] for f in flights])
+    assert mean.mean() < 0.06 and held.mean() < 0.09 and held.max() < 0.13, (mean, held)
+    hold = fly(
+        load_config(overrides=["sim.seed=0", "guidance.line_hold_s=0"]),
+        ManeuverSpec(hold_s=HOLD_S),
+    )
+    assert hold["hold_error_max_m"] > 2 * held[0] and hold["hold_error_max_m"] > 0.15, hold

@@ -233,6 +233,49 @@ def test_abort_zeroes_the_command_then_holds():
     assert np.linalg.norm(world.true_state().velocity_ned_m_s) < 0.25 * v0
 
 
+def _done_in_line_hold(*overrides):
+    rt, world = station("guidance.Tg_s=2.5", "guidance.settle_s=0.3", *overrides)
+    t = ready(rt, world, 0.0)
+    while rt.maneuver.state.value not in ("done", "aborted"):
+        t = run(rt, 0.1, t)
+    assert rt.maneuver.state.value == "done" and rt.maneuver.line_hold, rt.maneuver.reason
+    return rt, world, t
+
+
+def test_done_the_line_hold_commands_until_a_new_goal_ends_it_with_hold():
+    """Done, the servo goes on commanding (the line hold); a new goal ends it, and the link is
+    not left streaming the last setpoint: zero velocity, then Hold."""
+    rt, world, t = _done_in_line_hold()
+    sent = []
+    rt.on_command = lambda _t, cmd: sent.append(cmd.copy())
+    t = run(rt, 0.5, t)
+    assert len(sent) >= 0.5 / rt.packet_s * 0.9 and world.state().flight_mode == "OFFBOARD"
+    rt.set_goal(np.array([0.0, 0.0, -2.0]), world.state().yaw).result()
+    assert np.all(rt.command == 0.0) and not rt.maneuver.commanding
+    n = len(sent)
+    t = run(rt, 0.3, t)
+    assert len(sent) == n and world.state().flight_mode == "HOLD"
+    rt._take_messages()
+    assert any("line hold ended: new goal: holding" in m for m in rt._messages), rt._messages
+
+
+def test_the_station_stopped_in_a_line_hold_leaves_the_vehicle_in_hold():
+    rt, world, t = _done_in_line_hold()
+    rt.stop()
+    assert world.state().flight_mode == "HOLD" and np.all(rt.command == 0.0)
+    assert not rt.maneuver.commanding and "ground station stopped" in rt.maneuver.reason
+
+
+def test_without_a_line_hold_done_holds_at_once():
+    rt, world = station("guidance.Tg_s=2.5", "guidance.settle_s=0.3", "guidance.line_hold_s=0")
+    t = ready(rt, world, 0.0)
+    while rt.maneuver.state.value not in ("done", "aborted"):
+        t = run(rt, 0.1, t)
+    assert rt.maneuver.state.value == "done" and not rt.maneuver.line_hold
+    t = run(rt, 0.2, t)
+    assert world.state().flight_mode == "HOLD" and np.all(rt.command == 0.0)
+
+
 def test_a_failing_step_is_reported_and_the_loop_goes_on():
     rt, world = station()
     rt.paced = True
