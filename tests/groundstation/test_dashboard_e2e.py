@@ -123,10 +123,12 @@ class Page:
         """Close viser's "Software WebGL rendering detected" toast (this browser has no GPU), as
         the operator would: it covers the top left of every screenshot."""
         note = self.page.locator(".mantine-Notification-root", has_text="Software WebGL")
-        for i in range(note.count()):
-            note.nth(i).locator("button").first.click(timeout=2000)
-        if note.count():
-            note.first.wait_for(state="detached", timeout=5000)
+        try:
+            while note.count():
+                note.first.locator("button").first.click(timeout=2000)
+                note.first.wait_for(state="detached", timeout=5000)
+        except PlaywrightTimeoutError:
+            pass  # (it went by itself meanwhile, or will not go: the picture shows it then)
 
     def shot(self, name, locator=None):
         self.dismiss_webgl_warning()
