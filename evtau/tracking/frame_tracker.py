@@ -139,15 +139,13 @@ def frame_candidates(
 ):
     """Windowed Hough of the frame around each tracked line; the associated candidate per line.
 
-    ``cand[l]`` = (θ, ρ, votes, distance, half width, kind, extent); for a lone edge of a stroke
-    (CAND_EDGE) the half width is signed, + when the edge seen is the one at the larger ρ; votes = 0 when no candidate passed the
+    ``cand[l]`` = (θ, ρ, votes, distance, half width); votes = 0 when no candidate passed the
     gate, −1 when the window holds no cluster of ``min_votes`` at all (no evidence). θ is in the representation of ``lines[l]``.
 
     Strokes: a painted or taped line of some width gives two parallel edges, ON events on one
     and OFF on the other, hence two Hough peaks |Δρ| = 2w apart. Two strong maxima with the same
-    θ (within 3 bins) and 2 bins ≤ |Δρ| ≤ ``pair_max`` (for a stroke of known width, up to its
-    width and the width test's tolerance, at most 2 ``pair_max``) are paired into one stroke
-    candidate at their midpoint, with half width w (0 for an unpaired peak). Associating single edges instead
+    θ (within 3 bins) and 2 bins ≤ |Δρ| ≤ ``pair_max`` are paired into one stroke candidate at
+    their midpoint, with half width w (0 for an unpaired peak). Associating single edges instead
     would lock each line onto the edge nearest to it (a bias of w that grows as the image scale
     grows during a descent). The window extends ``pair_max`` beyond the ρ gate so that the far
     edge of a stroke is seen; the gate applies to the stroke candidate.
@@ -193,15 +191,7 @@ def frame_candidates(
         g_t = gate_theta * (widen if lost[l] else 1.0)
         g_r = gate_rho * (widen if lost[l] else 1.0)
         ht = int(math.ceil(g_t / d_theta))
-        # a stroke of known width pairs up to its width and the width test's tolerance: its
-        # image widens as the camera nears it (the landing pad's is 12 px wide at 0.9 m), and past
-        # a fixed limit only its lone edges were left to observe it. Up to twice the limit,
-        # the room the window has (FrameTrackerState's accumulator).
-        pair_l = pair_max
-        if hw_lines[l] >= 1.0:
-            tol = max(1.0, 0.35 * hw_lines[l])
-            pair_l = min(max(pair_max, 2.0 * (hw_lines[l] + tol)), 2.0 * pair_max)
-        hr = int(math.ceil((g_r + pair_l) / d_rho))
+        hr = int(math.ceil((g_r + pair_max) / d_rho))
         nt = 2 * ht + 1
         nr = 2 * hr + 1
         th_l = lines[l, 0]
@@ -291,7 +281,7 @@ def frame_candidates(
                 if q == m:
                     continue
                 dr = abs(pk_r[q] - pk_r[m])
-                if abs(pk_t[q] - pk_t[m]) <= pair_th and pair_min <= dr <= pair_l:
+                if abs(pk_t[q] - pk_t[m]) <= pair_th and pair_min <= dr <= pair_max:
                     if pol_min <= 1.0:
                         if pk_p[m] != pk_p[m]:
                             pk_p[m] = _peak_polarity(
@@ -336,8 +326,7 @@ def frame_candidates(
                         ambiguous = True
                         continue
                     rh = rh - hw_lines[l] if off > 0.0 else rh + hw_lines[l]
-                    # signed: + when the edge seen is the one at the larger ρ
-                    hw = hw_lines[l] if off > 0.0 else -hw_lines[l]
+                    hw = hw_lines[l]
                     kind = CAND_EDGE
             if abs(th - th_l) > g_t or abs(rh - rh_l) > g_r:
                 continue
@@ -363,7 +352,7 @@ def frame_candidates(
         # extent along the line of the candidate's pixels (both edges of a stroke)
         c_c = math.cos(cand[l, 0])
         s_c = math.sin(cand[l, 0])
-        band = abs(cand[l, 4]) + 1.5 * d_rho
+        band = cand[l, 4] + 1.5 * d_rho
         n_in = 0
         s1 = 0.0
         s2 = 0.0

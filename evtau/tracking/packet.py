@@ -72,8 +72,7 @@ P_THINSEP, P_THINEVID, P_MAXRESID, P_INNOV2, P_INNOVFLOOR, P_RIGID = 45, 46, 47,
 P_PAIRPOL = 51
 P_RIDERH, P_RIDEHOLD = 52, 53
 P_SEGMARGIN, P_SEGMINVOTES = 54, 55
-P_EDGEONLY = 56
-N_PARAMS = 57
+N_PARAMS = 56
 
 # counters (per packet)
 C_PRED, C_UPD, C_MULTI, C_NONE, C_SPUR, C_FRAMES, C_REACQ, C_EVENT, C_FRAME_EV = range(9)
@@ -88,8 +87,7 @@ H_LOST_WHY = 9  # why the line was last lost (LOST_*)
 H_THIN = 10  # renewed buffers B_l in a row whose ON and OFF edges coincided (a thin line)
 H_THIN_READ = 11  # H_ACCEPTED when B_l was last read for that
 H_FIT_N = 12  # |B_l| at its last defined fit
-H_LAST_PAIR_T = 13  # the last frame that saw the line's stroke whole, as a pair (µs)
-N_HEALTH = 14
+N_HEALTH = 13
 # per-line float health columns: support rate (Hz), tracked time (µs), age of newest event (µs),
 # silence while the scene moves (µs), running extent of its frame candidates (px), the last
 # confirmed line (θ, ρ) (the anchor a lost line returns to)
@@ -121,51 +119,6 @@ def _cache_line(l, x, theta_t, cos_t, sin_t, rho_t):
     cos_t[l] = math.cos(x[l, 0])
     sin_t[l] = math.sin(x[l, 0])
     rho_t[l] = x[l, 1]
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _visible_length(theta, rho, cx, cy, w, h, margin):
-    """Length (px) of the centred line (θ, ρ) inside the image, ``margin`` px in from its border."""
-    c = math.cos(theta)
-    s = math.sin(theta)
-    lo = -1e300
-    hi = 1e300
-    # points ρ n + λ (−sin θ, cos θ), in pixels
-    for p0, d, a, b in (
-        (rho * c + cx, -s, margin, w - 1.0 - margin),
-        (rho * s + cy, c, margin, h - 1.0 - margin),
-    ):
-        if abs(d) < 1e-12:
-            if not a <= p0 <= b:
-                return 0.0
-            continue
-        t1 = (a - p0) / d
-        t2 = (b - p0) / d
-        lo = max(lo, min(t1, t2))
-        hi = min(hi, max(t1, t2))
-    return max(hi - lo, 0.0)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _other_edge_in_view(theta, rho_c, hw_signed, lo, hi, cx, cy, image, margin=2.0):
-    """Whether the edge of a stroke (centre ρ_c) that a lone edge did not show is in the image:
-    the whole of its segment [lo, hi] along the line (``seg``), or, without one (lo ≥ hi), at
-    least 80 % of the length the seen edge has in the image (a stroke the border cuts at a
-    slant shows its outer edge shorter)."""
-    h, w = image.shape
-    rho_o = rho_c - hw_signed
-    if hi > lo:
-        c = math.cos(theta)
-        s = math.sin(theta)
-        for a in (lo, hi):
-            u = rho_o * c - a * s + cx
-            v = rho_o * s + a * c + cy
-            if not (margin <= u <= w - 1.0 - margin and margin <= v <= h - 1.0 - margin):
-                return False
-        return True
-    other = _visible_length(theta, rho_o, cx, cy, w, h, margin)
-    seen = _visible_length(theta, rho_c + hw_signed, cx, cy, w, h, margin)
-    return other > 0.0 and other >= 0.8 * seen
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -779,22 +732,6 @@ def process_packet(
                         # contour, a blob) is not this line
                         if cand[l, 6] < min_extent * fhealth[l, F_EXTENT]:
                             votes = 0.0
-                    if (
-                        votes > 0.0
-                        and not lost[l]
-                        and wknown[l] == WIDTH_STROKE
-                        and cand[l, 5] == CAND_EDGE
-                        and float(ti - health[l, H_LAST_PAIR_T]) > prm[P_EDGEONLY]
-                        and _other_edge_in_view(
-                            cand[l, 0], cand[l, 1], cand[l, 4], seg[l, 0], seg[l, 1], cx, cy, image
-                        )
-                    ):
-                        # a lone edge is ambiguous by the stroke's width: it carries a stroke
-                        # between the frames that see it whole, not for long while its other
-                        # edge is in view (the rim of clutter passing along a line, beside its
-                        # stroke, kept confirming a line that had left it); a stroke the image
-                        # border cuts shows one edge for as long as it is cut
-                        votes = 0.0
                     if votes > 0.0 and lost[l] and wknown[l] == WIDTH_STROKE:
                         # re-acquire a stroke only on a pair of its width (a lone edge is
                         # ambiguous by the width; clutter edges are not pairs of this width)
@@ -880,7 +817,6 @@ def process_packet(
                         if cand[l, 4] > 0.0:  # a pair: the stroke's width
                             hw[l] += hw_gain * (cand[l, 4] - hw[l])
                             health[l, H_PAIRS] += 1
-                            health[l, H_LAST_PAIR_T] = ti
                         elif wknown[l] == WIDTH_UNKNOWN:
                             health[l, H_SINGLES] += 1
                     gates[l] = gate + hw[l]
@@ -889,7 +825,6 @@ def process_packet(
                     else:
                         fhealth[l, F_EXTENT] = cand[l, 6]
                     if lost[l]:
-                        health[l, H_LAST_PAIR_T] = ti  # (a fresh start for its lone edges)
                         # re-acquisition: restart the line at the observation
                         x[l, 0] = cand[l, 0]
                         x[l, 1] = cand[l, 1]

@@ -257,13 +257,6 @@ class TrackerConfig(Section):
     lost_std_px: float = param(
         5.0, "A line whose ρ standard deviation exceeds this is lost", unit="px", gt=0.0
     )
-    lone_edge_max_ms: float = param(
-        25.0,
-        "A stroke's line that no frame saw whole (a pair) for this long, while its other edge is "
-        "in view, is no longer confirmed by a lone edge: a lone edge is ambiguous by the width",
-        unit="ms",
-        gt=0.0,
-    )
     lost_missed_frames: int = param(
         5,
         "A line no event frame confirmed this many frames in a row is lost, unless its events "

@@ -64,7 +64,6 @@ from evtau.tracking.packet import (
     P_CY,
     P_DRH,
     P_DTH,
-    P_EDGEONLY,
     P_EDGEVAR,
     P_EXCESS,
     P_EXTGAIN,
@@ -363,7 +362,6 @@ class LineTracker:
         p[P_RIDEHOLD] = c.pattern_hold_ms * 1000.0
         p[P_SEGMARGIN] = c.segment_margin_px
         p[P_SEGMINVOTES] = c.segment_min_votes
-        p[P_EDGEONLY] = c.lone_edge_max_ms * 1000.0
         p[P_EDGEVAR] = c.edge_observation_std_px**2
         p[P_MINEXTENT] = c.min_extent_ratio
         p[P_EXTGAIN] = c.extent_gain
@@ -394,8 +392,7 @@ class LineTracker:
         self._ev.line[:] = self._x
         widen = c.reacquire_gate_factor
         ht = math.ceil(widen * c.assoc_gate_theta_deg / c.hough_theta_deg)
-        # (a stroke of known width pairs up to twice stroke_max_width_px: frame_candidates)
-        hr = math.ceil((widen * c.assoc_gate_rho_px + 2.0 * c.stroke_max_width_px) / c.hough_rho_px)
+        hr = math.ceil((widen * c.assoc_gate_rho_px + c.stroke_max_width_px) / c.hough_rho_px)
         self._fr = FrameTrackerState(
             n, c.frame_events, cam.width, cam.height, (2 * ht + 3, 2 * hr + 3)
         )

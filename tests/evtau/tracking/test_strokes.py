@@ -131,11 +131,9 @@ def _frames_run(tr, rng, camera, make, n_packets, t0=0):
 @pytest.mark.xfail(
     reason="open: the running half width starts at 0 and passes 1 px (from then on only pairs "
     "within max(1 px, 35 %) of it are associated) after 2 pairs, at 1.5 px, and the 3 px pairs "
-    "are locked out. Measured 2026-12-18 (16 seeds, min over lines, mean / worst seed): the "
-    "mean of the first pairs lowers the safety-net lifetime 0.994 / 0.989 → 0.863 / 0.050 (a "
-    "first pair of clutter sets the width); testing the pairs only once the running width has "
-    "forgotten its start (7 pairs) lowers the office's 0.991 / 0.959 → 0.970 / 0.714. A "
-    "pattern's known width (half_width_px) avoids it",
+    "are locked out; set from the first pair it passes, but a first pair from clutter then sets "
+    "a wrong width and the clutter lifetimes fall (8 seeds: safety net 0.89 → 0.84, office "
+    "0.96 → 0.87, one seed 0.32)",
     strict=True,
 )
 def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
@@ -150,14 +148,14 @@ def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
     assert abs(tr._hw[0] - 3.0) < 0.6  # the running half width (it widens the gate)
 
 
+@pytest.mark.xfail(
+    reason="open: a lone edge 0.5 px beyond the stroke's edge is taken for the stroke seen by "
+    "that edge (CAND_EDGE, shifted by the half width) and keeps confirming the line",
+    strict=True,
+)
 def test_line_pulled_off_its_stroke_is_reported_lost(rng, camera):
-    """A lone edge 0.5 px beyond the stroke's edge was taken for the stroke seen by that edge
-    (CAND_EDGE, shifted by the half width) and kept confirming the line. A lone edge now carries
-    a stroke only for ``lone_edge_max_ms`` after the last frame that saw it whole, while its
-    other edge is in view."""
     cfg = TrackerConfig(frame_events=400, lost_missed_frames=3)
-    # the stroke's width known, as a pattern gives it (learnt from 0, the first test's xfail)
-    tr = LineTracker(cfg, camera, [[math.pi / 2, 10.5]], half_width_px=3.0)
+    tr = LineTracker(cfg, camera, [[math.pi / 2, 10.5]])
 
     def stroke(t):
         return _stroke_events(rng, camera, 10.5, 3.0, 120, 80, t0=t, dt=5)
@@ -172,11 +170,5 @@ def test_line_pulled_off_its_stroke_is_reported_lost(rng, camera):
             t + 5 * np.arange(200), np.rint(s + camera.cx), round(14.0 + camera.cy), 1
         )
 
-    # the events still feed it, but no frame sees its stroke whole: lost within 50 ms (issue 21)
-    for k in range(50):
-        out = tr.process(clutter(40_000 + k * 1000))
-        if not out.tracked[0]:
-            break
-    assert not out.tracked[0] and k < 50, "still tracked 50 ms after its stroke was replaced"
-    out = _frames_run(tr, rng, camera, clutter, 20, t0=90_000)
-    assert not out.tracked[0]  # and it stays lost while only the lone edge is there
+    out = _frames_run(tr, rng, camera, clutter, 40, t0=40_000)
+    assert not out.tracked[0]  # the events still feed it, but no frame confirms it: lost
