@@ -133,7 +133,9 @@ def _frames_run(tr, rng, camera, make, n_packets, t0=0):
     "within max(1 px, 35 %) of it are associated) after 2 pairs, at 1.5 px, and the 3 px pairs "
     "are locked out; set from the first pair it passes, but a first pair from clutter then sets "
     "a wrong width and the clutter lifetimes fall (8 seeds: safety net 0.89 → 0.84, office "
-    "0.96 → 0.87, one seed 0.32)",
+    "0.96 → 0.87, one seed 0.32). Re-measured 2026-12-18, 16 seeds (mean / worst): the pairs' "
+    "mean first: safety net 0.994 / 0.989 → 0.863 / 0.050; the width test only after 7 pairs: "
+    "office 0.991 / 0.959 → 0.970 / 0.714",
     strict=True,
 )
 def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
@@ -150,7 +152,11 @@ def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
 
 @pytest.mark.xfail(
     reason="open: a lone edge 0.5 px beyond the stroke's edge is taken for the stroke seen by "
-    "that edge (CAND_EDGE, shifted by the half width) and keeps confirming the line",
+    "that edge (CAND_EDGE, shifted by the half width) and keeps confirming the line. Tried "
+    "2026-12-18 (16 seeds, mean / worst): the polarity of the stroke's last pure pair refuting "
+    "a lone edge, flying object 0.986 / 0.922 → 0.976 / 0.912; a 25 ms limit on lone-edge-only "
+    "confirmation while the other edge is in view, safety net 0.994 / 0.989 → 0.982 / 0.954, "
+    "and it broke test_segments' net and test_tracker's pattern-held line",
     strict=True,
 )
 def test_line_pulled_off_its_stroke_is_reported_lost(rng, camera):
