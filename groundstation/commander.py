@@ -9,8 +9,9 @@ transitions a safety action makes:
   loop only learns of it at its next step. Before, an abort was queued through the loop
   (issue 19): a busy or hung loop delayed it, and the link streamed zero velocity but never
   switched to Hold.
-- **A velocity command is sent only while a maneuver runs** (or holds its lines after done), checked under the same lock the
-  abort takes, so a command the loop computed before an abort can never follow the abort's zero.
+- **A velocity command is sent only while a maneuver commands** (runs, or holds its lines after
+  done: ``Maneuver.commanding``), checked under the same lock the abort takes, so a command the
+  loop computed before an abort can never follow the abort's zero.
 - **A wall-clock watchdog** on its own thread aborts a running maneuver whose loop has not
   finished a step for ``limits.watchdog_s``. The loop's own checks (events, tracker, telemetry)
   cannot run while the loop itself is stalled, and after a stall the backlog is read in one go and
@@ -61,7 +62,7 @@ class Commander:
 
     # ---------------------------------------------------------------- the command path
     def command(self, vx: float, vy: float, vz: float, yawspeed_deg_s: float) -> bool:
-        """Send a velocity command if a maneuver is running; returns whether it was sent."""
+        """Send a velocity command if the maneuver commands; returns whether it was sent."""
         with self.lock:
             if not self.maneuver.commanding:
                 return False

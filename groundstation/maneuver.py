@@ -267,6 +267,8 @@ class Maneuver:
     """Why the machine is where it is (abort reason, failed checks)."""
     line_hold: bool = False
     """Done, and still holding the lines on the goal lines (see the module's docstring)."""
+    line_hold_end: str = ""
+    """Why the last line hold ended ("" while none has ended since the launch)."""
 
     @property
     def commanding(self) -> bool:
@@ -280,6 +282,7 @@ class Maneuver:
         if not self.line_hold:
             return False
         self.line_hold = False
+        self.line_hold_end = why
         self.reason = f"maneuver complete; line hold ended: {why}"
         return True
 
@@ -302,6 +305,7 @@ class Maneuver:
             raise ValueError(f"cannot launch: {self.state.value}; failing checks: {names}")
         self.state = ManeuverState.RUNNING
         self.t0 = now
+        self.line_hold_end = ""
         self.reason = ""
 
     def elapsed(self, now: float) -> float:
@@ -326,6 +330,7 @@ class Maneuver:
         self.t0 = float("nan")
         self.reason = ""
         self.line_hold = False
+        self.line_hold_end = ""
 
     def advance(self, now: float, *, fault: str = "") -> Action:
         """Move running → settling → done (→ the line hold's end) by time; any ``fault`` aborts

@@ -863,8 +863,8 @@ class Runtime:
         if self.maneuver.state != ManeuverState.DONE:
             self.log.add("error", f"maneuver aborted: {self.maneuver.reason}")
             self.summary["state_end"] = state
-        elif "line hold ended" in self.maneuver.reason:  # its figures were taken at done
-            self.log.add("info", f"{self.maneuver.reason.split('; ', 1)[1]}: holding")
+        elif self.maneuver.line_hold_end:  # its figures were taken at done
+            self.log.add("info", f"line hold ended: {self.maneuver.line_hold_end}: holding")
         else:
             self.log.add("info", "maneuver done: holding")
             self.summary["state_end"] = state

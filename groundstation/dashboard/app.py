@@ -128,8 +128,8 @@ class _Client:
     pick_note_n: int = -1
     picked_px: list[np.ndarray] = field(default_factory=list)
     """This browser's picks (pixel-centred Hough lines): each operator picks on their own."""
-    picks_drawn: tuple[int, ...] = ()
-    """Ids of the picks last drawn on this browser's event view."""
+    picks_drawn: tuple[tuple[float, ...], ...] = ()
+    """The picks last drawn on this browser's event view (their values)."""
     picks_node: Any = None
     """The scene node (this browser's only) that draws them."""
 
@@ -764,10 +764,10 @@ class Dashboard:
         """This browser's picks, as lines on its own view of the event image (the image itself
         is one for all browsers: one encoding per frame, however many watch)."""
         picks = list(c.picked_px)
-        ids = tuple(id(p) for p in picks)
-        if ids == c.picks_drawn:
+        drawn = tuple(tuple(float(v) for v in p) for p in picks)
+        if drawn == c.picks_drawn:
             return
-        c.picks_drawn = ids
+        c.picks_drawn = drawn
         cam = self.runtime.camera
         segs = [
             seg

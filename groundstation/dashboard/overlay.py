@@ -20,7 +20,7 @@ LOST = (150, 150, 150)
 GOAL = (200, 0, 200)
 GAP = (230, 160, 0)
 CANDIDATE = (120, 120, 120)
-PICKED = (0, 170, 220)
+PICKED = (0, 170, 220)  # drawn per browser, over the image (dashboard/app.py)
 
 
 def noise_filter(counts: np.ndarray) -> np.ndarray:
@@ -107,7 +107,6 @@ def draw_event_view(
     healthy: np.ndarray | None = None,
     goal: np.ndarray | None = None,
     candidates: np.ndarray | None = None,
-    picked: np.ndarray | None = None,
     denoise: bool = False,
 ) -> np.ndarray:
     """The event view as (SCALE·H, SCALE·W, 3) uint8 RGB.
@@ -123,8 +122,6 @@ def draw_event_view(
     img = cv2.resize(base, (width * SCALE, height * SCALE), interpolation=cv2.INTER_NEAREST)
     for line in [] if candidates is None else candidates:
         _draw_line(img, line, cx, cy, width, height, CANDIDATE, 1)
-    for line in [] if picked is None else picked:
-        _draw_line(img, line, cx, cy, width, height, PICKED, 3)
     goal_segs = []
     for i, line in enumerate([] if goal is None else goal):
         goal_segs.append(_draw_line(img, line, cx, cy, width, height, GOAL, 2, f"g{i}"))

@@ -160,6 +160,7 @@ def test_done_holds_the_lines_until_its_time_is_up_or_a_fault_or_an_abort_ends_i
     assert m.advance(end + 9.9) == Action.COMMAND and m.state == ManeuverState.DONE
     assert m.advance(end + 10.0) == Action.STOP
     assert m.state == ManeuverState.DONE and not m.commanding and "10 s are over" in m.reason
+    assert m.line_hold_end == "its 10 s are over"
     assert m.advance(end + 11.0) == Action.NONE
     # a fault ends it (the maneuver stays done: its figures were taken)
     m = done_at()
