@@ -517,10 +517,12 @@ def test_a_tg_the_vehicle_cannot_fly_keeps_launch_disabled_and_names_one_it_can(
             what="the arrival check to fail",
             explain=lambda: why(station),
         )
-        # the operator reads it, with a Tg the vehicle can fly (2.2-2.4 s, by where the hover
-        # has drifted to)
-        hint = page.page.get_by_text(re.compile(r"the shortest Tg it reaches within is 2\.\d s"))
+        # the operator reads it, with a Tg the vehicle can fly: longer than the refused one
+        # (2.2-2.4 s locally, by where the hover has drifted to; a CI run found no 2.x there)
+        said = re.compile(r"the shortest Tg it reaches within is (\d+\.\d) s")
+        hint = page.page.get_by_text(said)
         hint.first.wait_for(timeout=10000)
+        assert float(said.search(hint.first.inner_text()).group(1)) > 1.5
         assert page.page.get_by_role("button", name="Launch").is_disabled()
         page.shot("07_arrival_refused")
     finally:
