@@ -239,6 +239,20 @@ class LimitsConfig(Section):
         ge=0.0,
         le=1.0,
     )
+    ground_link_timeout_s: float = param(
+        2.0,
+        "Onboard (groundstation onboard): the ground silent this long is a lost ground link; an "
+        "idle vehicle in the air then holds, and both sides show it",
+        unit="s",
+        gt=0.0,
+        le=60.0,
+    )
+    ground_link_lost: str = param(
+        "continue",
+        "What a maneuver in progress does when the ground link is lost: continue (it lasts "
+        "seconds and its own checks stop it) or abort (zero velocity, then Hold)",
+        choices=("continue", "abort"),
+    )
 
 
 @dataclass(frozen=True)

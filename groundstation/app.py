@@ -8,6 +8,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future
 
 import numpy as np
@@ -72,7 +73,6 @@ def make_dashboard(
 ):
     """Build (not start) the runtime and the dashboard over it, tracking the scene's pattern
     (or, replaying a file, the recording's own lines / the lines the operator picks)."""
-    from evtau.sim.patterns import available_patterns
     from groundstation.dashboard.app import Dashboard
 
     runtime, source = build_station(config, connect, replay, speed)
@@ -80,6 +80,25 @@ def make_dashboard(
         return _replay_dashboard(
             runtime, replay, host=host, port=port, token=token, allow_hosts=allow_hosts
         )
+    choose_pattern, names, world = pattern_scene(runtime, source)
+    dash = Dashboard(
+        runtime,
+        host=host,
+        port=port,
+        token=token,
+        allow_hosts=allow_hosts,
+        patterns=names,
+        choose_pattern=choose_pattern,
+        world=world,
+    )
+    track_pattern(runtime, choose_pattern, names[0], live=bool(connect))
+    return dash
+
+
+def pattern_scene(runtime: Runtime, source) -> tuple[Callable[[str], Future], list[str], dict]:
+    """(choose_pattern, pattern names (the scene's first), world) for the simulated scene."""
+    from evtau.sim.patterns import available_patterns
+
     pattern = source.pattern
 
     def choose_pattern(name: str) -> Future:
@@ -100,26 +119,19 @@ def make_dashboard(
     grey = np.where(pattern.tracked, 20, 170).astype(np.uint8)
     colors = np.repeat(grey[:, None, None], 2, axis=1).repeat(3, axis=2)
     names = [pattern.name] + [n for n in available_patterns() if n != pattern.name]
-    dash = Dashboard(
-        runtime,
-        host=host,
-        port=port,
-        token=token,
-        allow_hosts=allow_hosts,
-        patterns=names,
-        choose_pattern=choose_pattern,
-        world={"segments": pattern.segments_m, "colors": colors},
-    )
-    if not connect:
-        choose_pattern(pattern.name).result()
-    else:
-        # a live vehicle has no pose yet, and its estimate is off (PX4: degrees of yaw): once
-        # the camera sees the pattern, track it where it is seen (Runtime.set_reference finds it
-        # in the events)
-        threading.Thread(
-            target=_track_when_seen, args=(runtime, choose_pattern, pattern.name), daemon=True
-        ).start()
-    return dash
+    return choose_pattern, names, {"segments": pattern.segments_m, "colors": colors}
+
+
+def track_pattern(runtime: Runtime, choose_pattern, name: str, *, live: bool) -> None:
+    """Track the scene's pattern: now on the simulated vehicle; on a live one, whose pose is not
+    known yet and whose estimate is off (PX4: degrees of yaw), once the camera sees it, where it
+    is seen (Runtime.set_reference finds it in the events)."""
+    if not live:
+        choose_pattern(name).result()
+        return
+    threading.Thread(
+        target=_track_when_seen, args=(runtime, choose_pattern, name), daemon=True
+    ).start()
 
 
 def _track_when_seen(runtime: Runtime, choose_pattern, name: str, timeout_s: float = 60.0) -> None:
@@ -229,15 +241,8 @@ def serve(
             else "simulated vehicle"
         ) + f" over {runtime.source.pattern.name!r}"
     print(f"evtau ground station: {dash.url}  ({where})", flush=True)
-    if host in ("0.0.0.0", "::"):
-        for address in lan_addresses():
-            print(f"  from other computers: http://{address}:{dash.door.port}", flush=True)
-    if dash.require_token:
-        print(f"operator token (enter it in the dashboard to command): {dash.token}", flush=True)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    stop.wait()
+    _print_lan_and_token(dash, host)
+    _wait_for_signal()
     dash.stop()
     runtime.stop()  # closes a recording
     if close_source := getattr(runtime.source, "close", None):
@@ -246,3 +251,88 @@ def serve(
     if record:
         print(f"recorded to {record}", flush=True)
     return 0
+
+
+def make_remote_dashboard(
+    endpoint: str,
+    name: str,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    token: str | None = None,
+    allow_hosts: tuple[str, ...] = (),
+    info_timeout_s: float = 30.0,
+):
+    """Build (not start) the dashboard over the onboard vehicle ``name`` at ``endpoint``
+    (groundstation/link); OSError if it does not answer within ``info_timeout_s``."""
+    from groundstation.dashboard.app import Dashboard
+    from groundstation.link.remote import RemoteRuntime
+    from groundstation.link.session import open_session
+
+    session = open_session(connect=[endpoint])
+    try:
+        remote = RemoteRuntime(session, name, token=token, info_timeout_s=info_timeout_s)
+        dash = Dashboard(
+            remote,
+            host=host,
+            port=port,
+            token=token,
+            allow_hosts=allow_hosts,
+            patterns=remote.patterns,
+            choose_pattern=remote.choose_pattern,
+            world=remote.world,
+        )
+    except BaseException:
+        session.close()
+        raise
+    dash.session = session
+    return dash
+
+
+def serve_remote(
+    endpoint: str,
+    name: str,
+    *,
+    host: str,
+    port: int,
+    token: str | None = None,
+    allow_hosts: tuple[str, ...] = (),
+) -> int:
+    """The dashboard on the ground for the onboard vehicle ``name`` at ``endpoint``, until
+    interrupted."""
+    print(f"evtau ground station: waiting for onboard {name!r} at {endpoint} …", flush=True)
+    try:
+        dash = make_remote_dashboard(
+            endpoint, name, host=host, port=port, token=token, allow_hosts=allow_hosts
+        )
+    except (ValueError, OSError) as exc:
+        print(f"groundstation: --remote: {exc}", file=sys.stderr)
+        return 2
+    remote = dash.runtime
+    remote.start()
+    dash.start()
+    vehicle = remote.info.get("vehicle", "?")
+    print(
+        f"evtau ground station: {dash.url}  (onboard {name!r} at {endpoint}: {vehicle})", flush=True
+    )
+    _print_lan_and_token(dash, host)
+    _wait_for_signal()
+    dash.stop()
+    remote.stop()
+    dash.session.close()
+    return 0
+
+
+def _print_lan_and_token(dash, host: str) -> None:
+    if host in ("0.0.0.0", "::"):
+        for address in lan_addresses():
+            print(f"  from other computers: http://{address}:{dash.door.port}", flush=True)
+    if dash.require_token:
+        print(f"operator token (enter it in the dashboard to command): {dash.token}", flush=True)
+
+
+def _wait_for_signal() -> None:
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop.wait()

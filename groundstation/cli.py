@@ -2,7 +2,8 @@
 
     groundstation [--config FILE] [--set section.key=VALUE]… [--host H] [--port N] [SUBCOMMAND …]
 
-Subcommands: ``maneuver --headless`` (fly one maneuver or a Tg sweep), ``bench ui``.
+Subcommands: ``maneuver --headless`` (fly one maneuver or a Tg sweep), ``onboard`` (the loop on
+the vehicle's computer; the dashboard then runs with ``--remote ENDPOINT``), ``bench ui``.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ def operator_token(token: str | None, token_file: str | None) -> str | None:
 
 SUBCOMMANDS = {
     "maneuver": ("groundstation.headless", "fly one maneuver headless (--headless), or a --sweep"),
+    "onboard": ("groundstation.onboard", "the loop on the vehicle's computer, no web server"),
     "bench": ("groundstation.bench", "benchmarks: bench ui"),
 }
 
@@ -100,6 +102,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--speed", type=float, default=1.0, help="with --replay: playback speed factor (default 1)"
     )
     parser.add_argument(
+        "--remote",
+        metavar="ENDPOINT",
+        help="the loop runs onboard (groundstation onboard): watch and command the vehicle at "
+        "this Zenoh endpoint, e.g. tcp/192.168.1.20:7447",
+    )
+    parser.add_argument(
+        "--vehicle",
+        metavar="NAME",
+        default="evtau",
+        help="with --remote: the onboard vehicle's --name (default evtau)",
+    )
+    parser.add_argument(
         "--record",
         metavar="FILE.h5",
         help="record the session (events, steps, lines, gaps, messages) to this HDF5 file",
@@ -123,6 +137,39 @@ def main(argv: list[str] | None = None) -> int:
         token = operator_token(args.token, args.token_file)
     except ValueError as exc:
         parser.error(str(exc))
+    if args.remote:
+        from groundstation.link.session import check_endpoint, check_name
+
+        given = [
+            f
+            for f, v in (
+                ("--connect", args.connect),
+                ("--replay", args.replay),
+                ("--record", args.record),
+                ("--config", args.config),
+            )
+            if v
+        ]
+        if given or args.overrides:
+            given += ["--set"] if args.overrides else []
+            parser.error(
+                f"--remote: {', '.join(given)} belong to the onboard side (groundstation "
+                "onboard …); the dashboard takes the vehicle's configuration from it"
+            )
+        try:
+            endpoint, name = check_endpoint(args.remote, "--remote"), check_name(args.vehicle)
+        except ValueError as exc:
+            parser.error(str(exc))
+        from groundstation.app import serve_remote
+
+        return serve_remote(
+            endpoint,
+            name,
+            host=args.host,
+            port=args.port,
+            token=token,
+            allow_hosts=tuple(args.allow_host),
+        )
     config = load_from_args(args, default_profile=vehicle_profile(args.connect))
     from groundstation.app import serve
 

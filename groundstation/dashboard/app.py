@@ -31,7 +31,7 @@ import viser.uplot
 
 from evtau.config import ConfigError
 from groundstation.dashboard.frontdoor import FrontDoor, blocked_port, is_ip
-from groundstation.dashboard.overlay import PICKED, clip_line, draw_event_view
+from groundstation.dashboard.overlay import PICKED, clip_line, draw_event_view, event_counts
 from groundstation.dashboard.picking import PICK_RADIUS_PX, Screen, pick_line
 from groundstation.dashboard.scene3d import Scene3D
 from groundstation.maneuver import stale_state
@@ -215,6 +215,11 @@ class Dashboard:
         self.server.stop()
 
     # ------------------------------------------------------------------ shared view
+    def _view_changed(self) -> None:
+        """An onboard loop (groundstation/link) draws the event image's window itself: tell it."""
+        if (set_view := getattr(self.runtime, "set_view", None)) is not None:
+            set_view(self.window_mode, self.window_value)
+
     def _build_shared(self) -> None:
         s = self.server
         cam = self.runtime.camera
@@ -242,10 +247,12 @@ class Dashboard:
         def _(_) -> None:
             self.window_mode = self.window_dd.value
             self.window_num.value = 2000 if self.window_mode == "count" else 10
+            self._view_changed()
 
         @self.window_num.on_update
         def _(_) -> None:
             self.window_value = int(self.window_num.value)
+            self._view_changed()
 
         @self.denoise_cb.on_update
         def _(_) -> None:
@@ -669,15 +676,9 @@ class Dashboard:
     def event_counts(self, snap: Snapshot) -> np.ndarray:
         """(H, W, 2) OFF/ON counts of the chosen window of the snapshot's newest events."""
         cam = self.runtime.camera
-        ev = snap.recent_events
-        if len(ev) and self.window_mode == "count":
-            ev = ev[-max(1, self.window_value) :]
-        elif len(ev):
-            t_end = ev["t"][-1]
-            ev = ev[ev["t"] > t_end - self.window_value * 1000]
-        idx = (ev["y"].astype(np.int64) * cam.width + ev["x"]) * 2 + (ev["p"] > 0)
-        counts = np.bincount(idx, minlength=cam.width * cam.height * 2)
-        return counts.reshape(cam.height, cam.width, 2).astype(np.uint16)
+        return event_counts(
+            snap.recent_events, cam.width, cam.height, self.window_mode, self.window_value
+        )
 
     def _update(self, snap: Snapshot) -> None:
         cam = self.runtime.camera
@@ -704,8 +705,14 @@ class Dashboard:
         r = snap.rates
         v = snap.vehicle
         tm = f" t = {snap.t_maneuver:.2f} s" if np.isfinite(snap.t_maneuver) else ""
+        lost = (
+            f"{_word('ONBOARD LINK LOST', _RED)} — {html.escape(snap.onboard_link)}; what "
+            "follows is its last word\n\n"
+            if snap.onboard_link
+            else ""
+        )
         self.status_md.content = (
-            f"**{state.upper()}**{tm} — {snap.maneuver_reason}\n\n"
+            f"{lost}**{state.upper()}**{tm} — {snap.maneuver_reason}\n\n"
             f"*{NEXT_STEP.get(state, '')}*\n\n"
             f"events {r.events_hz / 1e3:.0f} k/s · tracker {r.estimates_hz:.0f} Hz · "
             f"commands {r.commands_hz:.0f} Hz · loop {r.loop_hz:.0f} Hz · "
@@ -743,12 +750,13 @@ class Dashboard:
             self.log_md.content = "**Messages**\n\n" + (
                 "\n".join(f"- {m}" for m in reversed(self._log)) or "- none"
             )
-        launch_ok = state == "ready"
+        launch_ok = state == "ready" and not snap.onboard_link
+        shown = f"{state} {bool(snap.onboard_link)}"
         for c in list(self._clients.values()):
             if not c.ready:
                 continue
-            if c.last_state != state:
-                c.last_state = state
+            if c.last_state != shown:
+                c.last_state = shown
                 c.handles["launch"].disabled = not (launch_ok and c.operator)
             self._draw_picks(c)
             n = len(c.picked_px)

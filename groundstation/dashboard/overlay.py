@@ -10,7 +10,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["SCALE", "clip_line", "draw_event_view", "event_rgb", "noise_filter", "pixel_from_view"]
+__all__ = [
+    "SCALE",
+    "clip_line",
+    "draw_event_view",
+    "event_counts",
+    "event_rgb",
+    "noise_filter",
+    "pixel_from_view",
+]
 
 SCALE = 2
 """The view is the sensor image upscaled by this factor (so labels are legible)."""
@@ -21,6 +29,21 @@ GOAL = (200, 0, 200)
 GAP = (230, 160, 0)
 CANDIDATE = (120, 120, 120)
 PICKED = (0, 170, 220)  # drawn per browser, over the image (dashboard/app.py)
+
+
+def event_counts(
+    events: np.ndarray, width: int, height: int, mode: str = "count", value: int = 2000
+) -> np.ndarray:
+    """(H, W, 2) OFF/ON counts of the newest events (EVENT_DTYPE, oldest first): the last
+    ``value`` events (``mode`` "count") or those of the last ``value`` ms ("time")."""
+    ev = events
+    if len(ev) and mode == "count":
+        ev = ev[-max(1, int(value)) :]
+    elif len(ev):
+        ev = ev[ev["t"] > ev["t"][-1] - int(value) * 1000]
+    idx = (ev["y"].astype(np.int64) * width + ev["x"]) * 2 + (ev["p"] > 0)
+    counts = np.bincount(idx, minlength=width * height * 2)
+    return counts.reshape(height, width, 2).astype(np.uint16)
 
 
 def noise_filter(counts: np.ndarray) -> np.ndarray:
