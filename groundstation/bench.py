@@ -1,4 +1,4 @@
-"""``groundstation bench ui``: the control loop's rate with 0 and 3 browsers, and the image fps.
+"""``groundstation bench ui`` (``bench link``: bench_link.py): the control loop's rate with 0 and 3 browsers, and the image fps.
 
 The runtime runs paced (500 steps/s of the default 2 ms packets, ``loop.packet_ms``) over the
 simulated hover; the loop rate is
@@ -134,9 +134,15 @@ def bench_ui(config, seconds: float = 5.0, clients: int = 3) -> dict:
 
 
 def main(argv: list[str]) -> int:
+    if "link" in argv:  # bench link: its own module and flags
+        from groundstation import bench_link
+
+        argv = list(argv)
+        argv.remove("link")
+        return bench_link.main(argv)
     p = argparse.ArgumentParser(prog="groundstation bench", description=__doc__)
     add_common(p)
-    p.add_argument("target", choices=("ui",), help="what to benchmark")
+    p.add_argument("target", choices=("ui", "link"), help="what to benchmark (link: bench_link.py)")
     p.add_argument("--seconds", type=float, default=5.0, help="measurement window per phase")
     args = p.parse_args(argv)
     cfg = load_from_args(args)

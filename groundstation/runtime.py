@@ -235,6 +235,8 @@ class Runtime:
         self._recent_head = 0
         self._gaps: collections.deque[GapSample] = collections.deque(maxlen=4000)
         self._trail: collections.deque[np.ndarray] = collections.deque(maxlen=2000)
+        self.step_times_s: collections.deque[float] = collections.deque(maxlen=20000)
+        """Wall seconds of each loop step, newest last (bench link: what the link adds to one)."""
         self._latency_ms: collections.deque[float] = collections.deque(maxlen=2000)
         self._meter = _RateMeter()
         self._rates = Rates()
@@ -440,6 +442,7 @@ class Runtime:
                 self._fail_safe(f"runtime step failed: {exc!r}")
                 traceback.print_exc()
             step_s = time.monotonic() - w0
+            self.step_times_s.append(step_s)
             self.commander.beat()
             if self.paced:
                 # how far behind its schedule the step finished (the bench reads these)

@@ -151,6 +151,9 @@ class Simulation:
         self._history: deque[tuple[int, np.ndarray]] = deque(maxlen=4096)
         self._history.append((0, T0))
         self.renders = 1
+        self.render_events = True
+        """False: the vehicle flies and the truth moves, but no pixel is rendered (no events, no
+        frames): a light world for what does not look at events (groundstation bench link)."""
 
     # --- state and commands -----------------------------------------------------------------
     @property
@@ -268,7 +271,7 @@ class Simulation:
             t_last, T_last = self._last
             D = self._motion_px(T_last, t_last, T_now, self.t_us)
             frame_due = self._next_frame_us is not None and self._next_frame_us <= self.t_us
-            if (
+            if self.render_events and (
                 D >= self._max_motion
                 or self.t_us - t_last >= self._max_interval_us
                 or (render_at_end and self.t_us == target)

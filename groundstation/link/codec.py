@@ -86,7 +86,7 @@ def array_from_wire(w: Any, where: str) -> np.ndarray | None:
 def png_from_counts(counts: np.ndarray) -> bytes:
     """(H, W, 2) OFF/ON counts → PNG of one byte per pixel (OFF + 4·ON, each saturated at 3)."""
     c = np.minimum(counts, 3).astype(np.uint8)
-    ok, buf = cv2.imencode(".png", c[..., 0] | (c[..., 1] << 2), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    ok, buf = cv2.imencode(".png", c[..., 0] | (c[..., 1] << 2), [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
         raise RuntimeError("PNG encoding of the event image failed")
     return buf.tobytes()

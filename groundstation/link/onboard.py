@@ -31,6 +31,7 @@ import numpy as np
 from groundstation.dashboard.overlay import event_counts
 from groundstation.link import codec
 from groundstation.link.session import check_name, key
+from groundstation.runtime import is_live
 from groundstation.snapshots import Snapshot
 
 __all__ = ["OnboardLink", "station_info"]
@@ -82,6 +83,8 @@ class OnboardLink:
         self.last_ground: float | None = None
         """``clock()`` of the ground's newest heartbeat (None: no ground seen yet)."""
         self.ground_lost = False
+        self.paused = False
+        """Publish nothing (the intents are still served): bench link's "without" phase."""
         self.publish_s = 0.0
         """Seconds spent encoding and publishing, in all (the link's cost to the onboard CPU)."""
         self.published = 0
@@ -93,6 +96,7 @@ class OnboardLink:
         self._gap_last_t = -np.inf
         self._trail_last: np.ndarray | None = None
         self._messages_sent = 0
+        self._guidance: tuple[Any, dict[str, Any]] = (None, {})
         self._threads = [
             threading.Thread(target=self._publish_loop, name="evtau-link-pub", daemon=True),
             threading.Thread(target=self._watch_ground, name="evtau-link-ground", daemon=True),
@@ -132,7 +136,7 @@ class OnboardLink:
         seq = -1
         while not self._stop.is_set():
             seq, snap = self.runtime.latest.wait_newer(seq, timeout=0.5)
-            if snap is None or self._stop.is_set():
+            if snap is None or self._stop.is_set() or self.paused:
                 continue
             t0 = time.perf_counter()
             try:
@@ -203,13 +207,20 @@ class OnboardLink:
                 "trail": codec.wire_from_array(trail[start:], "<f4"),
                 "trail_reset": trail_reset,
                 "velocity_bias": np.asarray(snap.velocity_bias, float).tolist(),
-                "guidance": dataclasses.asdict(self.runtime.guidance),
+                "guidance": self._guidance_dict(),
                 "recorder": rec.status if rec is not None else None,
                 "ground": {"ok": not self.ground_lost, "age_s": ground_age},
                 "messages_total": snap.messages_total,
             },
         )
         self.published += 1
+
+    def _guidance_dict(self) -> dict[str, Any]:
+        """The guidance values, converted once per change (the loop replaces the object)."""
+        g = self.runtime.guidance
+        if self._guidance[0] is not g:
+            self._guidance = (g, dataclasses.asdict(g))
+        return self._guidance[1]
 
     def _publish_gaps(self, snap: Snapshot) -> None:
         """The gap samples newer than those sent (a new maneuver's restart its clock: a reset),
@@ -376,6 +387,7 @@ def station_info(runtime, patterns: list[str], world: dict[str, Any], vehicle: s
             "colors": codec.wire_from_array(world["colors"], "|u1"),
         },
         "vehicle": vehicle,
+        "live": is_live(runtime.source),
     }
 
 

@@ -41,7 +41,8 @@ INTENT_TIMEOUT_S = 10.0
 
 @dataclasses.dataclass
 class _Source:
-    """What the dashboard asks of the event source: it is live (the onboard clock is the world's)."""
+    """What the dashboard asks of the event source: whether its clock is the world's (a camera
+    on a vehicle) or a simulation's, as onboard says."""
 
     camera: Camera
     live: bool = True
@@ -94,7 +95,7 @@ class RemoteRuntime:
             k: codec.array_from_wire(v, f"info.world.{k}")
             for k, v in (self.info.get("world") or {}).items()
         }
-        self.source = _Source(self.camera)
+        self.source = _Source(self.camera, live=bool(self.info.get("live", True)))
         self.vehicle = _NoVehicle()
         self.recorder: _Recorder | None = None
         self.log = MessageLog()

@@ -70,7 +70,10 @@ def browser():
 
 def start_station(host="127.0.0.1", token=None):
     # Tg = 4 s: a maneuver the default (PX4-SITL-like) vehicle can fly without saturating
-    cfg = load_config(overrides=["guidance.Tg_s=4.0"])
+    # no line hold: one module-wide station flies test after test, and a test that starts
+    # while the last flight's line hold still steers sees its lines move (the hold has its own
+    # tests: test_runtime.py, test_real_tracker_flight.py)
+    cfg = load_config(overrides=["guidance.Tg_s=4.0", "guidance.line_hold_s=0"])
     dash = make_dashboard(cfg, host=host, port=free_port(), token=token)
     dash.runtime.start()
     dash.start()

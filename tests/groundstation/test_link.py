@@ -188,7 +188,10 @@ def test_a_maneuver_launched_from_the_ground_flies_onboard_to_done_with_its_gaps
         # the gaps closed (seen on the ground): the main one to under a fifth of its start
         g0 = abs(ours[0].gaps[snap.main_gap])
         assert abs(ours[-1].gaps[snap.main_gap]) < 0.2 * g0
-        assert any("maneuver done" in m for m in snap.messages)
+        wait_for(
+            lambda: any("maneuver done" in m for m in ground.snap().messages),
+            what="the message, on the ground",
+        )
     finally:
         stranger.close()
         ground.close()
