@@ -277,8 +277,15 @@ class OnboardLink:
             if isinstance(exc, PermissionError):
                 self.runtime.log.add("warning", str(exc) + f" ({req.get('op')})")
             return
-        if op == "abort":  # at once, on this thread: the commander never waits (commander.py)
-            self._answer(query, op, self.runtime.abort, args, kwargs, received)
+        if op == "abort":
+            # at once, on this thread (the commander never waits: commander.py); Hold's outcome
+            # is awaited on the pool, not here, where it would hold up the session's callbacks
+            try:
+                fut = self.runtime.abort(*args, **kwargs)
+            except Exception as exc:  # noqa: BLE001 - every refusal goes back to the operator
+                self._reply(query, {"ok": False, "error": str(exc)})
+                return
+            self._pool.submit(self._answer, query, op, lambda: fut, [], {}, received)
             return
         self._pool.submit(self._answer, query, op, self._method(op), args, kwargs, received)
 

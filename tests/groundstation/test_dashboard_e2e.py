@@ -70,10 +70,7 @@ def browser():
 
 def start_station(host="127.0.0.1", token=None):
     # Tg = 4 s: a maneuver the default (PX4-SITL-like) vehicle can fly without saturating
-    # no line hold: one module-wide station flies test after test, and a test that starts
-    # while the last flight's line hold still steers sees its lines move (the hold has its own
-    # tests: test_runtime.py, test_real_tracker_flight.py)
-    cfg = load_config(overrides=["guidance.Tg_s=4.0", "guidance.line_hold_s=0"])
+    cfg = load_config(overrides=["guidance.Tg_s=4.0"])
     dash = make_dashboard(cfg, host=host, port=free_port(), token=token)
     dash.runtime.start()
     dash.start()
@@ -278,8 +275,9 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
     wait_for(lambda: page.client.handles["pick"].value or None, what="pick mode on the server")
     page.client.picked_px.clear()
     # the vehicle drifts with the gusts (~10 px/s in the image) while the click travels: if the
-    # stroke has left the click by the time it arrives, aim again (as an operator would)
-    for _ in range(3):
+    # stroke has left the click by the time it arrives, aim again (as an operator would; a
+    # loaded machine's software-rendered browser takes long enough for it twice in a row)
+    for _ in range(6):
         i, target = aim()
         station.last_pick = {}
         sx, sy = project(page.client.client, station.screen.world_from_pixel(target))
@@ -372,8 +370,16 @@ def set_goal_and_wait_ready(page, station):
     rt = station.runtime
     if rt.vehicle.state().height_above_ground_m < 2.3:  # a previous test flew down: climb back
         rt.vehicle_action("takeoff", 2.5).result(5)
-        # a few seconds of sim time, which a slow machine runs at a fraction of real time
-        wait_for(lambda: rt.vehicle.state().flight_mode == "HOLD" or None, timeout=60, what="climb")
+        # a few seconds of sim time, which a slow machine runs at a fraction of real time; by
+        # the height, not the mode: a flight that ended without a line hold is in Hold already
+        wait_for(
+            lambda: (
+                rt.vehicle.state().height_above_ground_m > 2.3
+                and rt.vehicle.state().flight_mode == "HOLD"
+            ),
+            timeout=60,
+            what="climb",
+        )
     rt.goal = None
     page.click("Track pattern lines")
     wait_for(
@@ -414,7 +420,7 @@ def launch(page, station, attempts=3):
         try:
             # the button can be disabled again between the check and the press (a failing
             # preflight check): then wait for it once more, saying why
-            page.click("Launch", timeout_ms=2000)
+            page.click("Launch", timeout_ms=5000)
         except PlaywrightTimeoutError:
             # on a slow machine a press can land after Playwright stopped waiting for it
             try:
@@ -511,10 +517,12 @@ def test_a_tg_the_vehicle_cannot_fly_keeps_launch_disabled_and_names_one_it_can(
     before = station.runtime.guidance.Tg_s
     field = page.field("Tg [s]")
     try:
-        field.fill("1.5")  # (2 s is within the refitted vehicle's reach, by 1 cm)
+        # 1 s: the refitted vehicle reaches the goal from 2.5 m in 2 s (by 1 cm), and at 1.5 s
+        # it was refused or not by where the hover had drifted (two CI runs found it flown)
+        field.fill("1.0")
         field.press("Enter")
         page.click("Apply parameters")
-        wait_for(lambda: station.runtime.guidance.Tg_s == 1.5, what="Tg = 1.5 s applied")
+        wait_for(lambda: station.runtime.guidance.Tg_s == 1.0, what="Tg = 1 s applied")
         wait_for(
             lambda: "arrival" in why(station) and state(station) == "idle",
             what="the arrival check to fail",
@@ -525,7 +533,7 @@ def test_a_tg_the_vehicle_cannot_fly_keeps_launch_disabled_and_names_one_it_can(
         said = re.compile(r"the shortest Tg it reaches within is (\d+\.\d) s")
         hint = page.page.get_by_text(said)
         hint.first.wait_for(timeout=10000)
-        assert float(said.search(hint.first.inner_text()).group(1)) > 1.5
+        assert float(said.search(hint.first.inner_text()).group(1)) > 1.0
         assert page.page.get_by_role("button", name="Launch").is_disabled()
         page.shot("07_arrival_refused")
     finally:

@@ -46,7 +46,8 @@ class Onboard:
     """The onboard program's parts (groundstation/onboard.py run_onboard), in this process."""
 
     def __init__(self, overrides=(), token=TOKEN):
-        cfg = load_config(overrides=["guidance.Tg_s=3.0", "guidance.line_hold_s=0", *overrides])
+        # Tg = 4 s: as the browser tests, a maneuver the default vehicle flies unsaturated
+        cfg = load_config(overrides=["guidance.Tg_s=4.0", "guidance.line_hold_s=0", *overrides])
         self.runtime, source = build_station(cfg)
         choose, names, world = pattern_scene(self.runtime, source)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
