@@ -699,9 +699,10 @@ class Dashboard:
         self.scene3d.update(snap, img)
         now = time.monotonic()
         state = snap.maneuver_state
-        if now - self._last_text < 0.25 and state == self._last_state_text:
+        shown_state = f"{state} {bool(snap.onboard_link)}"
+        if now - self._last_text < 0.25 and shown_state == self._last_state_text:
             return  # text panels at 4 Hz (and at once on a state change): they are for reading
-        self._last_text, self._last_state_text = now, state
+        self._last_text, self._last_state_text = now, shown_state
         r = snap.rates
         v = snap.vehicle
         tm = f" t = {snap.t_maneuver:.2f} s" if np.isfinite(snap.t_maneuver) else ""

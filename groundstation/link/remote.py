@@ -32,10 +32,12 @@ from groundstation.vehicles.base import MessageLog, VehicleState
 
 __all__ = ["STALE_S", "RemoteRuntime"]
 
-STALE_S = 0.5
-"""No state from onboard for this long (it publishes 30 a second): the onboard link is lost."""
+STALE_S = 0.4
+"""No state from onboard for this long (12 of its 30 a second missing): the onboard link is
+lost. Shown in the browser within a second of the onboard process's death, with the text
+panel's update and the browser's drawing on a loaded computer."""
 
-HEARTBEAT_S = 0.2
+HEARTBEAT_S = 0.1
 INTENT_TIMEOUT_S = 10.0
 
 
