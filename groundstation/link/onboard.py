@@ -30,7 +30,7 @@ import numpy as np
 
 from groundstation.dashboard.overlay import event_counts
 from groundstation.link import codec
-from groundstation.link.session import check_name, key
+from groundstation.link.session import check_name, key, undeclare_all
 from groundstation.runtime import is_live
 from groundstation.snapshots import Snapshot
 
@@ -123,12 +123,7 @@ class OnboardLink:
         for t in self._threads:
             if t.is_alive():
                 t.join(2.0)
-        for d in reversed(self._decl):
-            try:
-                d.undeclare()
-            except Exception:  # noqa: BLE001 - a session already closed
-                pass
-        self._decl.clear()
+        undeclare_all(self._decl)
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     # ------------------------------------------------------------------ publishing

@@ -26,9 +26,9 @@ from evtau.config import Config, GuidanceConfig
 from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.camera import Camera
 from groundstation.link import codec
-from groundstation.link.session import check_name, key
+from groundstation.link.session import check_name, key, undeclare_all
 from groundstation.snapshots import GapSample, Latest, LineView, Rates, Snapshot
-from groundstation.vehicles.base import MessageLog, VehicleState
+from groundstation.vehicles.base import MessageLog
 
 __all__ = ["STALE_S", "RemoteRuntime"]
 
@@ -48,7 +48,6 @@ class _Source:
 
     camera: Camera
     live: bool = True
-    pattern: Any = None
 
 
 @dataclasses.dataclass
@@ -107,8 +106,8 @@ class RemoteRuntime:
         self.snapshot_delay_ms: collections.deque[float] = collections.deque(maxlen=1000)
         """Onboard publish → ground receipt of each state, ms (wall clocks: one computer)."""
         self.bytes_received = collections.Counter()
-        self.alive = True
         self.lost_reason = ""
+        """Why the onboard link is lost ("" while it is up)."""
         self._lock = threading.Lock()
         self._last_state_at = time.monotonic()
         self._seq = 0
@@ -158,12 +157,7 @@ class RemoteRuntime:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout)
-        for d in reversed(self._decl):
-            try:
-                d.undeclare()
-            except Exception:  # noqa: BLE001 - a session already closed
-                pass
-        self._decl.clear()
+        undeclare_all(self._decl)
         self._pool.shutdown(wait=False, cancel_futures=True)
         self._urgent.shutdown(wait=False, cancel_futures=True)
 
@@ -220,7 +214,6 @@ class RemoteRuntime:
             if trail is not None:
                 self._trail.extend(trail.reshape(-1, 3))
             self._last_state_at = time.monotonic()
-            self.alive = True
             self.lost_reason = ""
             snap = self._assemble(
                 t=t,
@@ -278,9 +271,8 @@ class RemoteRuntime:
 
     def _lose(self, why: str) -> None:
         with self._lock:
-            if not self.alive and self.lost_reason == why:
+            if self.lost_reason == why:
                 return
-            self.alive = False
             self.lost_reason = why
             last = self._last
             if last is None:
@@ -409,10 +401,6 @@ class RemoteRuntime:
     def recent_events(self) -> np.ndarray:
         _, snap = self.latest.get()
         return snap.recent_events if snap is not None else np.zeros(0, EVENT_DTYPE)
-
-    def vehicle_state(self) -> VehicleState:
-        _, snap = self.latest.get()
-        return snap.vehicle if snap is not None else VehicleState()
 
 
 def _guarded(rt: RemoteRuntime, what: str, fn):

@@ -24,7 +24,7 @@ import re
 
 import zenoh
 
-__all__ = ["NAME_RE", "check_endpoint", "check_name", "key", "open_session"]
+__all__ = ["NAME_RE", "check_endpoint", "check_name", "key", "open_session", "undeclare_all"]
 
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
@@ -87,3 +87,14 @@ def open_session(listen: list[str] | tuple[str, ...] = (), connect=()) -> zenoh.
         raise OSError(f"zenoh ({where}): {exc}") from None
     _OPEN.append(session)
     return session
+
+
+def undeclare_all(declared: list) -> None:
+    """Undeclare publishers, subscribers, queryables and tokens, newest first, and forget them
+    (one already gone with its session is skipped)."""
+    for d in reversed(declared):
+        try:
+            d.undeclare()
+        except Exception:  # noqa: BLE001 - a session already closed
+            pass
+    declared.clear()

@@ -7,11 +7,11 @@ clock. Everything the ground knows it learned over the link.
 
 from __future__ import annotations
 
-import socket
 import time
 
 import numpy as np
 import pytest
+from waiting import free_port, wait_for
 
 from evtau.config import load_config
 from evtau.events.dtype import EVENT_DTYPE
@@ -24,22 +24,6 @@ from groundstation.link.session import check_endpoint, key, open_session
 from groundstation.vehicles.base import VehicleState
 
 TOKEN = "onboard-secret"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(pred, timeout=30.0, what="condition"):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 class Onboard:
@@ -64,7 +48,6 @@ class Onboard:
         self.runtime.start()
         track_pattern(self.runtime, choose, names[0], live=False)
         self.link.start()
-        self.messages: list[str] = []
 
     def log_text(self) -> str:
         _, snap = self.runtime.latest.get()

@@ -26,30 +26,13 @@ if not Path(CHROMIUM).exists():
         "Debian's chromium is not installed (apt-get install chromium)", allow_module_level=True
     )
 
+from waiting import free_port, wait_for  # noqa: E402
+
 from groundstation.link.remote import RemoteRuntime  # noqa: E402
 from groundstation.link.session import open_session  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SHOTS = ROOT / "artifacts" / "screenshots"
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(pred, timeout=30.0, what="condition", explain=None):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.05)
-    extra = f" ({explain()})" if explain else ""
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}{extra}")
 
 
 class Program:
