@@ -39,8 +39,6 @@ from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.camera import Camera
 from evtau.geometry.frames import rot_z, transform_from, virtual_from_camera_rotation
 from evtau.geometry.lines import (
-    canonical,
-    closest_representation,
     hough_from_normalized,
     line_through_rotation,
 )
@@ -115,36 +113,6 @@ class Goal:
     yaw: float
     """The vehicle yaw at the goal, rad."""
     description: str = ""
-
-
-def merge_stroke_edges(
-    lines_px: np.ndarray, max_gap_px: float = 12.0, max_dtheta_deg: float = 3.0
-) -> np.ndarray:
-    """Merge detected lines that are the two edges of one painted stroke into its centre line.
-
-    A stroke of width w gives ON events on one edge and OFF events on the other: the detector sees
-    two parallel lines a few pixels apart, and the operator means the stroke between them.
-    """
-    L = np.atleast_2d(np.asarray(lines_px, dtype=float))
-    used = np.zeros(len(L), dtype=bool)
-    out = []
-    for i in range(len(L)):
-        if used[i]:
-            continue
-        used[i] = True
-        near = closest_representation(L[i + 1 :], L[i]) if i + 1 < len(L) else np.zeros((0, 2))
-        close = (
-            ~used[i + 1 :]
-            & (np.abs(near[:, 0] - L[i, 0]) < np.radians(max_dtheta_deg))
-            & (np.abs(near[:, 1] - L[i, 1]) < max_gap_px)
-        )
-        if np.any(close):
-            j = int(np.argmax(close))
-            used[i + 1 + j] = True
-            out.append(canonical((L[i] + near[j]) / 2.0))
-        else:
-            out.append(L[i])
-    return np.array(out).reshape(-1, 2)
 
 
 def _percentile(values: collections.deque, q: float) -> float:
@@ -1110,7 +1078,7 @@ class Runtime:
 
         Safe to call from any thread: it reads a copy of the newest events.
         """
-        from evtau.tracking.detector import detect_lines
+        from evtau.tracking.detector import detect_lines, merge_stroke_edges
 
         n = n_events or max(self.config.tracker.frame_events, 4000)
         _, snap = self.latest.get()

@@ -89,6 +89,18 @@ class Camera:
             y = (yd - dy) / radial
         return np.stack([x, y], -1)
 
+    def in_view(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Boolean mask of *undistorted* pixels (..., 2) that the lens puts on the sensor.
+
+        The same as :meth:`in_image` without distortion; with it, the point is distorted first
+        (a barrel lens sees undistorted pixels beyond the sensor's rectangle, e.g. at its corners).
+        """
+        uv = _check_points(uv, "in_view")
+        if not self.has_distortion:
+            return self.in_image(uv, margin)
+        xy = np.stack([(uv[..., 0] - self.cx) / self.fx, (uv[..., 1] - self.cy) / self.fy], -1)
+        return self.in_image(self.pixel_from_normalized(xy), margin)
+
     def in_image(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Boolean mask of pixels (..., 2) inside the sensor (pixel centres −0.5 … W−0.5)."""
         uv = _check_points(uv, "in_image")

@@ -12,18 +12,27 @@ The image is the log of the linear radiance each pixel integrates (the DVS works
   (``(1 − α) I + α I_stroke``, what the pixel integrates), bottom to top.
 
 Only pixels within reach of a stroke are visited (a scanline over the stroke's band), so the cost
-is one pass over the image for the background plus the area of the strokes. Rendering uses the
-pinhole model; lens distortion (none on the default camera) is not rendered.
+is one pass over the image for the background plus the area of the strokes.
+
+Lens distortion: with a camera that has it (``camera.distortion``), the scene is rendered through
+the pinhole model on a canvas in undistorted pixels that covers the whole sensor's view (for the
+example DAVIS346 calibration, 454 × 339 for the 346 × 260 sensor), and every sensor pixel then
+takes the canvas's radiance at its undistorted position (the camera's undistortion table,
+bilinear in linear radiance, which is what a pixel integrates). Straight edges come out bent as a
+real lens bends them. The footprint of a sensor pixel on the canvas is taken as one canvas pixel
+(a barrel lens's outer pixels see slightly more: their edges are rendered a little too sharp).
 """
 
 from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 from numba import njit
 
 from evtau.geometry.camera import Camera
+from evtau.geometry.undistort import undistort_map
 from evtau.sim.patterns import BackgroundSpec, Pattern
 
 __all__ = ["Renderer", "make_texture", "project_segments_px"]
@@ -201,6 +210,25 @@ class Renderer:
     ):
         self.pattern = pattern
         self.camera = camera
+        self._lens_maps: tuple[np.ndarray, np.ndarray] | None = None
+        self._pinhole = camera
+        if camera.has_distortion:
+            lens = undistort_map(camera)
+            u0, v0, u1, v1 = lens.bounds_px
+            ox, oy = math.ceil(-u0) + 2, math.ceil(-v0) + 2
+            self._pinhole = Camera(
+                math.ceil(u1) + ox + 3,
+                math.ceil(v1) + oy + 3,
+                camera.fx,
+                camera.fy,
+                camera.cx + ox,
+                camera.cy + oy,
+            )
+            self._lens_maps = (
+                np.ascontiguousarray(lens.exact[..., 0] + np.float32(ox)),
+                np.ascontiguousarray(lens.exact[..., 1] + np.float32(oy)),
+            )
+            self._canvas = np.empty((self._pinhole.height, self._pinhole.width), np.float32)
         bg = pattern.background
         self.texture = make_texture(bg)
         if contrast_scale != 1.0:
@@ -224,7 +252,7 @@ class Renderer:
         self.object_hw_scale = f * 0.5 * pattern.object_widths_m
 
     def _background_params(self, T_world_cam: np.ndarray) -> np.ndarray:
-        cam = self.camera
+        cam = self._pinhole
         R, C = T_world_cam[:3, :3], T_world_cam[:3, 3]
         # ray direction in world for pixel (u, v): d = c0 + u cu + v cv
         cu = R[:, 0] / cam.fx
@@ -255,14 +283,15 @@ class Renderer:
         )
 
     def strokes(self, T_world_cam: np.ndarray, t_s: float) -> np.ndarray:
-        """The (K, 8) stroke table of the visible static segments and objects at ``t_s``."""
+        """The (K, 8) stroke table of the visible static segments and objects at ``t_s``
+        (pixels of the pinhole canvas: the sensor's own without distortion)."""
         p = self.pattern
         segs, hws, logs = p.segments_m, self.static_hw_scale, self.static_log_radiance
         if len(p.objects_m):
             segs = np.concatenate([segs, p.object_segments_at(t_s)])
             hws = np.concatenate([hws, self.object_hw_scale])
             logs = np.concatenate([logs, self.object_log_radiance])
-        uv, iz, vis = project_segments_px(segs, self.camera, T_world_cam)
+        uv, iz, vis = project_segments_px(segs, self._pinhole, T_world_cam)
         table = np.empty((int(vis.sum()), 8))
         table[:, 0:2] = uv[vis, 0]
         table[:, 2:4] = uv[vis, 1]
@@ -278,6 +307,14 @@ class Renderer:
         cam = self.camera
         if out is None:
             out = np.empty((cam.height, cam.width), np.float32)
-        _render_background(out, self.texture, self._background_params(T_world_cam))
-        _draw_strokes(out, self.strokes(T_world_cam, t_s))
+        target = out if self._lens_maps is None else self._canvas
+        _render_background(target, self.texture, self._background_params(T_world_cam))
+        _draw_strokes(target, self.strokes(T_world_cam, t_s))
+        if self._lens_maps is not None:  # through the lens (module docstring)
+            linear = np.exp(self._canvas)
+            mx, my = self._lens_maps
+            np.log(
+                cv2.remap(linear, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
+                out=out,
+            )
         return out

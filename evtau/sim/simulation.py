@@ -223,7 +223,7 @@ class Simulation:
             hough[ok] = hough_from_normalized(norm[ok], cam.fx, cam.fy)
         s = np.linspace(0.0, 1.0, 65)[None, :, None]
         pts = uv[:, :1] + s * (uv[:, 1:] - uv[:, :1])
-        inside = cam.in_image(pts).any(axis=1)
+        inside = cam.in_view(pts).any(axis=1)
         hw = self.renderer.static_hw_scale * 0.5 * (iz[:, 0] + iz[:, 1])
         return LineTruth(
             t_s=t_s,
@@ -385,12 +385,8 @@ class Simulation:
         r = self.renderer
         R, C = T[:3, :3], T[:3, 3]
         u, v = np.meshgrid(np.linspace(0, cam.width - 1, 5), np.linspace(0, cam.height - 1, 5))
-        rays = (
-            np.stack(
-                [(u.ravel() - cam.cx) / cam.fx, (v.ravel() - cam.cy) / cam.fy, np.ones(u.size)], 1
-            )
-            @ R.T
-        )
+        xy = cam.normalized_from_pixel(np.stack([u.ravel(), v.ravel()], 1))  # through the lens
+        rays = np.column_stack([xy, np.ones(u.size)]) @ R.T
         den = rays @ r.normal
         s = np.divide((r.p0 - C) @ r.normal, den, out=np.full_like(den, -1.0), where=den != 0)
         grid = C + s[s > 0][:, None] * rays[s > 0]
@@ -421,7 +417,7 @@ class Simulation:
         ub, okb = self._project(Tb, self._feat)
         cam = self.camera
         margin = 20.0
-        inside = oka & okb & (cam.in_image(ua, -margin) | cam.in_image(ub, -margin))
+        inside = oka & okb & (cam.in_view(ua, -margin) | cam.in_view(ub, -margin))
         D = float(np.max(np.hypot(*(ub - ua)[inside].T))) if np.any(inside) else 0.0
         p = self.pattern
         if len(p.objects_m):
@@ -432,7 +428,7 @@ class Simulation:
             ob = np.concatenate([sb[:, 0], sb[:, 1], sb.mean(axis=1)])
             ua, oka = self._project(Ta, oa)
             ub, okb = self._project(Tb, ob)
-            inside = oka & okb & (cam.in_image(ua, -margin) | cam.in_image(ub, -margin))
+            inside = oka & okb & (cam.in_view(ua, -margin) | cam.in_view(ub, -margin))
             if np.any(inside):
                 D = max(D, float(np.max(np.hypot(*(ub - ua)[inside].T))))
         return D

@@ -313,15 +313,23 @@ def run_file(
     config_path=None,
     overrides=(),
     packet_ms=1.0,
+    detect: int | None = None,
 ) -> dict:
-    """Track ``--lines`` (or a recording's own first lines, and their segments) through an
-    event file; ``--segments`` the lines' segments, when known."""
+    """Track ``--lines`` (or ``--detect N`` lines found in the file's first events, or a
+    recording's own first lines, and their segments) through an event file; ``--segments`` the
+    lines' segments, when known."""
     from evtau.config import load_config
+    from evtau.geometry.camera import Camera
+    from evtau.tracking.detector import detect_initial_lines
     from evtau.tracking.tracker import LineTracker
 
     segments = None
+    if lines_text and detect is not None:
+        raise ValueError("--lines and --detect: give one of them")
     if lines_text:
         lines0 = _parse_lines(lines_text)
+    elif detect is not None:
+        lines0 = None
     else:
         lines0 = recorded_lines(path)
         if lines0 is None:
@@ -334,6 +342,15 @@ def run_file(
     if len(ev) == 0:
         raise ValueError(f"{path}: no events")
     cfg = load_config(config_path, list(overrides))
+    if lines0 is None:
+        window = max(cfg.tracker.frame_events, 4000)
+        lines0 = detect_initial_lines(
+            ev,
+            Camera.from_config(cfg.camera),
+            detect,
+            window=window,
+            max_width_px=cfg.tracker.stroke_max_width_px,
+        )
     if segments_text:
         segments = _parse_segments(segments_text, len(lines0))
     note = None
@@ -423,6 +440,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--lines", help="file input: initial lines 'θ,ρ;θ,ρ;…' (rad, centred px)")
     parser.add_argument(
+        "--detect",
+        type=int,
+        default=None,
+        metavar="N",
+        help="file input: start from the N strongest lines the detector finds in the file's "
+        "first events (the dashboard's candidates), instead of --lines",
+    )
+    parser.add_argument(
         "--segments",
         help="file input: the lines' segments 'u1,v1,u2,v2;…' (image px, one per line, '-' for "
         "none): only pixels along them vote in the event-frame Hough (a recording brings its own)",
@@ -487,6 +512,7 @@ def main(argv: list[str] | None = None) -> int:
                 segments_text=ns.segments,
                 config_path=ns.config,
                 overrides=tuple(ns.set),
+                detect=ns.detect,
             )
         if ns.out:
             _write_out(ns.out, res)

@@ -4,6 +4,9 @@ The full Hough transform of the binary image of the last N events (every distinc
 once per θ column, θ ∈ [0, π)), then the strongest peaks one by one, each refined to the centroid
 of its 3 × 3 neighbourhood (as the event-frame tracker does, paper Section III-B) and suppressing
 its neighbourhood (θ wraps at π with ρ → −ρ) before the next.
+
+Pixels are undistorted, as the tracker's: each distinct sensor pixel is placed through the
+camera's undistortion table (:mod:`evtau.geometry.undistort`) when its lens has distortion.
 """
 
 from __future__ import annotations
@@ -16,8 +19,31 @@ from numba import njit
 from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.camera import Camera
 from evtau.geometry.lines import canonical, closest_representation, point_line_distance
+from evtau.geometry.undistort import undistort_map
 
-__all__ = ["detect_lines", "detect_near", "refine_line"]
+__all__ = [
+    "detect_initial_lines",
+    "detect_lines",
+    "detect_near",
+    "merge_stroke_edges",
+    "refine_line",
+    "stroke_centre",
+]
+
+
+def _pixels_px(pix: np.ndarray, camera: Camera) -> np.ndarray:
+    """Undistorted pixels (M, 2) of the sensor pixels ``pix`` (flat indices y·W + x)."""
+    x, y = pix % camera.width, pix // camera.width
+    if camera.has_distortion:
+        return undistort_map(camera).apply(x, y)
+    return np.column_stack([x, y]).astype(float)
+
+
+def _events_px(events: np.ndarray, camera: Camera) -> np.ndarray:
+    """Undistorted pixels (M, 2) of events inside the sensor."""
+    if camera.has_distortion:
+        return undistort_map(camera).apply(events["x"], events["y"])
+    return np.column_stack([events["x"], events["y"]]).astype(float)
 
 
 @njit(cache=True, nogil=True)
@@ -102,11 +128,21 @@ def detect_lines(
         )
     inside = (events["x"] < camera.width) & (events["y"] < camera.height)
     pix = np.unique(events["y"][inside].astype(np.int64) * camera.width + events["x"][inside])
-    xs = (pix % camera.width) - camera.cx
-    ys = (pix // camera.width) - camera.cy
-    rho_max = math.hypot(
-        max(camera.cx, camera.width - camera.cx), max(camera.cy, camera.height - camera.cy)
+    uv = _pixels_px(pix, camera)
+    xs = uv[:, 0] - camera.cx
+    ys = uv[:, 1] - camera.cy
+    corners = _pixels_px(
+        np.array(
+            [
+                0,
+                camera.width - 1,
+                camera.width * (camera.height - 1),
+                camera.width * camera.height - 1,
+            ]
+        ),
+        camera,
     )
+    rho_max = float(np.max(np.hypot(corners[:, 0] - camera.cx, corners[:, 1] - camera.cy))) + 1.0
     n_theta = max(2, round(180.0 / theta_res_deg))
     peaks = _hough_peaks(
         xs.astype(float),
@@ -122,6 +158,103 @@ def detect_lines(
     if len(peaks) == 0:
         return np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
     return canonical(peaks[:, :2]), peaks[:, 2].astype(np.int64)
+
+
+def merge_stroke_edges(
+    lines_px: np.ndarray, max_gap_px: float = 12.0, max_dtheta_deg: float = 3.0
+) -> np.ndarray:
+    """Merge detected lines that are the two edges of one painted stroke into its centre line.
+
+    A stroke of width w gives ON events on one edge and OFF events on the other: the detector sees
+    two parallel lines a few pixels apart, and the operator means the stroke between them.
+    """
+    L = np.atleast_2d(np.asarray(lines_px, dtype=float))
+    used = np.zeros(len(L), dtype=bool)
+    out = []
+    for i in range(len(L)):
+        if used[i]:
+            continue
+        used[i] = True
+        near = closest_representation(L[i + 1 :], L[i]) if i + 1 < len(L) else np.zeros((0, 2))
+        close = (
+            ~used[i + 1 :]
+            & (np.abs(near[:, 0] - L[i, 0]) < np.radians(max_dtheta_deg))
+            & (np.abs(near[:, 1] - L[i, 1]) < max_gap_px)
+        )
+        if np.any(close):
+            j = int(np.argmax(close))
+            used[i + 1 + j] = True
+            out.append(canonical((L[i] + near[j]) / 2.0))
+        else:
+            out.append(L[i])
+    return np.array(out).reshape(-1, 2)
+
+
+def stroke_centre(
+    events: np.ndarray, line_px: np.ndarray, camera: Camera, *, max_width_px: float = 12.0
+) -> np.ndarray:
+    """The centre of the stroke one of whose edges is ``line_px``, or the line refined as it is.
+
+    A stroke moving across the sensor fires ON events on one edge and OFF events on the other;
+    the ON edge has more (a lower threshold), so a detector's strongest peak is usually that edge
+    and a fit pooling both edges leans towards it. Here each polarity's edge is found on its own
+    within ``max_width_px`` of the line (its densest 3 px band of distinct pixels, then a
+    total-least-squares fit), and the stroke's line is their midpoint, as the tracker fits a
+    stroke (:func:`evtau.tracking.event_tracker.fit_buffer`). With one edge only (a thin line,
+    a shadow border), the line is :func:`refine_line`'s.
+    """
+    line = refine_line(events, line_px, camera)
+    key = events["y"].astype(np.int64) * camera.width + events["x"]
+    pix, first = np.unique(key, return_index=True)
+    xy = _pixels_px(pix, camera) - np.array([camera.cx, camera.cy])
+    on = events["p"][first] > 0
+    d = np.asarray(point_line_distance(xy, line))
+    band = np.abs(d) <= max_width_px
+    edges = []
+    for pol in (True, False):
+        sel = band & (on == pol)
+        if sel.sum() < 20:
+            return line
+        k = np.floor(d[sel] + max_width_px).astype(np.int64)
+        hist = np.bincount(k, minlength=int(2 * max_width_px) + 2)
+        win = np.convolve(hist, np.ones(3), mode="same")
+        mode = float(np.argmax(win)) - max_width_px + 0.5
+        pts = xy[sel][np.abs(d[sel] - mode) <= 1.5]
+        if len(pts) < 20:
+            return line
+        mean = pts.mean(axis=0)
+        _, _, vt = np.linalg.svd(pts - mean, full_matrices=False)
+        edges.append(canonical(np.array([np.arctan2(vt[-1, 1], vt[-1, 0]), float(mean @ vt[-1])])))
+    a, b = edges[0], closest_representation(edges[1], edges[0])
+    if abs(a[0] - b[0]) > np.radians(3.0) or not 1.5 <= abs(a[1] - b[1]) <= max_width_px:
+        return line  # not the two edges of one stroke
+    return canonical((a + b) / 2.0)
+
+
+def detect_initial_lines(
+    events: np.ndarray,
+    camera: Camera,
+    n_lines: int,
+    *,
+    window: int = 4000,
+    max_width_px: float = 12.0,
+) -> np.ndarray:
+    """The ``n_lines`` strongest lines of the first ``window`` events (M, 2), for a tracker to
+    start from: the dashboard's candidates (:func:`detect_lines`, a stroke's two edges merged by
+    :func:`merge_stroke_edges`), strongest first, each put on its stroke's centre
+    (:func:`stroke_centre`). Raises ValueError naming how many were found when fewer than asked.
+    """
+    if n_lines < 1:
+        raise ValueError(f"--detect: expected ≥ 1 lines, got {n_lines}")
+    first = events[:window]
+    found = merge_stroke_edges(detect_lines(first, camera, max_lines=max(16, 2 * n_lines))[0])
+    if len(found) < n_lines:
+        raise ValueError(
+            f"--detect {n_lines}: found only {len(found)} lines in the first {len(first)} events"
+        )
+    return np.array(
+        [stroke_centre(first, line, camera, max_width_px=max_width_px) for line in found[:n_lines]]
+    )
 
 
 def refine_line(
@@ -147,7 +280,7 @@ def refine_line(
     line = canonical(np.asarray(line_px, dtype=float))
     if len(events) == 0:
         return line
-    exy = np.column_stack([events["x"] - camera.cx, events["y"] - camera.cy])
+    exy = _events_px(events, camera) - np.array([camera.cx, camera.cy])
     for _ in range(iterations):
         band = np.abs(point_line_distance(exy, line)) <= band_px
         idx = np.flatnonzero(band)
@@ -156,9 +289,7 @@ def refine_line(
         pix = np.unique(events["y"][idx].astype(np.int64) * camera.width + events["x"][idx])
         if len(pix) < min_events:
             break
-        near = np.column_stack(
-            [pix % camera.width - camera.cx, pix // camera.width - camera.cy]
-        ).astype(float)
+        near = _pixels_px(pix, camera) - np.array([camera.cx, camera.cy])
         mean = near.mean(axis=0)
         # the normal is the direction of least spread
         _, _, vt = np.linalg.svd(near - mean, full_matrices=False)
@@ -220,9 +351,8 @@ def detect_near(
     if not (np.isfinite(u) and np.isfinite(v)):
         raise ValueError(f"uv: expected a finite pixel, got {uv!r}")
     click = np.array([u, v])
-    x = events["x"].astype(np.float64)
-    y = events["y"].astype(np.float64)
-    local = events[np.hypot(x - u, y - v) <= radius_px][-local_events:]
+    exy = _events_px(events, camera)
+    local = events[np.hypot(exy[:, 0] - u, exy[:, 1] - v) <= radius_px][-local_events:]
     if len(local) < min_events:
         return None
     key = local["y"].astype(np.int64) * camera.width + local["x"]
@@ -230,8 +360,8 @@ def detect_near(
     # each, so look at the events newest first)
     pix, first = np.unique(key[::-1], return_index=True)
     recency = 1.0 - 0.75 * first / max(len(key) - 1, 1)
-    pts = np.column_stack([pix % camera.width, pix // camera.width]).astype(float)
-    # background-activity filter
+    pts = _pixels_px(pix, camera)
+    # background-activity filter (neighbours on the sensor)
     occ = np.zeros((camera.height + 2, camera.width + 2), dtype=np.uint8)
     occ[pix // camera.width + 1, pix % camera.width + 1] = 1
     nbr = (

@@ -5,8 +5,10 @@ State of line l (arrays indexed by l, allocated by :class:`EventTrackerState`):
 - prototypes P_l: ``proto_u/proto_v`` (pixel) and ``proto_t`` (µs; −1 marks an empty slot);
 - buffer B_l: ``buf_u/buf_v/buf_t`` grouped by the prototype each entry came from (FIFOs);
 - the event Hough space of B_l, kept as the moment sums ``sums[l, :6]`` = (n, Σu, Σv, Σu², Σuv,
-  Σv²) in int64 over integer pixels, so adding and removing an entry is exact (no drift after
-  millions of updates), and the same sums over the OFF events (p = 0) of B_l in ``sums[l, 6:]``;
+  Σv²) in float64 over pixels that are integers or, through a lens's undistortion table,
+  multiples of 1/64 px (:mod:`evtau.geometry.undistort`): every sum is then a dyadic value far
+  inside float64's 53 bits, so adding and removing an entry is exact (no drift after millions of
+  updates); the same sums over the OFF events (p = 0) of B_l in ``sums[l, 6:]``;
 - the polarity of each entry ``buf_p``;
 - the event-by-event line ``line`` (θ, ρ) and whether it is defined, ``valid``.
 
@@ -65,16 +67,16 @@ class EventTrackerState:
 
     def __init__(self, n_lines: int, n_prototypes: int, buffer_size: int, max_per: int) -> None:
         shape = (n_lines, n_prototypes, max_per)
-        self.proto_u = np.zeros((n_lines, n_prototypes), dtype=np.int64)
-        self.proto_v = np.zeros((n_lines, n_prototypes), dtype=np.int64)
+        self.proto_u = np.zeros((n_lines, n_prototypes), dtype=np.float64)
+        self.proto_v = np.zeros((n_lines, n_prototypes), dtype=np.float64)
         self.proto_t = np.full((n_lines, n_prototypes), -1, dtype=np.int64)
-        self.buf_u = np.zeros(shape, dtype=np.int64)
-        self.buf_v = np.zeros(shape, dtype=np.int64)
+        self.buf_u = np.zeros(shape, dtype=np.float64)
+        self.buf_v = np.zeros(shape, dtype=np.float64)
         self.buf_t = np.zeros(shape, dtype=np.int64)
         self.buf_p = np.zeros(shape, dtype=np.int64)
         self.head = np.zeros((n_lines, n_prototypes), dtype=np.int64)
         self.count = np.zeros((n_lines, n_prototypes), dtype=np.int64)
-        self.sums = np.zeros((n_lines, 12), dtype=np.int64)
+        self.sums = np.zeros((n_lines, 12), dtype=np.float64)
         self.line = np.zeros((n_lines, 2), dtype=np.float64)
         self.valid = np.zeros(n_lines, dtype=np.int8)
         self.buffer_size = buffer_size
@@ -99,7 +101,7 @@ class EventTrackerState:
             for j in range(int(self.count[l, k])):
                 i = (int(self.head[l, k]) + j) % m
                 rows.append((self.buf_u[l, k, i], self.buf_v[l, k, i], self.buf_t[l, k, i], k))
-        return np.array(rows, dtype=np.int64).reshape(-1, 4)
+        return np.array(rows, dtype=np.float64).reshape(-1, 4)
 
     def arrays(self) -> tuple[np.ndarray, ...]:
         return (

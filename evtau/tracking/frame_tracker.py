@@ -70,14 +70,19 @@ class FrameTrackerState:
 
 
 @njit(cache=True, nogil=True)
-def frame_pixels(ring_u, ring_v, ring_t, ring_p, fill, t_min, image, cx, cy, pix_x, pix_y, pix_p):
-    """Binary event image of the ring's events from ``t_min`` on: the distinct pixels, centred,
-    with the polarity of each pixel's first event in ``pix_p`` (+1 ON, −1 OFF).
+def frame_pixels(
+    ring_u, ring_v, ring_t, ring_p, fill, t_min, image, undistort, cx, cy, pix_x, pix_y, pix_p
+):
+    """Binary event image of the ring's events from ``t_min`` on: the distinct sensor pixels,
+    at their undistorted positions (``undistort``, :func:`evtau.geometry.undistort.kernel_table`;
+    empty: the sensor pixel itself), centred, with the polarity of each pixel's first event in
+    ``pix_p`` (+1 ON, −1 OFF).
 
     Returns their count.
     """
     n = 0
     h, w = image.shape
+    has_lens = undistort.shape[0] > 0
     for i in range(fill):
         if ring_t[i] < t_min:
             continue
@@ -85,12 +90,20 @@ def frame_pixels(ring_u, ring_v, ring_t, ring_p, fill, t_min, image, cx, cy, pix
         v = ring_v[i]
         if 0 <= u < w and 0 <= v < h and image[v, u] == 0:
             image[v, u] = 1
-            pix_x[n] = u - cx
-            pix_y[n] = v - cy
+            if has_lens:
+                k = v * w + u
+                pix_x[n] = undistort[k, 0] - cx
+                pix_y[n] = undistort[k, 1] - cy
+            else:
+                pix_x[n] = u - cx
+                pix_y[n] = v - cy
             pix_p[n] = 1.0 if ring_p[i] > 0 else -1.0
             n += 1
-    for i in range(n):  # clear the scratch image for the next frame
-        image[int(pix_y[i] + cy + 0.5), int(pix_x[i] + cx + 0.5)] = 0
+    for i in range(fill):  # clear the scratch image for the next frame
+        u = ring_u[i]
+        v = ring_v[i]
+        if 0 <= u < w and 0 <= v < h:
+            image[v, u] = 0
     return n
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from evtau.geometry.camera import Camera
+from evtau.geometry.undistort import undistort_map
 
 __all__ = ["CannyErrors", "canny_errors_px", "lifetime", "segment_distance_px"]
 
@@ -47,17 +48,13 @@ def segment_distance_px(
 ) -> np.ndarray:
     """Mean distance (N,) from points along each segment (N, 2, 2) (sensor px) to its line (N, 2).
 
-    Only the part of a segment inside the sensor counts; NaN for a segment wholly outside.
+    Pixels are undistorted (the tracker's); only the part of a segment the lens puts on the
+    sensor counts; NaN for a segment wholly outside.
     """
     lines, seg = _check_lines_segments(lines_px, segments_px)
     s = np.linspace(0.0, 1.0, n_samples)
     pts = seg[:, None, 0] + s[None, :, None] * (seg[:, None, 1] - seg[:, None, 0])  # (N, M, 2)
-    inside = (
-        (pts[..., 0] >= -0.5)
-        & (pts[..., 0] <= camera.width - 0.5)
-        & (pts[..., 1] >= -0.5)
-        & (pts[..., 1] <= camera.height - 0.5)
-    )
+    inside = camera.in_view(pts)
     d = _line_distance(lines, pts[..., 0] - camera.cx, pts[..., 1] - camera.cy)
     d = np.where(inside, d, np.nan)
     out = np.full(len(lines), np.nan)
@@ -113,6 +110,8 @@ def canny_errors_px(
     v, u = np.nonzero(cv2.Canny(img, canny_low, canny_high))
     if len(u) == 0:
         return CannyErrors(edge, fitted, count)
+    if camera.has_distortion:  # the frame is the sensor's; the lines are undistorted
+        u, v = undistort_map(camera).apply(u, v).T
     x = u - camera.cx
     y = v - camera.cy
     band = hw + near_px

@@ -386,6 +386,7 @@ def process_packet(
     v,
     pol,
     labels,
+    undistort,
     prm,
     x,
     P,
@@ -484,6 +485,8 @@ def process_packet(
     for l in range(n_lines):
         _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
     t_last = -1
+    has_lens = undistort.shape[0] > 0
+    width = image.shape[1]
     for l in range(n_lines):
         health[l, H_PACKET_ACCEPTED] = 0
     for i in range(t.shape[0]):
@@ -492,8 +495,15 @@ def process_packet(
             continue
         ti = t[i]
         t_last = ti
-        ui = np.int64(u[i])
-        vi = np.int64(v[i])
+        xi = np.int64(u[i])
+        yi = np.int64(v[i])
+        if has_lens:  # the sensor pixel's undistorted position (evtau.geometry.undistort)
+            k = yi * width + xi
+            ui = np.float64(undistort[k, 0])
+            vi = np.float64(undistort[k, 1])
+        else:
+            ui = np.float64(xi)
+            vi = np.float64(yi)
         if lab == 1:
             # --- Algorithm 1 -----------------------------------------------------------------
             counters[C_EVENT] += 1
@@ -622,8 +632,8 @@ def process_packet(
             # --- event-frame stream ------------------------------------------------------------
             counters[C_FRAME_EV] += 1
             pos = fcount[0]
-            ring_u[pos] = ui
-            ring_v[pos] = vi
+            ring_u[pos] = xi
+            ring_v[pos] = yi
             ring_t[pos] = ti
             ring_p[pos] = pol[i]
             fcount[0] = pos + 1 if pos + 1 < n_frame else 0
@@ -687,6 +697,7 @@ def process_packet(
                     fcount[1],
                     ti - f_max_age,
                     image,
+                    undistort,
                     cx,
                     cy,
                     pix_x,

@@ -7,7 +7,10 @@ Usage::
     out.lines_px, out.covariances, out.health
 
 Lines are in the tracker's Hough space: pixels centred on the principal point (u − cx, v − cy),
-ρ = x cos θ + y sin θ, canonical θ ∈ [0, π) on output.
+ρ = x cos θ + y sin θ, canonical θ ∈ [0, π) on output. The pixels are undistorted: with a lens
+that has distortion (``camera.distortion``), every event's sensor pixel goes through the camera's
+undistortion table (:mod:`evtau.geometry.undistort`) before Algorithm 1 and the event frames see
+it, so that a straight edge is a straight line.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import numpy as np
 from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.camera import Camera
 from evtau.geometry.lines import as_lines
+from evtau.geometry.undistort import kernel_table
 from evtau.tracking.ekf import canonical_state
 from evtau.tracking.event_tracker import EventTrackerState
 from evtau.tracking.frame_tracker import FrameTrackerState
@@ -231,6 +235,7 @@ class LineTracker:
         self.config = config
         self.ekf_config = ekf if ekf is not None else EkfConfig()
         self.camera = camera
+        self._undistort = kernel_table(camera)
         self._prm = self._params()
         lines = self._check_lines(initial_lines_px)
         self._init_state(lines, self._check_segments(segments_px, lines))
@@ -456,6 +461,7 @@ class LineTracker:
             np.ascontiguousarray(events["y"]),
             np.ascontiguousarray(events["p"]),
             labels,
+            self._undistort,
             self._prm,
             self._x,
             self._P,

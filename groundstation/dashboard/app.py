@@ -31,7 +31,13 @@ import viser.uplot
 
 from evtau.config import ConfigError
 from groundstation.dashboard.frontdoor import FrontDoor, blocked_port, is_ip
-from groundstation.dashboard.overlay import PICKED, clip_line, draw_event_view, event_counts
+from groundstation.dashboard.overlay import (
+    PICKED,
+    clip_line,
+    display_table,
+    draw_event_view,
+    event_counts,
+)
 from groundstation.dashboard.picking import PICK_RADIUS_PX, Screen, pick_line
 from groundstation.dashboard.scene3d import Scene3D
 from groundstation.maneuver import stale_state
@@ -677,7 +683,12 @@ class Dashboard:
         """(H, W, 2) OFF/ON counts of the chosen window of the snapshot's newest events."""
         cam = self.runtime.camera
         return event_counts(
-            snap.recent_events, cam.width, cam.height, self.window_mode, self.window_value
+            snap.recent_events,
+            cam.width,
+            cam.height,
+            self.window_mode,
+            self.window_value,
+            display_table(cam),
         )
 
     def _update(self, snap: Snapshot) -> None:

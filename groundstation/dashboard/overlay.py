@@ -10,9 +10,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from evtau.geometry.camera import Camera
+from evtau.geometry.undistort import undistort_map
+
 __all__ = [
     "SCALE",
     "clip_line",
+    "display_table",
     "draw_event_view",
     "event_counts",
     "event_rgb",
@@ -31,17 +35,37 @@ CANDIDATE = (120, 120, 120)
 PICKED = (0, 170, 220)  # drawn per browser, over the image (dashboard/app.py)
 
 
+def display_table(camera: Camera) -> np.ndarray | None:
+    """The undistortion table the event view places events with, or None without distortion."""
+    return undistort_map(camera).table if camera.has_distortion else None
+
+
 def event_counts(
-    events: np.ndarray, width: int, height: int, mode: str = "count", value: int = 2000
+    events: np.ndarray,
+    width: int,
+    height: int,
+    mode: str = "count",
+    value: int = 2000,
+    undistort: np.ndarray | None = None,
 ) -> np.ndarray:
     """(H, W, 2) OFF/ON counts of the newest events (EVENT_DTYPE, oldest first): the last
-    ``value`` events (``mode`` "count") or those of the last ``value`` ms ("time")."""
+    ``value`` events (``mode`` "count") or those of the last ``value`` ms ("time").
+
+    With ``undistort`` (:func:`display_table`), each event is counted at its undistorted pixel,
+    rounded: the view shows the tracker's pixels, where edges are straight under the tracked
+    lines (what the lens puts beyond the sensor's rectangle, e.g. at a barrel lens's corners, is
+    cut off)."""
     ev = events
     if len(ev) and mode == "count":
         ev = ev[-max(1, int(value)) :]
     elif len(ev):
         ev = ev[ev["t"] > ev["t"][-1] - int(value) * 1000]
-    idx = (ev["y"].astype(np.int64) * width + ev["x"]) * 2 + (ev["p"] > 0)
+    if undistort is None:
+        idx = (ev["y"].astype(np.int64) * width + ev["x"]) * 2 + (ev["p"] > 0)
+    else:
+        uv = np.floor(undistort[ev["y"].astype(np.int64) * width + ev["x"]] + 0.5).astype(np.int64)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+        idx = (uv[ok, 1] * width + uv[ok, 0]) * 2 + (ev["p"][ok] > 0)
     counts = np.bincount(idx, minlength=width * height * 2)
     return counts.reshape(height, width, 2).astype(np.uint16)
 

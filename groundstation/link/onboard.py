@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.dashboard.overlay import event_counts
+from groundstation.dashboard.overlay import display_table, event_counts
 from groundstation.link import codec
 from groundstation.link.session import check_name, key, undeclare_all
 from groundstation.runtime import is_live
@@ -80,6 +80,7 @@ class OnboardLink:
         self.ground_timeout_s = limits.ground_link_timeout_s
         self.ground_lost_action = limits.ground_link_lost
         self.view = ("count", 2000)
+        self._display_table = display_table(runtime.camera)
         self.last_ground: float | None = None
         """``clock()`` of the ground's newest heartbeat (None: no ground seen yet)."""
         self.ground_lost = False
@@ -149,7 +150,10 @@ class OnboardLink:
         """Publish one snapshot: image, lines, new gaps, new messages, then the state."""
         cam = self.runtime.camera
         mode, value = self.view
-        counts = event_counts(snap.recent_events, cam.width, cam.height, mode, value)
+        # the image goes out undistorted, as the ground draws the lines (remote.py)
+        counts = event_counts(
+            snap.recent_events, cam.width, cam.height, mode, value, self._display_table
+        )
         self._put("image", {"seq": snap.seq, "png": codec.png_from_counts(counts)})
         self._put(
             "lines",

@@ -82,11 +82,13 @@ class RemoteRuntime:
         try:
             self.config: Config = build(Config, self.info["config"], {"": f"onboard {name!r}"})
             cam = self.info["camera"]
+            # the vehicle's lens without its distortion: the event images it sends are
+            # undistorted already (onboard.py), so on the ground the camera is its pinhole
+            self.lens_distortion = tuple(float(d) for d in cam["distortion"])
             self.camera = Camera(
                 int(cam["width"]),
                 int(cam["height"]),
                 *(float(cam[k]) for k in ("fx", "fy", "cx", "cy")),
-                tuple(float(d) for d in cam["distortion"]),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise codec.LinkError(f"onboard {name!r} info: {exc}") from None

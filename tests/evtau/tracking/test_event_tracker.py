@@ -63,7 +63,7 @@ def test_buffer_bound_per_prototype_and_total(rng, camera):
     tr.process(ev)
     rows = tr.event_state.buffer_events(0)
     assert len(rows) <= 20
-    assert np.bincount(rows[:, 3]).max() <= 4
+    assert np.bincount(rows[:, 3].astype(int)).max() <= 4
     # the Hough-space sums match the buffer exactly (incremental add/remove never drifts)
     s = tr.event_state.sums[0]
     assert s[0] == len(rows) and s[1] == rows[:, 0].sum() and s[5] == (rows[:, 1] ** 2).sum()
