@@ -254,8 +254,8 @@ def serve(
 
 
 def make_remote_dashboard(
-    endpoint: str,
-    name: str,
+    endpoints: list[str],
+    names: list[str],
     *,
     host: str = "127.0.0.1",
     port: int = 8080,
@@ -263,24 +263,32 @@ def make_remote_dashboard(
     allow_hosts: tuple[str, ...] = (),
     info_timeout_s: float = 30.0,
 ):
-    """Build (not start) the dashboard over the onboard vehicle ``name`` at ``endpoint``
-    (groundstation/link); OSError if it does not answer within ``info_timeout_s``."""
+    """Build (not start) the dashboard over the onboard vehicles ``names``, reached through
+    ``endpoints`` (one Zenoh session connected to them all, groundstation/link); with several,
+    a vehicle list and one selected at a time (dashboard/fleet.py). OSError if a vehicle does
+    not answer within ``info_timeout_s``."""
     from groundstation.dashboard.app import Dashboard
+    from groundstation.dashboard.fleet import Fleet, Member
     from groundstation.link.remote import RemoteRuntime
     from groundstation.link.session import open_session
 
-    session = open_session(connect=[endpoint])
+    if len(set(names)) != len(names):
+        raise ValueError(f"--vehicle: a name given twice in {', '.join(names)}")
+    session = open_session(connect=list(endpoints))
     try:
-        remote = RemoteRuntime(session, name, token=token, info_timeout_s=info_timeout_s)
+        members = {}
+        for name in names:
+            remote = RemoteRuntime(session, name, token=token, info_timeout_s=info_timeout_s)
+            members[name if len(names) > 1 else ""] = Member(
+                remote, remote.patterns, remote.choose_pattern, remote.world
+            )
         dash = Dashboard(
-            remote,
+            None,
             host=host,
             port=port,
             token=token,
             allow_hosts=allow_hosts,
-            patterns=remote.patterns,
-            choose_pattern=remote.choose_pattern,
-            world=remote.world,
+            fleet=Fleet(members),
         )
     except BaseException:
         session.close()
@@ -290,35 +298,39 @@ def make_remote_dashboard(
 
 
 def serve_remote(
-    endpoint: str,
-    name: str,
+    endpoints: list[str],
+    names: list[str],
     *,
     host: str,
     port: int,
     token: str | None = None,
     allow_hosts: tuple[str, ...] = (),
 ) -> int:
-    """The dashboard on the ground for the onboard vehicle ``name`` at ``endpoint``, until
+    """The dashboard on the ground for the onboard vehicles ``names`` at ``endpoints``, until
     interrupted."""
-    print(f"evtau ground station: waiting for onboard {name!r} at {endpoint} …", flush=True)
+    where = ", ".join(endpoints)
+    print(
+        f"evtau ground station: waiting for onboard {', '.join(map(repr, names))} at {where} …",
+        flush=True,
+    )
     try:
         dash = make_remote_dashboard(
-            endpoint, name, host=host, port=port, token=token, allow_hosts=allow_hosts
+            endpoints, names, host=host, port=port, token=token, allow_hosts=allow_hosts
         )
     except (ValueError, OSError) as exc:
         print(f"groundstation: --remote: {exc}", file=sys.stderr)
         return 2
-    remote = dash.runtime
-    remote.start()
+    remotes = [m.runtime for m in dash.fleet.members.values()]
+    for remote in remotes:
+        remote.start()
     dash.start()
-    vehicle = remote.info.get("vehicle", "?")
-    print(
-        f"evtau ground station: {dash.url}  (onboard {name!r} at {endpoint}: {vehicle})", flush=True
-    )
+    vehicles = "; ".join(f"{r.name!r}: {r.info.get('vehicle', '?')}" for r in remotes)
+    print(f"evtau ground station: {dash.url}  (onboard {vehicles} at {where})", flush=True)
     _print_lan_and_token(dash, host)
     _wait_for_signal()
     dash.stop()
-    remote.stop()
+    for remote in remotes:
+        remote.stop()
     dash.session.close()
     return 0
 

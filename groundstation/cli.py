@@ -104,14 +104,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--remote",
         metavar="ENDPOINT",
+        action="append",
         help="the loop runs onboard (groundstation onboard): watch and command the vehicle at "
-        "this Zenoh endpoint, e.g. tcp/192.168.1.20:7447",
+        "this Zenoh endpoint, e.g. tcp/192.168.1.20:7447 (repeat for vehicles on several "
+        "computers)",
     )
     parser.add_argument(
         "--vehicle",
         metavar="NAME",
-        default="evtau",
-        help="with --remote: the onboard vehicle's --name (default evtau)",
+        action="append",
+        help="with --remote: the onboard vehicle's --name (default evtau); repeat for several "
+        "vehicles in one dashboard (a vehicle list, one commanded at a time)",
     )
     parser.add_argument(
         "--record",
@@ -137,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
         token = operator_token(args.token, args.token_file)
     except ValueError as exc:
         parser.error(str(exc))
+    if args.vehicle and not args.remote:
+        parser.error("--vehicle: names an onboard vehicle, with --remote ENDPOINT")
     if args.remote:
         from groundstation.link.session import check_endpoint, check_name
 
@@ -157,14 +162,15 @@ def main(argv: list[str] | None = None) -> int:
                 "onboard …); the dashboard takes the vehicle's configuration from it"
             )
         try:
-            endpoint, name = check_endpoint(args.remote, "--remote"), check_name(args.vehicle)
+            endpoints = [check_endpoint(e, "--remote") for e in args.remote]
+            names = [check_name(n) for n in (args.vehicle or ["evtau"])]
         except ValueError as exc:
             parser.error(str(exc))
         from groundstation.app import serve_remote
 
         return serve_remote(
-            endpoint,
-            name,
+            endpoints,
+            names,
             host=args.host,
             port=args.port,
             token=token,

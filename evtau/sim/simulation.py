@@ -403,13 +403,12 @@ class Simulation:
         return np.concatenate([a + t[:, None] * d, a, b])
 
     def _project(self, T: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        cam = self.camera
+        """Sensor pixels of world points (through the lens) and a mask of those in front."""
         p = (P - T[:3, 3]) @ T[:3, :3]
         z = p[:, 2]
         ok = z > _NEAR_M
         zs = np.where(ok, z, 1.0)
-        uv = np.stack([cam.fx * p[:, 0] / zs + cam.cx, cam.fy * p[:, 1] / zs + cam.cy], 1)
-        return uv, ok
+        return self.camera.pixel_from_normalized(p[:, :2] / zs[:, None]), ok
 
     def _motion_px(self, Ta: np.ndarray, ta_us: int, Tb: np.ndarray, tb_us: int) -> float:
         """Largest image displacement of the feature points between two poses (and times)."""
@@ -417,7 +416,7 @@ class Simulation:
         ub, okb = self._project(Tb, self._feat)
         cam = self.camera
         margin = 20.0
-        inside = oka & okb & (cam.in_view(ua, -margin) | cam.in_view(ub, -margin))
+        inside = oka & okb & (cam.in_image(ua, -margin) | cam.in_image(ub, -margin))
         D = float(np.max(np.hypot(*(ub - ua)[inside].T))) if np.any(inside) else 0.0
         p = self.pattern
         if len(p.objects_m):
@@ -428,7 +427,7 @@ class Simulation:
             ob = np.concatenate([sb[:, 0], sb[:, 1], sb.mean(axis=1)])
             ua, oka = self._project(Ta, oa)
             ub, okb = self._project(Tb, ob)
-            inside = oka & okb & (cam.in_view(ua, -margin) | cam.in_view(ub, -margin))
+            inside = oka & okb & (cam.in_image(ua, -margin) | cam.in_image(ub, -margin))
             if np.any(inside):
                 D = max(D, float(np.max(np.hypot(*(ub - ua)[inside].T))))
         return D

@@ -30,6 +30,7 @@ import viser
 import viser.uplot
 
 from evtau.config import ConfigError
+from groundstation.dashboard.fleet import Fleet, Member, fleet_markdown
 from groundstation.dashboard.frontdoor import FrontDoor, blocked_port, is_ip
 from groundstation.dashboard.overlay import (
     PICKED,
@@ -138,14 +139,19 @@ class _Client:
     """The picks last drawn on this browser's event view (their values)."""
     picks_node: Any = None
     """The scene node (this browser's only) that draws them."""
+    vehicle: str = ""
+    """The vehicle this browser's controls are labelled for (Launch quad2): its commands are
+    refused while that is not the selected one, and its Abort goes to it."""
 
 
 class Dashboard:
-    """The viser application over one :class:`Runtime`."""
+    """The viser application over one :class:`Runtime`, or over a :class:`Fleet` of vehicles
+    (one selected at a time: its view, and every command, see :mod:`groundstation.dashboard.fleet`).
+    """
 
     def __init__(
         self,
-        runtime: Runtime,
+        runtime: Runtime | None,
         *,
         host: str = "127.0.0.1",
         port: int = 8080,
@@ -155,13 +161,16 @@ class Dashboard:
         world: dict[str, Any] | None = None,
         fps: float = 30.0,
         allow_hosts: tuple[str, ...] = (),
+        fleet: Fleet | None = None,
     ) -> None:
-        self.runtime = runtime
+        if fleet is None:
+            fleet = Fleet({"": Member(runtime, patterns or [], choose_pattern, world or {})})
+        self.fleet = fleet
+        self._selection = 0  # bumped at every change of the selected vehicle
+        runtime = fleet.runtime
         self.host, self.port = host, port
         self.require_token = not is_loopback(host)
         self.token = token or (secrets.token_urlsafe(12) if self.require_token else None)
-        self.patterns = patterns or []
-        self.choose_pattern = choose_pattern
         self.fps = fps
         cam = runtime.camera
         self.screen = Screen(
@@ -199,10 +208,59 @@ class Dashboard:
         """``time.monotonic()`` of each event image sent, newest last (see :meth:`delivered_fps`)."""
         self.last_pick: dict[str, Any] = {}
         self._build_shared()
-        self.scene3d = Scene3D(self.server, runtime, world or {})
+        self.scene3d = Scene3D(self.server, runtime, fleet.member.world)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(lambda c: self._clients.pop(c.client_id, None))
         self._thread = threading.Thread(target=self._loop, name="evtau-dashboard", daemon=True)
+
+    # ------------------------------------------------------------------ the selected vehicle
+    @property
+    def runtime(self):
+        """The selected vehicle's runtime: the one shown and commanded."""
+        return self.fleet.runtime
+
+    @property
+    def patterns(self) -> list[str]:
+        return self.fleet.member.patterns
+
+    @property
+    def choose_pattern(self) -> Callable[[str], Future] | None:
+        return self.fleet.member.choose_pattern
+
+    def select_vehicle(self, name: str) -> None:
+        """Show and command ``name`` (ValueError if unknown): the view, plots and messages
+        start over with its own, and every browser's controls are relabelled for it."""
+        with self._lock:  # not while a frame of the previous vehicle is being drawn
+            if not self.fleet.select(name):
+                return
+            self._selection += 1
+            rt = self.runtime
+            self._messages_seen = 0  # the new vehicle's last messages are shown
+            self._log = [f"[info] now showing and commanding {name}"]
+            self.log_md.content = ""
+            self._plot_keys = set()
+            x = np.zeros(2)
+            for plot in (self.rho_plot, self.theta_plot):
+                plot.data = (x, x)
+            self.gap_md.content = ""
+            self._last_state_text = ""
+            self.scene3d.runtime = rt
+            self.scene3d.set_pattern(
+                self.fleet.member.world.get("segments"), self.fleet.member.world.get("colors")
+            )
+            self._view_changed()
+            for c in list(self._clients.values()):
+                c.picked_px.clear()
+                c.pick_note = ""
+                if (dd := c.handles.get("pattern_dd")) is not None and self.patterns:
+                    dd.options = tuple(self.patterns)
+                for key, f in c.fields.items():
+                    f.handle.value = f"{getattr(rt.guidance, key):g}"
+
+    def _labelled_runtime(self, c: _Client):
+        """The runtime of the vehicle ``c``'s controls are labelled for (Abort goes there)."""
+        member = self.fleet.members.get(c.vehicle)
+        return member.runtime if member is not None else self.runtime
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -244,6 +302,25 @@ class Dashboard:
         )
         self.event_node.on_click(self._on_image_click)
         self.status_md = s.gui.add_markdown("**evtau** — starting…", order=0)
+        self.fleet_md = None
+        if len(self.fleet.names) > 1:
+            with s.gui.add_folder("Vehicles", order=3):
+                self.fleet_md = s.gui.add_markdown(fleet_markdown(self.fleet))
+                self.vehicle_dd = s.gui.add_dropdown(
+                    "Command", tuple(self.fleet.names), initial_value=self.fleet.selected
+                )
+
+            @self.vehicle_dd.on_update
+            def _(ev) -> None:
+                name = self.vehicle_dd.value
+                if name == self.fleet.selected:
+                    return
+                c = self._clients.get(ev.client_id) if ev.client_id is not None else None
+                if c is None or not self._guard(c, any_vehicle=True):
+                    self.vehicle_dd.value = self.fleet.selected  # viewers do not choose
+                    return
+                self.select_vehicle(name)
+
         with s.gui.add_folder("Event view", order=5, expand_by_default=False):
             self.window_dd = s.gui.add_dropdown("Window", ("count", "time"), initial_value="count")
             self.window_num = s.gui.add_number("Events / ms", 2000, min=1, max=30000, step=1)
@@ -300,7 +377,7 @@ class Dashboard:
 
     # ------------------------------------------------------------------ per-client controls
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        c = _Client(client, operator=not self.require_token)
+        c = _Client(client, operator=not self.require_token, vehicle=self.fleet.selected)
         self._clients[client.client_id] = c
         g = client.gui
         pos, look, up = self.screen.viewer_pose(np.radians(50.0))
@@ -343,6 +420,7 @@ class Dashboard:
                 )
                 use_pat = g.add_button("Track pattern lines", icon=viser.Icon.GRID_DOTS)
                 c.handles["use_pattern"] = use_pat
+                c.handles["pattern_dd"] = pat
 
                 @use_pat.on_click
                 def _(_) -> None:
@@ -477,8 +555,8 @@ class Dashboard:
 
             @abort.on_click
             def _(_) -> None:
-                if self._guard(c):
-                    self.runtime.abort("operator abort")
+                if self._guard(c, any_vehicle=True):
+                    self._labelled_runtime(c).abort("operator abort")
 
             cmd = g.add_command(
                 "Abort maneuver", hotkey="space", description="zero velocity, then hold"
@@ -486,8 +564,8 @@ class Dashboard:
 
             @cmd.on_trigger
             def _(_) -> None:
-                if self._guard(c):
-                    self.runtime.abort("operator abort (key)")
+                if self._guard(c, any_vehicle=True):
+                    self._labelled_runtime(c).abort("operator abort (key)")
 
         with g.add_folder("Recording", order=35, expand_by_default=False):
             rec_path = g.add_text(
@@ -536,8 +614,8 @@ class Dashboard:
 
             @hold.on_click
             def _(_) -> None:
-                if self._guard(c):
-                    self.runtime.abort("operator hold")
+                if self._guard(c, any_vehicle=True):
+                    self._labelled_runtime(c).abort("operator hold")
 
             @land.on_click
             def _(_) -> None:
@@ -574,8 +652,10 @@ class Dashboard:
         c.handles["abort"].disabled = not c.operator
         c.last_state = ""  # re-evaluate launch on the next frame
 
-    def _guard(self, c: _Client) -> bool:
-        """Server-side check that this browser may command (the UI state is not trusted)."""
+    def _guard(self, c: _Client, *, any_vehicle: bool = False) -> bool:
+        """Server-side check that this browser may command (the UI state is not trusted), and,
+        unless ``any_vehicle``, that its controls are labelled for the selected vehicle (another
+        browser may have just changed it)."""
         if not c.operator:
             c.client.add_notification(
                 "Read-only",
@@ -583,7 +663,17 @@ class Dashboard:
                 color="red",
                 auto_close_seconds=4.0,
             )
-        return c.operator
+            return False
+        if not any_vehicle and c.vehicle != self.fleet.selected:
+            c.client.add_notification(
+                "Vehicle changed",
+                f"the dashboard now commands {self.fleet.selected}, not {c.vehicle}: "
+                "check the controls and press again",
+                color="red",
+                auto_close_seconds=6.0,
+            )
+            return False
+        return True
 
     def _report(self, c: _Client, fut: Future, what: str, note=None) -> None:
         """Tell the operator how a request ended: a refusal as a notification, in Messages
@@ -651,18 +741,23 @@ class Dashboard:
         # as soon as it arrives, at most ``fps`` times a second
         period = 1.0 / self.fps
         seq = -1
+        selection = self._selection
         last_plot = 0.0
         next_t = time.monotonic()
         while not self._stop.is_set():
+            if selection != self._selection:  # another vehicle's snapshots: count anew
+                selection, seq = self._selection, -1
             seq, snap = self.runtime.latest.wait_newer(seq, timeout=0.5)
             next_t += period
             if snap is not None:
                 try:
-                    self._update(snap)
-                    now = time.monotonic()
-                    if now - last_plot > 0.1:
-                        last_plot = now
-                        self._update_plots(snap)
+                    with self._lock:
+                        if selection == self._selection:  # (not a frame of the last vehicle)
+                            self._update(snap)
+                            now = time.monotonic()
+                            if now - last_plot > 0.1:
+                                last_plot = now
+                                self._update_plots(snap)
                 except Exception as exc:  # noqa: BLE001 - the view must not die on one bad frame
                     self._log.append(f"[error] dashboard: {exc!r}")
             delay = next_t - time.monotonic()
@@ -764,9 +859,21 @@ class Dashboard:
             )
         launch_ok = state == "ready" and not snap.onboard_link
         shown = f"{state} {bool(snap.onboard_link)}"
+        selected = self.fleet.selected
+        if self.fleet_md is not None:
+            table = fleet_markdown(self.fleet)
+            if table != self.fleet_md.content:
+                self.fleet_md.content = table
+            if self.vehicle_dd.value != selected:
+                self.vehicle_dd.value = selected
         for c in list(self._clients.values()):
             if not c.ready:
                 continue
+            if c.vehicle != selected or not c.handles["launch"].label.endswith(selected):
+                c.vehicle = selected
+                c.handles["launch"].label = f"Launch {selected}".strip()
+                c.handles["abort"].label = f"Abort {selected} (space)".replace("  ", " ")
+                c.last_state = ""
             if c.last_state != shown:
                 c.last_state = shown
                 c.handles["launch"].disabled = not (launch_ok and c.operator)
