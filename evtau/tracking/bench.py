@@ -52,6 +52,7 @@ __all__ = ["TRUTH_GATE_PX", "main", "run"]
 TRUTH_GATE_PX = 2.0  # a line within this of its true line (mean distance along it) is tracked
 APS_FPS = 30.0
 LINES = (4, 8, 16, 32)
+LENS = "cameras/davis346_example.toml"  # a 4 mm lens, k1 = −0.345 (config/cameras)
 
 
 def _packets(events: np.ndarray, packet_us: int) -> list[np.ndarray]:
@@ -154,6 +155,29 @@ def _linear_fit(xs: tuple[int, ...], ys: list[float]) -> dict[str, float]:
     return {"per_line": float(slope), "intercept": float(intercept), "r2": float(r2)}
 
 
+def _lens(duration_s, event_rate_hz, packet_us, seed, cfg, pinhole) -> dict[str, Any]:
+    """The 4-line tracker through the example DAVIS346 lens (its events bent as the lens bends
+    them, undistorted by the camera's table): the lookup's cost per event, beside the pinhole's
+    of the same run."""
+    from evtau.config import load_config
+    from evtau.geometry.camera import Camera
+
+    lens = Camera.from_config(load_config(None, [f"camera.calibration={LENS}"]).camera)
+    scene = MovingSegments(grid_pattern(4), camera=lens)
+    noise = 0.1 * event_rate_hz
+    ev = scene.events(duration_s, (event_rate_hz - noise) / 4, noise, seed=seed)
+    res = _ours(scene, ev, cfg, packet_us, lambda: None)
+    track = res["track_s"]
+    return {
+        "calibration": LENS,
+        "events_per_s": float(len(ev) / track.sum()),
+        "ns_per_event": float(track.sum() / len(ev) * 1e9),
+        "pinhole_ns_per_event": pinhole["ns_per_event"],
+        "error_px": res["error_px"],
+        "lifetime_truth": res["lifetime_truth"],
+    }
+
+
 def run(
     duration_s: float = 1.0, event_rate_hz: float = 1.2e6, packet_us: int = 1000, seed: int = 0
 ) -> dict[str, Any]:
@@ -212,6 +236,7 @@ def run(
     for name, figs, truth in (("method2", m2, truth2), ("method1", m1, truth1)):
         result.update({f"{name}_{k}": v for k, v in figs.items()})
         result.update({f"{name}_{k}": v for k, v in truth.items()})
+    result["lens"] = _lens(duration_s, event_rate_hz, packet_us, seed, cfg, stages["4"])
     result["ratio_vs_method2"] = mine["events_per_s"] / m2["events_per_s"]
     result["ratio_vs_method1"] = mine["events_per_s"] / m1["events_per_s"]
     result["stages_by_lines"] = stages
@@ -251,6 +276,13 @@ def _text(r: dict[str, Any]) -> str:
     f = r["tracker_cost_fit_ns"]
     rows.append(
         f"  tracker ≈ {f['intercept']:.0f} + {f['per_line']:.1f}·L ns/event (R² = {f['r2']:.3f})"
+    )
+    ln = r["lens"]
+    rows.append(
+        f"through the lens ({ln['calibration']}: events bent by it, undistorted by the table): "
+        f"{ln['ns_per_event']:.0f} ns/event vs {ln['pinhole_ns_per_event']:.0f} pinhole, "
+        f"{ln['events_per_s'] / 1e6:.2f} M events/s, error {ln['error_px']:.2f} px, lifetime "
+        f"{100 * ln['lifetime_truth']:.0f}%"
     )
     return "\n".join(rows)
 

@@ -46,6 +46,9 @@ def grid_pattern(n_lines: int, width: float = 300.0, height: float = 220.0) -> n
 class MovingSegments:
     """Segments (N, 2, 2) in centred px moving by rotation ω t and translation A sin(2π f t + φ).
 
+    Centred px are undistorted: with a camera that has lens distortion, the events land where
+    the lens puts the segments' points on the sensor.
+
     ``pose(t)`` = (angle, shift): segment points p move to R(ω t) p + shift(t).
     """
 
@@ -112,6 +115,10 @@ class MovingSegments:
         q = np.stack([c * p[:, 0] - sn * p[:, 1], sn * p[:, 0] + c * p[:, 1]], axis=-1) + shift
         q += np.asarray(self.center_px)
         uv[line_ev] = q + [cam.cx, cam.cy]
+        if cam.has_distortion:  # the segments are straight in undistorted px: bend them
+            uv[line_ev] = cam.pixel_from_normalized(
+                cam.normalized_from_pixel(q + [cam.cx, cam.cy], undistort=False)
+            )
         uv[~line_ev, 0] = rng.uniform(-0.5, cam.width - 0.5, size=int((~line_ev).sum()))
         uv[~line_ev, 1] = rng.uniform(-0.5, cam.height - 0.5, size=int((~line_ev).sum()))
         uv = np.rint(uv)

@@ -41,6 +41,39 @@ def test_each_method_is_graded_against_the_truth(result):
     assert r["event_to_estimate_p99_ms"] < r["method1_event_to_estimate_p99_ms"]
 
 
+def test_through_the_example_lens_the_tracker_is_as_accurate(result):
+    """Events bent by a real lens (k1 = −0.345) and undistorted by the table: tracked as well
+    as the pinhole's (measured 0.27 vs 0.26 px, both 100 %)."""
+    ln = result["lens"]
+    assert ln["calibration"].endswith("davis346_example.toml")
+    assert ln["error_px"] < 0.5 and ln["lifetime_truth"] >= 0.95, ln
+    assert ln["events_per_s"] > result["recording_events_per_s"]
+
+
+def test_the_synthetic_scene_bends_its_events_through_a_lens():
+    from evtau.config import load_config
+    from evtau.geometry.camera import Camera
+    from evtau.geometry.undistort import undistort_map
+
+    lens = Camera.from_config(load_config(None, [f"camera.calibration={bench.LENS}"]).camera)
+    scene = MovingSegments(grid_pattern(4), camera=lens, omega_rad_s=0.0, amplitude_px=(0, 0))
+    ev = scene.events(0.05, 100_000, 0.0, edge_sigma_px=0.0)
+    uv = undistort_map(lens).apply(ev["x"], ev["y"]) - [lens.cx, lens.cy]
+    raw = np.column_stack([ev["x"], ev["y"]]).astype(float) - [lens.cx, lens.cy]
+    th, rh = scene.lines_at(0)[2]  # a horizontal segment, 55 px above the centre
+    # its events between the vertical segments (x = ±75 px): undistorted, on the straight
+    # segment to the pixel's rounding; at their sensor pixels, bowed by pixels
+    for pts, through in ((uv, True), (raw, False)):
+        mid = np.abs(pts[:, 0]) < 60
+        d = np.abs(pts[:, 0] * np.cos(th) + pts[:, 1] * np.sin(th) - rh)
+        d = d[mid & (d < 12)]
+        assert len(d) > 100
+        if through:
+            assert d.max() < 0.75, d.max()
+        else:
+            assert np.percentile(d, 90) > 1.5, np.percentile(d, 90)
+
+
 def test_per_stage_costs_by_lines(result):
     st = result["stages_by_lines"]
     assert set(st) == {"4", "8", "16", "32"}
