@@ -14,13 +14,16 @@ The image is the log of the linear radiance each pixel integrates (the DVS works
 Only pixels within reach of a stroke are visited (a scanline over the stroke's band), so the cost
 is one pass over the image for the background plus the area of the strokes.
 
-Lens distortion: with a camera that has it (``camera.distortion``), the scene is rendered through
-the pinhole model on a canvas in undistorted pixels that covers the whole sensor's view (for the
-example DAVIS346 calibration, 454 × 339 for the 346 × 260 sensor), and every sensor pixel then
-takes the canvas's radiance at its undistorted position (the camera's undistortion table,
-bilinear in linear radiance, which is what a pixel integrates). Straight edges come out bent as a
-real lens bends them. The footprint of a sensor pixel on the canvas is taken as one canvas pixel
-(a barrel lens's outer pixels see slightly more: their edges are rendered a little too sharp).
+Lens distortion: with a camera that has it (``camera.distortion``), every sensor pixel looks
+along the ray of its undistorted position (the camera's undistortion table). The background is
+traced ray by ray at those positions. The strokes are drawn through the pinhole model on a canvas
+in undistorted pixels that covers the whole sensor's view (for the example DAVIS346 calibration,
+454 × 339 for the 346 × 260 sensor) as their coverage α and premultiplied linear radiance; each
+sensor pixel takes both, bilinearly, at its undistorted position (the "over" operator is linear
+in them, so resampling keeps the composite what a pixel integrates) and lays them over its
+background. Straight edges come out bent as a real lens bends them. The footprint of a sensor
+pixel on the canvas is taken as one canvas pixel (a barrel lens's outer pixels see slightly
+more: their edges are rendered a little too sharp).
 """
 
 from __future__ import annotations
@@ -61,6 +64,48 @@ def make_texture(bg: BackgroundSpec) -> np.ndarray:
     return tex.astype(np.float32)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _ground(tex, mask, s, pa, pb, A0, B0, k, log_base, log_sky):  # pragma: no cover - numba
+    """Log radiance where the ray with parameter ``s`` meets the plane (bilinear texture)."""
+    if s <= 0.0:
+        return log_sky
+    a = (A0 + s * pa) * k
+    b = (B0 + s * pb) * k
+    fa0 = math.floor(a)
+    fb0 = math.floor(b)
+    fa = a - fa0
+    fb = b - fb0
+    ia = int(fa0) & mask
+    ib = int(fb0) & mask
+    ja = (ia + 1) & mask
+    jb = (ib + 1) & mask
+    t = (1.0 - fa) * ((1.0 - fb) * tex[ia, ib] + fb * tex[ia, jb]) + fa * (
+        (1.0 - fb) * tex[ja, ib] + fb * tex[ja, jb]
+    )
+    return log_base + t
+
+
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+def _render_background_through(L, tex, params, uv):  # pragma: no cover - numba
+    """As :func:`_render_background`, each pixel's ray through its undistorted position
+    (``uv`` (H, W, 2): the lens's table, in the params' pinhole pixels)."""
+    H, W = L.shape
+    mask = tex.shape[0] - 1
+    num, n0, nu, nv = params[0], params[1], params[2], params[3]
+    A0, a0, au, av = params[4], params[5], params[6], params[7]
+    B0, b0, bu, bv = params[8], params[9], params[10], params[11]
+    log_base, log_sky, k = params[12], params[13], params[14]
+    for v in range(H):
+        for u in range(W):
+            uu = uv[v, u, 0]
+            vv = uv[v, u, 1]
+            den = n0 + nu * uu + nv * vv
+            s = num / den if den != 0.0 else -1.0
+            pa = a0 + au * uu + av * vv
+            pb = b0 + bu * uu + bv * vv
+            L[v, u] = _ground(tex, mask, s, pa, pb, A0, B0, k, log_base, log_sky)
+
+
 @njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
 def _render_background(L, tex, params):  # pragma: no cover - numba
     """L[v, u] = log radiance of the background plane (or sky) for every pixel.
@@ -81,23 +126,7 @@ def _render_background(L, tex, params):  # pragma: no cover - numba
         pb = b0 + bv * v
         for u in range(W):
             s = num / den if den != 0.0 else -1.0
-            if s <= 0.0:
-                L[v, u] = log_sky
-            else:
-                a = (A0 + s * pa) * k
-                b = (B0 + s * pb) * k
-                fa0 = math.floor(a)
-                fb0 = math.floor(b)
-                fa = a - fa0
-                fb = b - fb0
-                ia = int(fa0) & mask
-                ib = int(fb0) & mask
-                ja = (ia + 1) & mask
-                jb = (ib + 1) & mask
-                t = (1.0 - fa) * ((1.0 - fb) * tex[ia, ib] + fb * tex[ia, jb]) + fa * (
-                    (1.0 - fb) * tex[ja, ib] + fb * tex[ja, jb]
-                )
-                L[v, u] = log_base + t
+            L[v, u] = _ground(tex, mask, s, pa, pb, A0, B0, k, log_base, log_sky)
             den += nu
             pa += au
             pb += bu
@@ -105,8 +134,11 @@ def _render_background(L, tex, params):  # pragma: no cover - numba
 
 @njit(cache=True, nogil=True, inline="always")
 def _cover_pixel(
-    L, u, v, u0, v0, dx, dy, inv_len2, iz0, diz, hw_scale, log_s, lin_s
+    L, C, premult, u, v, u0, v0, dx, dy, inv_len2, iz0, diz, hw_scale, log_s, lin_s
 ):  # pragma: no cover
+    """Composite the stroke over pixel (u, v): into log radiance ``L``, or (``premult``) into
+    the coverage ``L`` and premultiplied linear radiance ``C`` of the strokes alone (the "over"
+    operator, which bilinear resampling preserves)."""
     t = ((u - u0) * dx + (v - v0) * dy) * inv_len2
     if t < 0.0:
         t = 0.0
@@ -122,15 +154,21 @@ def _cover_pixel(
     alpha = hi - lo
     if alpha <= 0.0:
         return
-    if alpha >= 1.0:
+    if alpha > 1.0:
+        alpha = 1.0
+    if premult:
+        C[v, u] = (1.0 - alpha) * C[v, u] + alpha * lin_s
+        L[v, u] = L[v, u] + alpha * (1.0 - L[v, u])
+    elif alpha >= 1.0:
         L[v, u] = log_s
     else:
         L[v, u] = math.log((1.0 - alpha) * math.exp(L[v, u]) + alpha * lin_s)
 
 
 @njit(cache=True, nogil=True)
-def _draw_strokes(L, strokes):  # pragma: no cover - numba
-    """Composite strokes over L. strokes (K, 8): u0, v0, u1, v1, iz0, iz1, hw_scale, log_radiance.
+def _draw_strokes(L, C, premult, strokes):  # pragma: no cover - numba
+    """Composite strokes over L (or, ``premult``, into coverage L and premultiplied radiance C,
+    see :func:`_cover_pixel`). strokes (K, 8): u0, v0, u1, v1, iz0, iz1, hw_scale, log_radiance.
 
     ``hw_scale`` = f · width/2: the half-width in pixels is hw_scale · (1/z) along the segment.
     """
@@ -153,7 +191,9 @@ def _draw_strokes(L, strokes):  # pragma: no cover - numba
         if len2 < 1e-12:
             for v in range(vmin, vmax + 1):
                 for u in range(umin, umax + 1):
-                    _cover_pixel(L, u, v, u0, v0, 0.0, 0.0, 0.0, iz0, 0.0, hws, log_s, lin_s)
+                    _cover_pixel(
+                        L, C, premult, u, v, u0, v0, 0.0, 0.0, 0.0, iz0, 0.0, hws, log_s, lin_s
+                    )
             continue
         inv_len2 = 1.0 / len2
         length = math.sqrt(len2)
@@ -166,7 +206,9 @@ def _draw_strokes(L, strokes):  # pragma: no cover - numba
                 lo = max(int(math.floor(vc - half)), vmin)
                 hi = min(int(math.ceil(vc + half)), vmax)
                 for v in range(lo, hi + 1):
-                    _cover_pixel(L, u, v, u0, v0, dx, dy, inv_len2, iz0, diz, hws, log_s, lin_s)
+                    _cover_pixel(
+                        L, C, premult, u, v, u0, v0, dx, dy, inv_len2, iz0, diz, hws, log_s, lin_s
+                    )
         else:
             half = reach * length / abs(dy)
             slope = dx / dy
@@ -175,7 +217,21 @@ def _draw_strokes(L, strokes):  # pragma: no cover - numba
                 lo = max(int(math.floor(uc - half)), umin)
                 hi = min(int(math.ceil(uc + half)), umax)
                 for u in range(lo, hi + 1):
-                    _cover_pixel(L, u, v, u0, v0, dx, dy, inv_len2, iz0, diz, hws, log_s, lin_s)
+                    _cover_pixel(
+                        L, C, premult, u, v, u0, v0, dx, dy, inv_len2, iz0, diz, hws, log_s, lin_s
+                    )
+
+
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+def _composite(L, A, C):  # pragma: no cover - numba
+    """L ← log((1 − A) e^L + C): the strokes (coverage A, premultiplied radiance C) over the
+    background, at the pixels they cover."""
+    H, W = L.shape
+    for v in range(H):
+        for u in range(W):
+            a = A[v, u]
+            if a > 0.0:
+                L[v, u] = math.log((1.0 - a) * math.exp(L[v, u]) + C[v, u])
 
 
 def project_segments_px(
@@ -224,11 +280,15 @@ class Renderer:
                 camera.cx + ox,
                 camera.cy + oy,
             )
+            self._lens_uv = np.ascontiguousarray(lens.exact + np.float32([ox, oy]))
             self._lens_maps = (
                 np.ascontiguousarray(lens.exact[..., 0] + np.float32(ox)),
                 np.ascontiguousarray(lens.exact[..., 1] + np.float32(oy)),
             )
-            self._canvas = np.empty((self._pinhole.height, self._pinhole.width), np.float32)
+            # the strokes' coverage and premultiplied radiance on the canvas, and on the sensor
+            shape = (self._pinhole.height, self._pinhole.width)
+            self._canvas = (np.zeros(shape, np.float32), np.zeros(shape, np.float32))
+        self._no_canvas = np.zeros((1, 1), np.float32)
         bg = pattern.background
         self.texture = make_texture(bg)
         if contrast_scale != 1.0:
@@ -307,14 +367,24 @@ class Renderer:
         cam = self.camera
         if out is None:
             out = np.empty((cam.height, cam.width), np.float32)
-        target = out if self._lens_maps is None else self._canvas
-        _render_background(target, self.texture, self._background_params(T_world_cam))
-        _draw_strokes(target, self.strokes(T_world_cam, t_s))
-        if self._lens_maps is not None:  # through the lens (module docstring)
-            linear = np.exp(self._canvas)
-            mx, my = self._lens_maps
-            np.log(
-                cv2.remap(linear, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
-                out=out,
-            )
+        params = self._background_params(T_world_cam)
+        strokes = self.strokes(T_world_cam, t_s)
+        if self._lens_maps is None:
+            _render_background(out, self.texture, params)
+            _draw_strokes(out, self._no_canvas, False, strokes)
+            return out
+        # through the lens (module docstring): the background ray by ray at each sensor pixel's
+        # undistorted position; the strokes on the canvas as coverage and premultiplied radiance
+        # (linear in what a pixel integrates), resampled, then laid over it
+        mx, my = self._lens_maps
+        _render_background_through(out, self.texture, params, self._lens_uv)
+        alpha, radiance = self._canvas
+        alpha.fill(0.0)
+        radiance.fill(0.0)
+        _draw_strokes(alpha, radiance, True, strokes)
+        _composite(
+            out,
+            cv2.remap(alpha, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT),
+            cv2.remap(radiance, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT),
+        )
         return out

@@ -143,6 +143,7 @@ class Simulation:
         self._aps_noise = light.aps_noise
         self.t_us = 0
         self._L = np.empty((self.camera.height, self.camera.width), np.float32)
+        self._grid_xy: np.ndarray | None = None
         T0 = self.T_world_cam()
         self.renderer.render(T0, 0.0, self._L)
         self.dvs.reset(self._L)
@@ -384,9 +385,11 @@ class Simulation:
         cam = self.camera
         r = self.renderer
         R, C = T[:3, :3], T[:3, 3]
-        u, v = np.meshgrid(np.linspace(0, cam.width - 1, 5), np.linspace(0, cam.height - 1, 5))
-        xy = cam.normalized_from_pixel(np.stack([u.ravel(), v.ravel()], 1))  # through the lens
-        rays = np.column_stack([xy, np.ones(u.size)]) @ R.T
+        if self._grid_xy is None:  # the grid's rays through the lens, once
+            u, v = np.meshgrid(np.linspace(0, cam.width - 1, 5), np.linspace(0, cam.height - 1, 5))
+            self._grid_xy = cam.normalized_from_pixel(np.stack([u.ravel(), v.ravel()], 1))
+        xy = self._grid_xy
+        rays = np.column_stack([xy, np.ones(len(xy))]) @ R.T
         den = rays @ r.normal
         s = np.divide((r.p0 - C) @ r.normal, den, out=np.full_like(den, -1.0), where=den != 0)
         grid = C + s[s > 0][:, None] * rays[s > 0]
