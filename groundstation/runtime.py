@@ -790,9 +790,11 @@ class Runtime:
             v = saturate(v, 0.0, self.config.limits.max_speed_m_s, 1.0).v_body
         elif bias is not None:
             v = saturate(v + bias, 0.0, self.config.limits.max_speed_m_s, 1.0).v_body
-        self.command = np.array([*v, cmd.yawspeed_deg_s])
-        if not self.commander.command(*self.command):  # aborted meanwhile, from elsewhere
-            self.command = np.zeros(4)
+        command = np.array([*v, cmd.yawspeed_deg_s])
+        with self.commander.lock:  # `command` is what the vehicle was sent, as an abort sees it
+            sent = self.commander.command(*command)
+            self.command = command if sent else np.zeros(4)
+        if not sent:  # aborted meanwhile, from elsewhere
             return
         self._meter.add("commands")
         if self.on_command is not None:
@@ -1195,9 +1197,10 @@ class Runtime:
         may be busy or hung: commander.py). The Future is done at once; its result is Hold's
         Future on the link (a refusal is also logged)."""
         self.log.add("warning", reason)
-        hold = self.commander.abort(reason)
+        with self.commander.lock:  # aborted and the command zero, as one (see _servo)
+            hold = self.commander.abort(reason)
+            self.command = np.zeros(4)
         self.call(lambda: setattr(self, "_pending_start", None))  # the loop learns of it
-        self.command = np.zeros(4)
         return _done(hold)
 
     def vehicle_action(self, name: str, *args: float) -> Future:
@@ -1208,8 +1211,9 @@ class Runtime:
 
         if name in ("land", "hold", "return_to_launch", "kill", "disarm"):
             # safety actions act now, whatever the loop is doing (commander.py)
-            self.command = np.zeros(4)
-            fut = self.commander.abort(f"operator {name}", action=name)
+            with self.commander.lock:
+                fut = self.commander.abort(f"operator {name}", action=name)
+                self.command = np.zeros(4)
             self.call(lambda: setattr(self, "_pending_start", None))
             return _done(fut)
 

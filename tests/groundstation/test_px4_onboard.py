@@ -142,3 +142,6 @@ def test_onboard_on_px4_flies_the_maneuver_commanded_over_the_link(onboard):
     _answer(ground.abort("test: hold"), "hold")
     wait_for(lambda: snap().vehicle.flight_mode == "HOLD", timeout=30, what="HOLD", explain=why)
     assert "wrong or missing operator token" not in proc.output()
+    # landed, over the link: PX4 is left as the next test found it, on the ground
+    _answer(ground.vehicle_action("land"), "land", 30)
+    wait_for(lambda: not snap().vehicle.in_air, timeout=90, what="landed", explain=why)
