@@ -3,7 +3,7 @@
     groundstation [--config FILE] [--set section.key=VALUE]… [--host H] [--port N] [SUBCOMMAND …]
 
 Subcommands: ``maneuver --headless`` (fly one maneuver or a Tg sweep), ``onboard`` (the loop on
-the vehicle's computer; the dashboard then runs with ``--remote ENDPOINT``), ``bench ui``.
+the vehicle's computer; the dashboard then runs with ``--remote ENDPOINT``), ``bench ui``, ``evaluate --out DIR`` (the paper's tables and figures).
 """
 
 from __future__ import annotations
@@ -55,6 +55,10 @@ SUBCOMMANDS = {
     "maneuver": ("groundstation.headless", "fly one maneuver headless (--headless), or a --sweep"),
     "onboard": ("groundstation.onboard", "the loop on the vehicle's computer, no web server"),
     "bench": ("groundstation.bench", "benchmarks: bench ui"),
+    "evaluate": (
+        "groundstation.evaluation.cli",
+        "the paper's evaluation: tables, figures, report.md (--out DIR [--quick])",
+    ),
 }
 
 

@@ -23,7 +23,7 @@ from groundstation.maneuver import ManeuverState
 from groundstation.runtime import Runtime
 from groundstation.vehicles.base import VehicleError
 
-__all__ = ["ManeuverSpec", "fly", "main"]
+__all__ = ["FlightTrace", "ManeuverSpec", "SWEEP_TG_S", "fly", "main", "sweep"]
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,37 @@ class ManeuverSpec:
     hold_s: float = 0.0
     """After done, go on this long (the line hold, or Hold without one) and report how far the
     vehicle wandered from the goal meanwhile (``hold_error_*``, against the truth)."""
+
+
+@dataclass
+class FlightTrace:
+    """One flight as its figures need it (the paper's Fig. 4, 5 and 7), filled by :func:`fly`.
+
+    Positions are NED metres in the truth's frame, sampled every ``TRACE_DT_S`` of the
+    maneuver; gaps are the servo's own (tracked − goal, stacked [θ₁, ρ₁, …], unit focal length,
+    as the paper plots them) with their tau references, every 10 ms."""
+
+    t_s: list[float] = dataclasses.field(default_factory=list)
+    """Seconds since launch of each position sample."""
+    true_position_m: list[np.ndarray] = dataclasses.field(default_factory=list)
+    estimate_position_m: list[np.ndarray] = dataclasses.field(default_factory=list)
+    goal_position_m: np.ndarray | None = None
+    """The goal in the truth's frame (what the pose errors are measured against)."""
+    gap_t_s: np.ndarray | None = None
+    gaps: np.ndarray | None = None
+    """(samples, 2N) the servo's gaps."""
+    ref_gaps: np.ndarray | None = None
+    """(samples, 2N) their references, Eq. (1)–(2)."""
+    main_gap: int = -1
+    """Index of the main ρ gap (the largest at launch)."""
+    goal_lines: np.ndarray | None = None
+    """(N, 2) goal lines, normalized, on the virtual plane."""
+    initial_lines: np.ndarray | None = None
+    """(N, 2) the tracked lines at launch, the same frame."""
+    Tg_s: float = float("nan")
+
+
+TRACE_DT_S = 0.01
 
 
 SELF_REPORTED = ("gap_error_rho_px", "gap_error_theta_deg", "gap_error_rho_px_max", "lifetime")
@@ -96,11 +127,13 @@ def fly(
     oracle: bool = False,
     wall_timeout_s: float = 600.0,
     record: str | None = None,
+    trace: FlightTrace | None = None,
 ) -> dict[str, Any]:
     """Fly one maneuver lockstep on the simulated vehicle; returns the summary dict.
 
     With ``oracle`` the analytic image lines replace the tracker (guidance and vehicle only);
-    with ``record`` the run is recorded to that HDF5 file (groundstation/recorder.py).
+    with ``record`` the run is recorded to that HDF5 file (groundstation/recorder.py); a
+    ``trace`` is filled with the flight's trajectory and gaps.
     """
     from groundstation.vehicles.sim import SimWorld
 
@@ -126,13 +159,40 @@ def fly(
 
         rt.tracker = OracleTracker(world)
     try:
-        return _fly_lockstep(rt, world, spec, wall_timeout_s)
+        return _fly_lockstep(rt, world, spec, wall_timeout_s, trace)
     finally:
         if record:
             rt.stop_recording(wait=True).result()
 
 
-def _fly_lockstep(rt, world, spec: ManeuverSpec, wall_timeout_s: float) -> dict[str, Any]:
+def _trace_sample(trace: FlightTrace, tm: float, world) -> None:
+    if trace.t_s and tm - trace.t_s[-1] < TRACE_DT_S - 1e-9:
+        return
+    trace.t_s.append(float(tm))
+    trace.true_position_m.append(world.true_state().position_ned_m.copy())
+    trace.estimate_position_m.append(world.state().position_ned_m.copy())
+
+
+def _trace_finish(trace: FlightTrace, rt, goal) -> None:
+    from evtau.geometry.lines import canonical
+
+    trace.goal_position_m = np.asarray(goal.position_ned_m, dtype=float).copy()
+    trace.Tg_s = float(rt.guidance.Tg_s)
+    samples = list(rt._gaps)
+    if samples:
+        trace.gap_t_s = np.array([g.t for g in samples])
+        trace.gaps = np.stack([g.gaps for g in samples])
+        trace.ref_gaps = np.stack([g.ref_gaps for g in samples])
+    if rt.servo is not None:
+        trace.main_gap = rt.servo.main_gap
+        goal_lines = np.asarray(rt.servo.goal, dtype=float)
+        trace.goal_lines = goal_lines.copy()
+        trace.initial_lines = canonical(goal_lines + rt.servo.references.gaps0.reshape(-1, 2))
+
+
+def _fly_lockstep(
+    rt, world, spec: ManeuverSpec, wall_timeout_s: float, trace: FlightTrace | None = None
+) -> dict[str, Any]:
     t = world.now()
     dt = rt.packet_s
     wall0 = time.perf_counter()
@@ -169,6 +229,8 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, wall_timeout_s: float) -> dict[
         rt.step(t)
         st = rt.maneuver.state
         tm = rt.maneuver.elapsed(t)
+        if trace is not None and np.isfinite(tm):
+            _trace_sample(trace, tm, world)
         if state_at_tg is None and np.isfinite(tm) and tm >= Tg:
             state_at_tg, truth_at_tg = world.true_state(), world.ground_truth()
         if st in (ManeuverState.DONE, ManeuverState.ABORTED):
@@ -191,6 +253,8 @@ def _fly_lockstep(rt, world, spec: ManeuverSpec, wall_timeout_s: float) -> dict[
             rt.step(t)
             if len(held) < (t - t_hold) / 0.05:
                 held.append(_pose_error(world.true_state(), goal)[0])
+    if trace is not None:
+        _trace_finish(trace, rt, goal)
     f = rt.camera.fx
     out: dict[str, Any] = {"state": rt.maneuver.state.value, "reason": rt.maneuver.reason}
     _gap_figures(out, "", rt.summary.get("gaps_at_tg"), f)
@@ -462,6 +526,73 @@ def _sweep_notes(rows: dict[float, dict[str, Any]]) -> list[str]:
     return notes
 
 
+SWEEP_TG_S = (2.0, 4.0, 6.0, 8.0, 10.0)
+"""The paper's Fig. 6 durations."""
+
+_SWEEP_KEYS = (
+    "pose_error_tg_m",
+    "pose_error_settled_m",
+    "gap_error_rho_px",
+    "gap_error_theta_deg",
+    "true_gap_error_rho_px",
+    "true_gap_error_theta_deg",
+    "peak_speed_m_s",
+    "predicted_arrival_error_m",
+)
+
+
+def sweep(
+    profile,
+    overrides: list[str],
+    spec: ManeuverSpec,
+    runs: int,
+    *,
+    seed0: int = 0,
+    Tgs: tuple[float, ...] = SWEEP_TG_S,
+    oracle: bool = False,
+    connect: str | None = None,
+    takeoff_m: float | None = None,
+    on_row=None,
+) -> dict[float, dict[str, Any]]:
+    """Fig. 6: fly ``runs`` seeds (seed0, seed0 + 1, …) at each Tg; per Tg the means over the
+    done runs (against the truth), the spread of the pose error at Tg, each done run's pose
+    error (``pose_errors_tg_m``), and how many were refused by the preflight or failed.
+
+    ``on_row(Tg, row, rows)`` is called as each Tg's row is complete."""
+    from evtau.config import load_config
+
+    rows: dict[float, dict[str, Any]] = {}
+    for Tg in Tgs:
+        flown = []
+        for i in range(runs):
+            c = load_config(profile, [*overrides, f"guidance.Tg_s={Tg}", f"sim.seed={seed0 + i}"])
+            if connect:  # each run flies back over the pattern first (--takeoff, 2.5 m)
+                r = fly_mavsdk(c, spec, connect, takeoff_m=takeoff_m or 2.5)
+                if "true_pose_error_tg_m" in r:  # SITL: against the truth, not the estimate
+                    r["pose_error_tg_m"] = r["true_pose_error_tg_m"]
+                    r["pose_error_settled_m"] = r["true_pose_error_settled_m"]
+            else:
+                r = fly(c, spec, oracle=oracle)
+            flown.append(r)
+        ok = [r for r in flown if r["state"] == "done" and "pose_error_tg_m" in r]
+        row: dict[str, Any] = {k: _mean([r.get(k, np.nan) for r in ok]) for k in _SWEEP_KEYS}
+        row["pose_errors_tg_m"] = [float(r["pose_error_tg_m"]) for r in ok]
+        row["pose_error_tg_std_m"] = float(np.std(row["pose_errors_tg_m"])) if ok else float("nan")
+        row["runs"] = len(ok)
+        refused = [r["error"] for r in flown if "error" in r]
+        row["refused"] = len(refused)
+        row["failed"] = len(flown) - len(ok) - len(refused)
+        if row["failed"]:
+            failed = [r for r in flown if all(r is not o for o in ok) and "error" not in r]
+            row["failed_reasons"] = sorted({r.get("reason") or "" for r in failed})
+        if refused:  # not launched: the preflight's reason (the same for every seed, mostly)
+            row["refused_reason"] = refused[0]
+        rows[Tg] = row
+        if on_row is not None:
+            on_row(Tg, row, rows)
+    return rows
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="groundstation maneuver", description=__doc__)
     add_common(p)
@@ -550,56 +681,28 @@ def main(argv: list[str]) -> int:
         out = fly(cfg, spec, oracle=args.oracle, record=args.record)
         emit(out, args.json)
         return 0 if out["state"] == "done" else 1
-    from evtau.config import config_dir, load_config
+    from evtau.config import config_dir
 
     profile = args.config
     if profile is None and vehicle_profile(args.connect):
         profile = config_dir() / vehicle_profile(args.connect)
-    rows: dict[float, dict[str, float]] = {}
-    for Tg in (2.0, 4.0, 6.0, 8.0, 10.0):
-        runs = []
-        for i in range(args.runs):
-            c = load_config(
-                profile,
-                [*args.overrides, f"guidance.Tg_s={Tg}", f"sim.seed={cfg.sim.seed + i}"],
-            )
-            if args.connect:  # each run flies back over the pattern first (--takeoff, 2.5 m)
-                r = fly_mavsdk(c, spec, args.connect, takeoff_m=args.takeoff or 2.5)
-                if "true_pose_error_tg_m" in r:  # SITL: against the truth, not the estimate
-                    r["pose_error_tg_m"] = r["true_pose_error_tg_m"]
-                    r["pose_error_settled_m"] = r["true_pose_error_settled_m"]
-                runs.append(r)
-            else:
-                runs.append(fly(c, spec, oracle=args.oracle))
-        ok = [r for r in runs if r["state"] == "done" and "pose_error_tg_m" in r]
-        key = (
-            "pose_error_tg_m",
-            "pose_error_settled_m",
-            "gap_error_rho_px",
-            "gap_error_theta_deg",
-            "true_gap_error_rho_px",
-            "true_gap_error_theta_deg",
-            "peak_speed_m_s",
-            "predicted_arrival_error_m",
-        )
-        row = {k: _mean([r.get(k, np.nan) for r in ok]) for k in key}
-        row["pose_error_tg_std_m"] = (
-            float(np.std([r["pose_error_tg_m"] for r in ok])) if ok else float("nan")
-        )
-        row["runs"] = len(ok)
-        refused = [r["error"] for r in runs if "error" in r]
-        row["refused"] = len(refused)
-        row["failed"] = len(runs) - len(ok) - len(refused)
-        if row["failed"]:
-            failed = [r for r in runs if all(r is not o for o in ok) and "error" not in r]
-            row["failed_reasons"] = sorted({r.get("reason") or "" for r in failed})
-        if refused:  # not launched: the preflight's reason (the same for every seed, mostly)
-            row["refused_reason"] = refused[0]
-        rows[Tg] = row
+
+    def show(Tg: float, row: dict[str, Any], rows: dict[float, dict[str, Any]]) -> None:
         print(
-            _table({Tg: row}).splitlines()[-1] if rows and len(rows) > 1 else _table({Tg: row}),
-            flush=True,
+            _table({Tg: row}).splitlines()[-1] if len(rows) > 1 else _table({Tg: row}), flush=True
         )
+
+    rows = sweep(
+        profile,
+        args.overrides,
+        spec,
+        args.runs,
+        seed0=cfg.sim.seed,
+        oracle=args.oracle,
+        connect=args.connect,
+        takeoff_m=args.takeoff,
+        on_row=show,
+    )
     notes = _sweep_notes(rows)
     emit(
         {str(k): v for k, v in rows.items()},
