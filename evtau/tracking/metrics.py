@@ -107,7 +107,12 @@ def canny_errors_px(
     edge = np.full(n, np.nan)
     fitted = np.full(n, np.nan)
     count = np.zeros(n, dtype=int)
-    v, u = np.nonzero(cv2.Canny(img, canny_low, canny_high))
+    # the frame's contrast stretched to 0-255 and smoothed (5x5, sigma 1.4) before Canny, so one
+    # pair of thresholds finds the strokes' edges in good light and in the dark: a dark DAVIS frame
+    # spans ~3-60 grey levels and raw Canny at 50/150 finds no edge in it; stretched but unsmoothed,
+    # its noise marks a third of the pixels. In good light the result is unchanged (2.27 vs 2.25 px).
+    prepared = cv2.GaussianBlur(cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX), (5, 5), 1.4)
+    v, u = np.nonzero(cv2.Canny(prepared, canny_low, canny_high))
     if len(u) == 0:
         return CannyErrors(edge, fitted, count)
     if camera.has_distortion:  # the frame is the sensor's; the lines are undistorted

@@ -43,6 +43,26 @@ def test_canny_edges_of_a_stroke_are_its_half_width_from_its_centre_line():
     assert ce2.line_px[0] == pytest.approx(2.0, abs=0.6)
 
 
+def test_canny_finds_a_stroke_in_a_dark_noisy_frame():
+    """A dark DAVIS frame spans a few tens of grey levels with noise: the measure stretches and
+    smooths it, so it still finds the stroke's edges (raw Canny at 50/150 finds none)."""
+    import cv2
+
+    rng = np.random.default_rng(3)
+    img = np.full((260, 346), 14.0)
+    img[126:134, 60:290] = 26.0
+    img = np.clip(img + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
+    assert cv2.Canny(img, 50, 150).sum() == 0
+    truth = np.array([[math.pi / 2, 0.0]])
+    seg = np.array([[[60.0, 129.5], [289.0, 129.5]]])
+    ce = canny_errors_px(img, truth, truth, seg, np.array([4.0]), CAM)
+    assert ce.n_pixels[0] > 100
+    assert 3.0 < ce.edge_px[0] < 5.0
+    assert ce.line_px[0] < 0.6
+    off = canny_errors_px(img, [[math.pi / 2, 2.0]], truth, seg, np.array([4.0]), CAM)
+    assert off.line_px[0] == pytest.approx(2.0, abs=0.6)  # a tracked line 2 px off reads 2 px
+
+
 def test_lifetime_counts_wrong_lines_as_lost_and_reports_them():
     tracked = np.array([[1, 1], [1, 0], [1, 1], [1, 1]], bool)
     err = np.array([[0.5, 0.5], [0.5, 9.0], [9.0, 0.5], [0.5, np.nan]])
