@@ -8,6 +8,7 @@ to it over viser's websocket like any operator's. Screenshots of the main states
 from __future__ import annotations
 
 import http.server
+import math
 import os
 import re
 import socket
@@ -29,6 +30,7 @@ if not Path(CHROMIUM).exists():
 
 from evtau.config import load_config  # noqa: E402
 from evtau.geometry.lines import closest_representation, point_line_distance  # noqa: E402
+from evtau.guidance.tau import shortest_tg  # noqa: E402
 from groundstation.app import make_dashboard  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -516,13 +518,19 @@ def test_a_tg_the_vehicle_cannot_fly_keeps_launch_disabled_and_names_one_it_can(
     set_goal_and_wait_ready(page, station)
     before = station.runtime.guidance.Tg_s
     field = page.field("Tg [s]")
+    # a Tg the speed bound allows (10 % above its shortest, so the hover's drift cannot tip it
+    # over) and the vehicle model misses: it reaches the goal from 2.5 m in 2.2-2.4 s, by where
+    # the hover has drifted; a fixed 1 s was refused by the speed bound instead once the pattern,
+    # found in the events, put the goal 1.6 m away (the arrival check then never ran)
+    rt = station.runtime
+    d = float(np.linalg.norm(rt.goal.position_ned_m - rt.vehicle.state().position_ned_m))
+    tg = math.ceil(11 * shortest_tg(d, rt.config.limits.max_speed_m_s, rt.guidance.k)) / 10
+    assert tg < 1.8, (d, tg)
     try:
-        # 1 s: the refitted vehicle reaches the goal from 2.5 m in 2 s (by 1 cm), and at 1.5 s
-        # it was refused or not by where the hover had drifted (two CI runs found it flown)
-        field.fill("1.0")
+        field.fill(f"{tg:.1f}")
         field.press("Enter")
         page.click("Apply parameters")
-        wait_for(lambda: station.runtime.guidance.Tg_s == 1.0, what="Tg = 1 s applied")
+        wait_for(lambda: station.runtime.guidance.Tg_s == tg, what=f"Tg = {tg:.1f} s applied")
         wait_for(
             lambda: "arrival" in why(station) and state(station) == "idle",
             what="the arrival check to fail",
@@ -533,7 +541,7 @@ def test_a_tg_the_vehicle_cannot_fly_keeps_launch_disabled_and_names_one_it_can(
         said = re.compile(r"the shortest Tg it reaches within is (\d+\.\d) s")
         hint = page.page.get_by_text(said)
         hint.first.wait_for(timeout=10000)
-        assert float(said.search(hint.first.inner_text()).group(1)) > 1.0
+        assert float(said.search(hint.first.inner_text()).group(1)) > tg
         assert page.page.get_by_role("button", name="Launch").is_disabled()
         page.shot("07_arrival_refused")
     finally:
