@@ -159,7 +159,10 @@ def preflight_checks(facts: Facts, guidance: GuidanceConfig, limits: LimitsConfi
     else:
         checks.append(Check("peak_speed", False, "distance to the goal unknown"))
     if limits.max_arrival_error_m > 0.0 and np.isfinite(d):
-        checks.append(_arrival_check(facts, limits.max_arrival_error_m))
+        # the runtime predicts the approach only for a maneuver the checks above would fly
+        passed = {c.name: c.ok for c in checks}
+        blocked = [name for name in ("link", "airborne", "peak_speed") if not passed.get(name)]
+        checks.append(_arrival_check(facts, limits.max_arrival_error_m, blocked))
     rot = abs(facts.rotation_to_goal_rad)
     rmax = np.radians(limits.max_goal_rotation_deg)
     checks.append(
@@ -226,9 +229,11 @@ def _realtime_check(facts: Facts, limits: LimitsConfig) -> Check:
     return Check("real_time", ok, detail)
 
 
-def _arrival_check(facts: Facts, tolerance_m: float) -> Check:
+def _arrival_check(facts: Facts, tolerance_m: float, blocked: list[str]) -> Check:
     e = facts.arrival_error_m
     if not np.isfinite(e):
+        if blocked:  # e.g. a Tg the speed bound refuses: say what to fix first, not "yet"
+            return Check("arrival", False, f"predicted once {' and '.join(blocked)} pass")
         return Check("arrival", False, "the vehicle model's approach is not predicted yet")
     detail = (
         f"the vehicle model is up to {100 * e:.1f} cm from the goal at Tg and while it "

@@ -104,6 +104,21 @@ def test_each_failing_check_is_named_with_its_reason(kw, name, words):
     assert not others or name in ("lines",), others
 
 
+def test_an_unpredicted_arrival_names_the_check_to_fix_first():
+    """The runtime predicts the approach only for a Tg the speed bound allows: a refused Tg must
+    not read as "not predicted yet" beside it (the operator would wait for nothing)."""
+    checks = by_name(
+        preflight_checks(
+            facts(distance_to_goal_m=5.0, arrival_error_m=np.nan), CFG.guidance, CFG.limits
+        )
+    )
+    assert not checks["peak_speed"].ok and not checks["arrival"].ok
+    assert checks["arrival"].detail == "predicted once peak_speed pass"
+    grounded = facts(distance_to_goal_m=5.0, arrival_error_m=np.nan, in_air=False)
+    detail = by_name(preflight_checks(grounded, CFG.guidance, CFG.limits))["arrival"].detail
+    assert detail == "predicted once airborne and peak_speed pass"
+
+
 def test_no_arrival_check_when_the_prediction_is_off():
     limits = load_config(overrides=["limits.max_arrival_error_m=0"]).limits
     checks = by_name(preflight_checks(facts(arrival_error_m=np.nan), CFG.guidance, limits))
