@@ -79,18 +79,21 @@ def test_quick_evaluation_figures_are_the_pipelines(quick):
     main = r["fig4"]["panels"]["main_rho"]
     assert abs(main["at_tg"]) < 0.3 * abs(main["at_launch"])
     assert set(r["fig4"]["panels"]) == {"main_rho", "theta", "best_rho", "worst_rho"}
-    assert r["fig5"]["distance_at_tg_m"] < 0.15 and r["fig5"]["start_distance_m"] > 1.0
+    # README: 5.0 cm at Tg on the default maneuver; 3.8-6.7 cm means over Tg (20 runs each)
+    assert r["fig5"]["distance_at_tg_m"] < 0.08 and r["fig5"]["start_distance_m"] > 1.0
     assert r["fig5"]["distance_at_tg_m"] == pytest.approx(s["pose_error_tg_m"], abs=0.02)
     for Tg in ("3", "6"):
         row = r["fig6"]["rows"][Tg]
-        assert row["runs"] == 1 and row["pose_error_tg_m"] < 0.15
+        assert row["runs"] == 1 and row["pose_error_tg_m"] < 0.10
     assert r["fig7"]["flights"]["dark"]["state"] == "done"
-    for light in ("good", "dark"):
-        assert r["tracking"][light]["tracking_error_px"] < 1.0
-        # the paper's measure sits near the stroke's half width (2.6 px), not at the centre line
-        assert 1.5 < r["tracking"][light]["canny_error_px"] < 4.0
-    for t in r["table1"].values():
-        assert 0.8 < t["lifetime_worst"] <= 1.0
+    # README: 0.34 / 0.56 px against the truth; Canny 3.35 / 3.27 px, the strokes' half width
+    # (3.3 px over the descent), not the centre line
+    for light, bound in (("good", 0.5), ("dark", 0.75)):
+        assert r["tracking"][light]["tracking_error_px"] < bound
+        assert 2.8 < r["tracking"][light]["canny_error_px"] < 3.8
+        assert r["tracking"][light]["canny_line_error_px"] < 1.0
+    for t in r["table1"].values():  # README: worst seed of 16 at 92.2 %; this is seed 0
+        assert 0.9 < t["lifetime_worst"] <= 1.0
     t2 = r["table2"]
     assert t2["ratio_vs_method2"] > 1.0
     assert t2["ours"]["error_px"] < t2["method2"]["error_px"] < t2["method1"]["error_px"]
