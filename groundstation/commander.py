@@ -26,6 +26,8 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future
 
+import numpy as np
+
 from groundstation.maneuver import Maneuver
 from groundstation.vehicles.base import MessageLog, Vehicle
 
@@ -52,6 +54,10 @@ class Commander:
         """Held for every maneuver transition and every command sent (the loop takes it too)."""
         self.aborts = 0
         """Safety actions so far: a launch asked before one of them is not started after it."""
+        self.sent = np.zeros(4)
+        """The last velocity command sent (vx, vy, vz m/s body, yaw rate deg/s), zero after a
+        zero or a safety action: what the vehicle was told, whichever thread told it (the
+        watchdog's abort included), for the display and the recorder."""
         self.watchdog_trips = 0
         self._clock = clock
         self._beat = clock()
@@ -67,12 +73,14 @@ class Commander:
             if not self.maneuver.commanding:
                 return False
             self.vehicle.set_velocity_body(vx, vy, vz, yawspeed_deg_s)
+            self.sent = np.array([vx, vy, vz, yawspeed_deg_s], dtype=float)
             return True
 
     def zero(self) -> None:
         """Zero velocity (always allowed)."""
         with self.lock:
             self.vehicle.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+            self.sent = np.zeros(4)
 
     # ---------------------------------------------------------------- safety actions
     def abort(self, reason: str, *, action: str = "hold") -> Future:
@@ -81,6 +89,7 @@ class Commander:
         with self.lock:
             self.aborts += 1
             self.vehicle.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+            self.sent = np.zeros(4)
             self.maneuver.abort(reason)
             fut = getattr(self.vehicle, action)()
 

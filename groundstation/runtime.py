@@ -191,7 +191,6 @@ class Runtime:
         """Where the pattern was found against the estimate (evtau/tracking/locate.py), or None."""
         self.servo: TauServo | None = None
         self.candidates_px = np.zeros((0, 2))
-        self.command = np.zeros(4)
         self._intents: queue.Queue[tuple[Callable[[], Any], Future]] = queue.Queue()
         self._reference_lock = threading.Lock()
         """Held while a reference is being fitted and queued (set_reference), so that a goal
@@ -281,9 +280,14 @@ class Runtime:
         stack = traceback.extract_stack(frame)[-3:]
         return " → ".join(f"{f.filename.rsplit('/', 1)[-1]}:{f.lineno} {f.name}" for f in stack)
 
+    @property
+    def command(self) -> np.ndarray:
+        """The last velocity command sent (vx, vy, vz m/s body, yaw rate deg/s): the commander's,
+        so zero from the moment any thread (an abort, the watchdog, a safety check) zeroed it."""
+        return self.commander.sent
+
     def stop(self, timeout: float = 5.0) -> None:
         if self.maneuver.commanding:  # the link must not go on streaming the last command
-            self.command = np.zeros(4)
             try:
                 self.commander.abort("ground station stopped").result(timeout)
             except Exception as exc:  # noqa: BLE001 - stopping goes on; it is said
@@ -457,7 +461,6 @@ class Runtime:
 
     def _fail_safe(self, reason: str) -> None:
         self.log.add("error", reason)
-        self.command = np.zeros(4)
         with self.commander.lock:
             active = self.maneuver.commanding
             if active:
@@ -493,6 +496,8 @@ class Runtime:
         fault = self._fault(t, state)
         with self.commander.lock:  # an abort from another thread is not undone by this step
             action = self.maneuver.advance(t, fault=fault)
+            if action == Action.STOP:  # stopped and the command zero, as one (see abort)
+                self._finish(t, state)
         # a command at every step, on the newest estimate: the reference moves on between the
         # camera's packets (the loop, not the event source, sets the command rate)
         if action == Action.DONE_COMMAND:
@@ -507,9 +512,6 @@ class Runtime:
                 self.summary["state_end"] = state
             else:
                 self._latency_ms.append((time.perf_counter() - wall_in) * 1e3)
-        elif action == Action.STOP:
-            with self.commander.lock:
-                self._finish(t, state)
         if rec is not None:
             out = self.output if self.tracker is not None and len(events) else None
             rec.add_step(
@@ -791,9 +793,7 @@ class Runtime:
         elif bias is not None:
             v = saturate(v + bias, 0.0, self.config.limits.max_speed_m_s, 1.0).v_body
         command = np.array([*v, cmd.yawspeed_deg_s])
-        with self.commander.lock:  # `command` is what the vehicle was sent, as an abort sees it
-            sent = self.commander.command(*command)
-            self.command = command if sent else np.zeros(4)
+        sent = self.commander.command(*command)  # `self.command` is what it sent
         if not sent:  # aborted meanwhile, from elsewhere
             return
         self._meter.add("commands")
@@ -852,7 +852,6 @@ class Runtime:
             self.maneuver.reset()
 
     def _send_zero(self) -> None:
-        self.command = np.zeros(4)
         self.commander.zero()
 
     def _fut_report(self, fut: Future, what: str) -> Future:
@@ -1197,9 +1196,7 @@ class Runtime:
         may be busy or hung: commander.py). The Future is done at once; its result is Hold's
         Future on the link (a refusal is also logged)."""
         self.log.add("warning", reason)
-        with self.commander.lock:  # aborted and the command zero, as one (see _servo)
-            hold = self.commander.abort(reason)
-            self.command = np.zeros(4)
+        hold = self.commander.abort(reason)  # aborted and the command zero, as one
         self.call(lambda: setattr(self, "_pending_start", None))  # the loop learns of it
         return _done(hold)
 
@@ -1211,9 +1208,7 @@ class Runtime:
 
         if name in ("land", "hold", "return_to_launch", "kill", "disarm"):
             # safety actions act now, whatever the loop is doing (commander.py)
-            with self.commander.lock:
-                fut = self.commander.abort(f"operator {name}", action=name)
-                self.command = np.zeros(4)
+            fut = self.commander.abort(f"operator {name}", action=name)
             self.call(lambda: setattr(self, "_pending_start", None))
             return _done(fut)
 

@@ -103,9 +103,13 @@ def test_a_frozen_loop_mid_maneuver_gets_zero_and_hold_within_the_watchdog():
         rt.launch().result(5)
         wait_for(lambda: rt.maneuver.state.value == "running", "running")
         time.sleep(0.3)
+        assert np.any(rt.command != 0.0)  # descending
         vehicle.zeros.clear()
         source.freeze.set()  # the loop thread stops inside its next read
         wait_for(lambda: vehicle.holds, "Hold from the watchdog", timeout_s=5.0)
+        # the command shown is the command sent, with the loop still frozen (a fresh-clone CI
+        # saw 'aborted' with the last descent command still shown: the watchdog aborted alone)
+        assert np.all(rt.command == 0.0), rt.command
         source.thaw.set()
         wd = rt.config.limits.watchdog_s
         frozen = source.frozen_at
