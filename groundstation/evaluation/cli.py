@@ -65,7 +65,7 @@ def _machine() -> str:
 
 def _budget_text(b: runs.Budget) -> str:
     return (
-        f"{b.clutter_seeds} clutter seeds, {b.track_seeds} descent seeds per light, "
+        f"{b.clutter_seeds} clutter seeds of {b.hover_s:g} s, {b.track_seeds} descent seeds per light, "
         f"{b.sweep_runs} runs per Tg at Tg = {', '.join(f'{t:g}' for t in b.sweep_Tg_s)} s, "
         f"{b.bench_duration_s:g} s benchmark recording"
     )
@@ -200,6 +200,9 @@ def main(argv: list[str] | None = None) -> int:
         help="a few minutes' version (2 clutter seeds, 1 descent per light, 2 runs per Tg)",
     )
     p.add_argument("--seeds", type=int, help="clutter seeds per scene (Table I)")
+    p.add_argument(
+        "--hover", type=float, metavar="S", help="each clutter seed's hover, s (Table I)"
+    )
     p.add_argument("--runs", type=int, help="runs per Tg (Fig. 6)")
     p.add_argument("--tg", type=_tgs, metavar="S,S,…", help="Fig. 6's Tg values, s")
     args = p.parse_args(argv)
@@ -214,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
                 k: v
                 for k, v in (
                     ("clutter_seeds", args.seeds),
+                    ("hover_s", args.hover),
                     ("sweep_runs", args.runs),
                     ("sweep_Tg_s", args.tg),
                 )

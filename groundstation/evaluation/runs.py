@@ -54,7 +54,9 @@ class Budget:
     """How much of each experiment to run."""
 
     clutter_seeds: int = 16
-    """Table I: seeds 0…N−1 of each clutter scene (a 5 s hover each)."""
+    """Table I: seeds 0…N−1 of each clutter scene."""
+    hover_s: float = 5.0
+    """Table I: each seed's hover in the clutter, s (the paper's sequences: 15.5–35 s)."""
     track_seeds: int = 4
     """The descent tracked in good and dark light (Fig. 7's tracking figures): seeds per light."""
     sweep_runs: int = 20
@@ -69,6 +71,8 @@ class Budget:
                 raise ValueError(f"{name}: expected ≥ 1, got {getattr(self, name)}")
         if not self.sweep_Tg_s or not all(t > 0 for t in self.sweep_Tg_s):
             raise ValueError(f"sweep Tg: expected durations > 0 s, got {self.sweep_Tg_s}")
+        if not self.hover_s > 0:
+            raise ValueError(f"hover: expected > 0 s, got {self.hover_s}")
         if not self.bench_duration_s > 0:
             raise ValueError(f"bench duration: expected > 0 s, got {self.bench_duration_s}")
 
@@ -91,6 +95,7 @@ def clutter_lifetimes(budget: Budget, config: str | None, overrides: list[str]) 
             r = run_sim(
                 scene,
                 "good",
+                budget.hover_s,
                 config_path=config,
                 overrides=(*overrides, f"sim.seed={seed}"),
                 canny=False,

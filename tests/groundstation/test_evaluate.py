@@ -18,7 +18,8 @@ FIGURES = ("fig4_gaps.png", "fig5_trajectory.png", "fig6_sweep.png", "fig7_light
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("evaluate")
     rc = cli.main(
-        ["--quick", "--seeds", "1", "--runs", "1", "--tg", "3,6", "--out", str(out), "--json"]
+        ["--quick", "--seeds", "1", "--hover", "2", "--runs", "1", "--tg", "3,6"]
+        + ["--out", str(out), "--json"]
     )
     return rc, out, json.loads((out / "results.json").read_text(encoding="utf-8"))
 
@@ -40,6 +41,8 @@ def test_quick_evaluation_writes_every_artefact(quick):
         "fig7": FIGURES[3],
     }
     assert r["meta"]["budget"]["clutter_seeds"] == 1 and r["meta"]["budget"]["sweep_runs"] == 1
+    assert r["meta"]["budget"]["hover_s"] == 2.0
+    assert all(t["duration_s"] == 2.0 for t in r["table1"].values())
     assert r["meta"]["commit"]
 
 
@@ -120,6 +123,7 @@ def test_a_failed_part_is_reported_and_the_rest_still_written(tmp_path, monkeypa
     [
         (["--tg", "0,2"], "--tg"),
         (["--seeds", "0"], "clutter_seeds"),
+        (["--hover", "0"], "hover"),
         (["--set", "guidance.Tg_s=-1"], "Tg_s"),
         (["--config", "/nonexistent.toml"], "/nonexistent.toml"),
     ],

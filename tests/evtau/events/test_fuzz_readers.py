@@ -4,7 +4,7 @@ proportional to its size and memory bounded by it, never a hang or a traceback (
 Each format's cases run in a child process (fuzz_cases.py) watched from here: a case that does not
 end is killed and its file named, which no timeout inside the process could do for a hang in C
 code (dv-processing's AEDAT4 decoder hung so on 5 changed bytes). ``EVTAU_FUZZ_EXAMPLES`` sets the
-cases per format: 1000 by default (a few seconds each); for a long run, e.g.::
+cases per format: 1000 by default (a few seconds each; ROS bags 300); for a long run, e.g.::
 
     EVTAU_FUZZ_EXAMPLES=20000 .venv/bin/python -m pytest tests/evtau/events/test_fuzz_readers.py
 """
@@ -29,6 +29,17 @@ from fuzz_cases import memory_bound, time_bound_s
 from evtau.events import write_events
 
 EXAMPLES = int(os.environ.get("EVTAU_FUZZ_EXAMPLES", "1000"))
+SLOW_EXAMPLES = {"bag": 300}
+"""Default cases where one takes far longer: a ROS bag case ~65 ms (rosbags parses in Python),
+1000 of them 65-120 s of CI; ``EVTAU_FUZZ_EXAMPLES`` sets every format's."""
+
+
+def examples(fmt: str) -> int:
+    if "EVTAU_FUZZ_EXAMPLES" in os.environ:
+        return EXAMPLES
+    return SLOW_EXAMPLES.get(fmt, EXAMPLES)
+
+
 CHILD = Path(__file__).with_name("fuzz_cases.py")
 
 
@@ -199,8 +210,9 @@ FORMATS = ["npz", "h5", "npy", "txt", "aedat4", "bag"]
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_every_damaged_file_is_read_or_refused_in_bounded_time_and_memory(tmp_path, fmt):
     seed_dir = seeds(fmt, tmp_path / "seeds")
-    cases = run_cases(seed_dir, tmp_path / "cases", EXAMPLES)
-    assert len(cases) == EXAMPLES
+    n = examples(fmt)
+    cases = run_cases(seed_dir, tmp_path / "cases", n)
+    assert len(cases) == n
     crashes = [c for c in cases if c["outcome"] == "crash"]
     assert not crashes, "\n".join(f"{c['seed']}: {c['msg']}" for c in crashes[:5])
     slow = [c for c in cases if c["cpu_s"] > time_bound_s(c["size"])]
@@ -209,6 +221,6 @@ def test_every_damaged_file_is_read_or_refused_in_bounded_time_and_memory(tmp_pa
     assert not fat, [(c["seed"], c["size"], c["peak"], c["msg"][:100]) for c in fat[:5]]
     # teeth: the mutations did damage files, and undamaged ones were read
     outcomes = collections.Counter(c["outcome"] for c in cases)
-    assert outcomes["error"] >= EXAMPLES // 10 and outcomes["read"] >= 1, outcomes
+    assert outcomes["error"] >= n // 10 and outcomes["read"] >= 1, outcomes
     # every refusal is one line naming the file
     assert all("\n" not in c["msg"] and "Traceback" not in c["msg"] for c in cases)
