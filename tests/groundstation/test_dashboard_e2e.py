@@ -183,7 +183,9 @@ def test_page_loads_without_console_errors_and_the_event_image_updates(page, sta
     clip = {"x": 350, "y": 220, "width": 600, "height": 420}
     first = page.page.screenshot(clip=clip)
     changed = False
-    for _ in range(20):  # (a browser on a loaded machine can skip a few seconds of repaints)
+    # a browser on a loaded machine can skip seconds of repaints (a fresh-clone CI saw none for
+    # 8 s while the station sent its frames): 20 s before it counts as frozen
+    for _ in range(50):
         time.sleep(0.4)
         if page.page.screenshot(clip=clip) != first:
             changed = True
