@@ -25,6 +25,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
+from evtau._cli import _default as _json_default
 from evtau._cli import add_common, fail
 from groundstation.evaluation import figures, runs
 from groundstation.evaluation.report import report_markdown
@@ -69,16 +70,6 @@ def _budget_text(b: runs.Budget) -> str:
         f"{b.sweep_runs} runs per Tg at Tg = {', '.join(f'{t:g}' for t in b.sweep_Tg_s)} s, "
         f"{b.bench_duration_s:g} s benchmark recording"
     )
-
-
-def _json_default(o: Any) -> Any:
-    import numpy as np
-
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def _camera(config: str | None, overrides: list[str]) -> tuple[float, float, int, int]:
