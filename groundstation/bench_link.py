@@ -9,12 +9,15 @@ half of a dashboard; the several-vehicle dashboard itself is not built) and send
 intent every 100 ms (``set_guidance`` with its current Tg: token-checked, executed by the loop,
 answered).
 
-Each onboard process measures, in two phases of one run (the link publishing, then paused), the
-mean wall time of its loop's steps: ``link_cost_fraction`` is with / without − 1, the mean over
-the vehicles — what the link's thread adds to a step (the GIL it takes, the caches it shares).
-``cpu_cost_fraction`` is the same for the process's CPU seconds per second (``process_time``,
-all its threads, Zenoh's included): what the link costs the companion computer. Latencies use
-the wall clock of this one computer on both ends.
+Each onboard process first publishes for ``--seconds`` while the ground measures latencies and
+bytes. Then it measures the mean wall time of its loop's steps in ``PAIRS`` pairs of ``BLOCK_S``
+blocks, the link publishing and paused, alternating which comes first: ``link_cost_fraction`` is
+the median over the pairs of with / without − 1 (the mean over the vehicles), with the pairs'
+quartiles beside it — what the link's thread adds to a step (the GIL it takes, the caches it
+shares), and how much of that the machine's own noise could be. ``cpu_cost_fraction`` is the same
+for the process's CPU seconds per second (``process_time``, all its threads, Zenoh's included):
+what the link costs the companion computer. Latencies use the wall clock of this one computer on
+both ends.
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ from evtau._cli import add_common, emit, load_from_args
 __all__ = ["main"]
 
 EVENTS_PER_LINE_HZ = 30_000.0
+PAIRS = 20
+BLOCK_S = 0.5
+"""The step cost is measured in ``PAIRS`` pairs of ``BLOCK_S`` blocks, link on and paused."""
 
 
 def _light_world(config):
@@ -102,20 +108,21 @@ def run_light_onboard(config, endpoint: str, name: str, phase_s: float) -> dict:
         time.sleep(0.05)
     time.sleep(1.0)
     out: dict = {"name": name}
-    for phase, paused in (("with", False), ("without", True)):
-        link.paused = paused
-        rt.step_times_s.clear()
-        steps0, pub0, n0 = rt.steps, link.publish_s, link.published
-        bytes0 = sum(link.bytes_sent.values())
-        c0, w0 = time.process_time(), time.monotonic()
-        time.sleep(phase_s)
-        c1, w1 = time.process_time(), time.monotonic()
-        out[f"cpu_per_s_{phase}"] = (c1 - c0) / (w1 - w0)
-        out[f"steps_per_s_{phase}"] = (rt.steps - steps0) / (w1 - w0)
-        out[f"step_ms_{phase}"] = 1e3 * float(np.mean(rt.step_times_s))
-        out[f"publish_s_per_s_{phase}"] = (link.publish_s - pub0) / (w1 - w0)
-        out[f"snapshots_per_s_{phase}"] = (link.published - n0) / (w1 - w0)
-        out[f"bytes_per_s_{phase}"] = (sum(link.bytes_sent.values()) - bytes0) / (w1 - w0)
+    # the ground's phase: the link publishing while the ground measures latencies and bytes
+    out.update(_measure(rt, link, phase_s, paused=False, prefix="ground_"))
+    time.sleep(1.0)  # the ground swaps its dashboards for sinks (bench_link)
+    # the step cost: with and without in alternating blocks (ABBA…), so that the machine's
+    # drifts (another process, the CPU's clock) fall on both alike; one long block of each
+    # measured anything from 0 % to 17 % for the same code on this machine
+    blocks: list[dict] = []
+    for i in range(PAIRS):
+        order = (False, True) if i % 2 == 0 else (True, False)
+        pair = {}
+        for paused in order:
+            pair["without" if paused else "with"] = _measure(rt, link, BLOCK_S, paused=paused)
+        blocks.append(pair)
+    link.paused = False
+    out["blocks"] = blocks
     delays = np.array(link.intent_delay_ms)
     out["intent_delays_ms"] = delays.tolist()
     out["bytes_sent"] = dict(link.bytes_sent)
@@ -123,6 +130,69 @@ def run_light_onboard(config, endpoint: str, name: str, phase_s: float) -> dict:
     rt.stop()
     session.close()
     return out
+
+
+class _Sink:
+    """The least a ground can be: subscribed to each vehicle's messages, dropping them, and
+    sending the heartbeat (an onboard side without one holds and says the ground is lost)."""
+
+    def __init__(self, session, vehicles: int) -> None:
+        from groundstation.link import codec
+        from groundstation.link.session import key
+
+        self.received = 0
+        self._decl = [
+            session.declare_subscriber(f"evtau/v{i}/*", self._on_sample) for i in range(vehicles)
+        ]
+        beats = [session.declare_publisher(key(f"v{i}", "ground")) for i in range(vehicles)]
+        self._decl += beats
+        self._stop = threading.Event()
+
+        def beat() -> None:
+            while not self._stop.wait(0.1):
+                for b in beats:
+                    b.put(codec.encode({"wall": time.time()}))
+
+        self._thread = threading.Thread(target=beat, daemon=True)
+
+    def _on_sample(self, sample) -> None:
+        self.received += 1
+
+    def __enter__(self) -> _Sink:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        from groundstation.link.session import undeclare_all
+
+        self._stop.set()
+        self._thread.join(2.0)
+        undeclare_all(self._decl)
+
+
+def _measure(rt, link, seconds: float, *, paused: bool, prefix: str = "") -> dict:
+    """The loop's and the link's figures over ``seconds`` with the link publishing or paused."""
+    link.paused = paused
+    time.sleep(0.05)  # a publish under way finishes
+    rt.step_times_s.clear()
+    steps0, pub0, n0 = rt.steps, link.publish_s, link.published
+    bytes0 = sum(link.bytes_sent.values())
+    c0, w0 = time.process_time(), time.monotonic()
+    time.sleep(seconds)
+    c1, w1 = time.process_time(), time.monotonic()
+    dt = w1 - w0
+    return {
+        f"{prefix}cpu_per_s": (c1 - c0) / dt,
+        f"{prefix}steps_per_s": (rt.steps - steps0) / dt,
+        f"{prefix}step_ms": 1e3 * float(np.mean(rt.step_times_s)),
+        f"{prefix}publish_s_per_s": (link.publish_s - pub0) / dt,
+        f"{prefix}snapshots_per_s": (link.published - n0) / dt,
+        f"{prefix}bytes_per_s": (sum(link.bytes_sent.values()) - bytes0) / dt,
+    }
+
+
+def _pair_costs(blocks: list[dict], what: str) -> np.ndarray:
+    return np.array([b["with"][what] / b["without"][what] - 1.0 for b in blocks])
 
 
 def bench_link(config, vehicles: int, phase_s: float) -> dict:
@@ -186,12 +256,12 @@ def bench_link(config, vehicles: int, phase_s: float) -> dict:
             for k, v in r.bytes_received.items():
                 per_kind[k] = per_kind.get(k, 0.0) + v
         stop.set()
-        results = []
-        for p in procs:
-            line = p.stdout.readline()
-            results.append(json.loads(line))
         for r in remotes:
             r.stop()
+        # the step cost's blocks: the ground only receives (no decoding), so that on this one
+        # machine its work does not take the onboard loop's cores in the "with" blocks alone
+        with _Sink(session, vehicles):
+            results = [json.loads(p.stdout.readline()) for p in procs]
         session.close()
     finally:
         for p in procs:
@@ -199,23 +269,35 @@ def bench_link(config, vehicles: int, phase_s: float) -> dict:
                 p.terminate()
                 p.wait(10)
     delays = np.concatenate([np.array(r["intent_delays_ms"]) for r in results])
-    cost = [r["step_ms_with"] / r["step_ms_without"] - 1.0 for r in results]
-    cpu_cost = [
-        (r["cpu_per_s_with"] - r["cpu_per_s_without"]) / r["cpu_per_s_without"] for r in results
-    ]
+    # per vehicle, the median over its pairs of blocks; then the mean over the vehicles
+    pairs = [_pair_costs(r["blocks"], "step_ms") for r in results]
+    cost = [float(np.median(c)) for c in pairs]
+    every = np.concatenate(pairs)
+    cpu_cost = [float(np.median(_pair_costs(r["blocks"], "cpu_per_s"))) for r in results]
+
+    def block_mean(what: str, side: str) -> float:
+        return float(np.mean([b[side][what] for r in results for b in r["blocks"]]))
+
     return {
         "vehicles": vehicles,
         "link_cost_fraction": float(np.mean(cost)),
         "link_cost_fraction_each": cost,
-        "step_ms_with_link": float(np.mean([r["step_ms_with"] for r in results])),
-        "step_ms_without_link": float(np.mean([r["step_ms_without"] for r in results])),
+        # the spread of the pairs (the machine's noise at this block length)
+        "link_cost_fraction_p25_p75": [
+            float(np.percentile(every, 25)),
+            float(np.percentile(every, 75)),
+        ],
+        "pairs": int(len(every)),
+        "block_s": BLOCK_S,
+        "step_ms_with_link": block_mean("step_ms", "with"),
+        "step_ms_without_link": block_mean("step_ms", "without"),
         "cpu_cost_fraction": float(np.mean(cpu_cost)),
-        "onboard_cpu_per_s_with_link": float(np.mean([r["cpu_per_s_with"] for r in results])),
-        "onboard_cpu_per_s_without_link": float(np.mean([r["cpu_per_s_without"] for r in results])),
-        "onboard_steps_per_s": float(np.mean([r["steps_per_s_with"] for r in results])),
-        "publish_cpu_s_per_s": float(np.mean([r["publish_s_per_s_with"] for r in results])),
-        "snapshots_per_s": float(np.mean([r["snapshots_per_s_with"] for r in results])),
-        "bytes_per_s_per_vehicle": float(np.mean([r["bytes_per_s_with"] for r in results])),
+        "onboard_cpu_per_s_with_link": block_mean("cpu_per_s", "with"),
+        "onboard_cpu_per_s_without_link": block_mean("cpu_per_s", "without"),
+        "onboard_steps_per_s": float(np.mean([r["ground_steps_per_s"] for r in results])),
+        "publish_cpu_s_per_s": float(np.mean([r["ground_publish_s_per_s"] for r in results])),
+        "snapshots_per_s": float(np.mean([r["ground_snapshots_per_s"] for r in results])),
+        "bytes_per_s_per_vehicle": float(np.mean([r["ground_bytes_per_s"] for r in results])),
         "bytes_per_s_received_per_vehicle": float(np.mean(np.array(b1) - np.array(b0)) / dt),
         "bytes_per_s_by_message": {k: v / vehicles / dt for k, v in per_kind.items()},
         "intent_latency_p50_ms": float(np.percentile(delays, 50)) if len(delays) else None,
@@ -244,10 +326,12 @@ def main(argv: list[str]) -> int:
     runs = [bench_link(cfg, n, args.seconds) for n in (args.vehicles or [1, 4])]
     lines = []
     for r in runs:
+        lo, hi = r["link_cost_fraction_p25_p75"]
         lines.append(
             f"{r['vehicles']} vehicle(s): the link adds {100 * r['link_cost_fraction']:.1f} % to "
-            f"an onboard step ({r['step_ms_without_link']:.3f} → {r['step_ms_with_link']:.3f} ms; "
-            f"target ≤ 5 %) and {100 * r['cpu_cost_fraction']:.0f} % to its CPU; {r['bytes_per_s_per_vehicle'] / 1e3:.0f} kB/s "
+            f"an onboard step (median of {r['pairs']} pairs of {r['block_s']:g} s blocks, "
+            f"quartiles {100 * lo:.1f} / {100 * hi:.1f} %; {r['step_ms_without_link']:.3f} → "
+            f"{r['step_ms_with_link']:.3f} ms; target ≤ 5 %) and {100 * r['cpu_cost_fraction']:.0f} % to its CPU; {r['bytes_per_s_per_vehicle'] / 1e3:.0f} kB/s "
             f"per vehicle at {r['snapshots_per_s']:.0f} snapshots/s (target ≤ 250); intent "
             f"latency p50/p99 {r['intent_latency_p50_ms']:.1f}/{r['intent_latency_p99_ms']:.1f} ms "
             f"(target p99 < 50); snapshot latency p50/p99 {r['snapshot_latency_p50_ms']:.1f}/"

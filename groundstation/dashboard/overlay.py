@@ -19,6 +19,7 @@ __all__ = [
     "display_table",
     "draw_event_view",
     "event_counts",
+    "event_keys",
     "event_rgb",
     "noise_filter",
     "pixel_from_view",
@@ -55,19 +56,31 @@ def event_counts(
     rounded: the view shows the tracker's pixels, where edges are straight under the tracked
     lines (what the lens puts beyond the sensor's rectangle, e.g. at a barrel lens's corners, is
     cut off)."""
+    idx = event_keys(events, width, height, mode, value, undistort)
+    counts = np.bincount(idx, minlength=width * height * 2)
+    return counts.reshape(height, width, 2).astype(np.uint16)
+
+
+def event_keys(
+    events: np.ndarray,
+    width: int,
+    height: int,
+    mode: str = "count",
+    value: int = 2000,
+    undistort: np.ndarray | None = None,
+) -> np.ndarray:
+    """The events :func:`event_counts` counts, each as its flat index into the (H, W, 2) image:
+    ``(v · W + u) · 2 + (ON)`` (int64, one per event, repeats kept)."""
     ev = events
     if len(ev) and mode == "count":
         ev = ev[-max(1, int(value)) :]
     elif len(ev):
         ev = ev[ev["t"] > ev["t"][-1] - int(value) * 1000]
     if undistort is None:
-        idx = (ev["y"].astype(np.int64) * width + ev["x"]) * 2 + (ev["p"] > 0)
-    else:
-        uv = np.floor(undistort[ev["y"].astype(np.int64) * width + ev["x"]] + 0.5).astype(np.int64)
-        ok = (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
-        idx = (uv[ok, 1] * width + uv[ok, 0]) * 2 + (ev["p"][ok] > 0)
-    counts = np.bincount(idx, minlength=width * height * 2)
-    return counts.reshape(height, width, 2).astype(np.uint16)
+        return (ev["y"].astype(np.int64) * width + ev["x"]) * 2 + (ev["p"] > 0)
+    uv = np.floor(undistort[ev["y"].astype(np.int64) * width + ev["x"]] + 0.5).astype(np.int64)
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+    return (uv[ok, 1] * width + uv[ok, 0]) * 2 + (ev["p"][ok] > 0)
 
 
 def noise_filter(counts: np.ndarray) -> np.ndarray:

@@ -37,6 +37,7 @@ __all__ = [
     "encode",
     "events_from_counts",
     "png_from_counts",
+    "png_from_keys",
     "rates_from_wire",
     "state_from_wire",
     "wire_from_array",
@@ -86,7 +87,28 @@ def array_from_wire(w: Any, where: str) -> np.ndarray | None:
 def png_from_counts(counts: np.ndarray) -> bytes:
     """(H, W, 2) OFF/ON counts → PNG of one byte per pixel (OFF + 4·ON, each saturated at 3)."""
     c = np.minimum(counts, 3).astype(np.uint8)
-    ok, buf = cv2.imencode(".png", c[..., 0] | (c[..., 1] << 2), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    return _png(c[..., 0] | (c[..., 1] << 2))
+
+
+def png_from_keys(keys: np.ndarray, shape: tuple[int, int]) -> bytes:
+    """The same PNG as :func:`png_from_counts` from the events' flat (H, W, 2) indices
+    (overlay.event_keys), without the full count image: the work is in the events (a few
+    thousand), not the 180 k counts, so the link's thread holds the GIL ~20 µs here where the
+    count image's passes held it ~0.3 ms a snapshot (the loop's steps wait for the GIL)."""
+    packed = np.zeros(shape[0] * shape[1], np.uint8)
+    if len(keys):
+        key, n = np.unique(keys, return_counts=True)
+        sat = np.minimum(n, 3).astype(np.uint8)
+        on = (key & 1).astype(bool)
+        packed[key[~on] >> 1] = sat[~on]  # each pixel once per polarity: plain assignment
+        pix = key[on] >> 1
+        packed[pix] |= sat[on] << 2
+    return _png(packed.reshape(shape))
+
+
+def _png(img: np.ndarray) -> bytes:
+    # OpenCV encodes with the GIL released
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
         raise RuntimeError("PNG encoding of the event image failed")
     return buf.tobytes()

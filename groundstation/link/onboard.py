@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.dashboard.overlay import display_table, event_counts
+from groundstation.dashboard.overlay import display_table, event_keys
 from groundstation.link import codec
 from groundstation.link.session import check_name, key, undeclare_all
 from groundstation.runtime import is_live
@@ -151,10 +151,11 @@ class OnboardLink:
         cam = self.runtime.camera
         mode, value = self.view
         # the image goes out undistorted, as the ground draws the lines (remote.py)
-        counts = event_counts(
+        keys = event_keys(
             snap.recent_events, cam.width, cam.height, mode, value, self._display_table
         )
-        self._put("image", {"seq": snap.seq, "png": codec.png_from_counts(counts)})
+        png = codec.png_from_keys(keys, (cam.height, cam.width))
+        self._put("image", {"seq": snap.seq, "png": png})
         self._put(
             "lines",
             {

@@ -16,7 +16,7 @@ from waiting import free_port, wait_for
 from evtau.config import load_config
 from evtau.events.dtype import EVENT_DTYPE
 from groundstation.app import build_station, pattern_scene, track_pattern
-from groundstation.dashboard.overlay import event_counts
+from groundstation.dashboard.overlay import event_counts, event_keys
 from groundstation.link import codec
 from groundstation.link.onboard import OnboardLink, station_info
 from groundstation.link.remote import RemoteRuntime
@@ -113,6 +113,15 @@ def test_the_event_image_crosses_the_link_exactly_as_the_view_draws_it():
     png = codec.png_from_counts(counts)
     back = codec.counts_from_png(png, (260, 346))
     assert np.array_equal(back, np.minimum(counts, 3))
+    # what the link sends: the same image from the events alone, also in the "time" mode
+    keys = event_keys(ev, 346, 260, "count", 3000)
+    assert codec.png_from_keys(keys, (260, 346)) == png
+    for mode, value in (("count", 500), ("time", 1)):
+        c = event_counts(ev, 346, 260, mode, value)
+        got = codec.png_from_keys(event_keys(ev, 346, 260, mode, value), (260, 346))
+        assert np.array_equal(codec.counts_from_png(got, (260, 346)), np.minimum(c, 3))
+    empty = codec.png_from_keys(np.zeros(0, np.int64), (260, 346))
+    assert not codec.counts_from_png(empty, (260, 346)).any()
     # the ground's events give back the same image (it draws and picks on them)
     again = event_counts(codec.events_from_counts(back, 5, EVENT_DTYPE), 346, 260, "count", 30000)
     assert np.array_equal(again, back)
