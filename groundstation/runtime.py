@@ -595,9 +595,11 @@ class Runtime:
                 self._short_of_lines_since = t
             grace = self.config.limits.tracker_loss_s
             if t - self._short_of_lines_since >= grace:
+                lost = np.flatnonzero(~self.output.tracked) if self.output is not None else []
                 return (
                     f"tracker lost: {n} healthy lines (need ≥ 3) for "
-                    f"{(t - self._short_of_lines_since) * 1e3:.0f} ms"
+                    f"{(t - self._short_of_lines_since) * 1e3:.0f} ms (lost: "
+                    f"{'line' if len(lost) == 1 else 'lines'} {', '.join(map(str, lost))})"
                 )
         return ""
 

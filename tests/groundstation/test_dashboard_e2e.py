@@ -513,7 +513,8 @@ def test_after_a_flight_track_pattern_lines_tracks_again_and_a_second_flight_is_
     set_goal_and_wait_ready(page, station)  # climbs back to 2.5 m, tracks, sets the goal
     launch(page, station)
     wait_for(lambda: state(station) in ("done", "aborted"), timeout=120, what="the second flight")
-    assert state(station) == "done", why(station)
+    # a loss says which lines, and the test adds how much of each was in view where it stopped
+    assert state(station) == "done", f"{why(station)}; in view {np.round(in_view(), 2)}"
 
 
 def test_a_tg_the_vehicle_cannot_fly_keeps_launch_disabled_and_names_one_it_can(page, station):

@@ -196,6 +196,7 @@ def test_tracker_loss_mid_maneuver_stops_the_vehicle():
     # a loss that lasts aborts once the grace is over (the tracker reports every few packets)
     t = run(rt, 0.5 * grace + 0.03, t)
     assert rt.maneuver.state.value == "aborted" and "tracker lost" in rt.maneuver.reason
+    assert "(lost: lines 0, 1)" in rt.maneuver.reason  # which, for the operator
     assert np.all(rt.command == 0.0) and world.state().flight_mode == "HOLD"
 
 
