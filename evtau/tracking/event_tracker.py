@@ -48,6 +48,8 @@ import math
 import numpy as np
 from numba import njit
 
+from evtau.tracking.records import Algorithm1
+
 __all__ = ["EventTrackerState", "age_line", "assign_event", "consistent_line", "fit_buffer"]
 
 # outcomes of one event
@@ -103,8 +105,9 @@ class EventTrackerState:
                 rows.append((self.buf_u[l, k, i], self.buf_v[l, k, i], self.buf_t[l, k, i], k))
         return np.array(rows, dtype=np.float64).reshape(-1, 4)
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        return (
+    def record(self) -> Algorithm1:
+        """These arrays as the kernels take them (records.Algorithm1)."""
+        return Algorithm1(
             self.proto_u,
             self.proto_v,
             self.proto_t,

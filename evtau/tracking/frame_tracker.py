@@ -17,6 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
+from evtau.tracking.records import Frames
+
 __all__ = ["FrameTrackerState", "frame_pixels", "frame_candidates", "resolve_shared"]
 
 # cand[l, 2] codes when no candidate is associated
@@ -52,8 +54,9 @@ class FrameTrackerState:
     def clear(self) -> None:
         self.counters[:] = 0
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        return (
+    def record(self) -> Frames:
+        """These arrays as the kernels take them (records.Frames)."""
+        return Frames(
             self.ring_u,
             self.ring_v,
             self.ring_t,

@@ -44,6 +44,7 @@ from evtau.tracking.frame_tracker import (
     frame_pixels,
     resolve_shared,
 )
+from evtau.tracking.records import Algorithm1, FitLimits, Frames, Lines, RateLimits, Scratch
 
 # process_packet inlines the kernels of these modules: drop its cache when they change
 drop_stale_cache(__file__, _ekf.__file__, _event_tracker.__file__, _frame_tracker.__file__)
@@ -379,6 +380,16 @@ def _held_by_pattern(l, x, lost, fhealth, gate_rho, gate_theta):
     return abs(d_rh) <= gate_rho and abs(d_th) <= gate_theta
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _lose(l, why, ln, prm):
+    _declare_lost(l, why, ln.x, ln.P, ln.lost, ln.health, ln.fhealth, prm[P_RMINTH], prm[P_RMINRH])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _recache(l, ln, sc):
+    _cache_line(l, ln.x, sc.theta, ln.cos, ln.sin, sc.rho)
+
+
 @njit(cache=True, nogil=True)
 def process_packet(
     t,
@@ -427,68 +438,65 @@ def process_packet(
 ):
     """Process one packet in place; returns the timestamp of the last event (−1 if none).
 
+    Events labelled 1 go through Algorithm 1 and the EKF prediction (the loop below, Section
+    III-A and III-C), those labelled 2 into the event-frame ring, which makes a frame every so
+    many events (:func:`frame_step`: candidates, association, the EKF update, Section III-B); the
+    packet ends with the lines' loss and health bookkeeping (:func:`_check_losses`).
+
+    The arguments are the arrays of records.Lines (x … hw, fhealth), records.Algorithm1
+    (proto_u … evalid) and records.Frames (ring_u … seg), loose: the event step reads them
+    directly, as each field read of a record costs a reference count (numba 0.68, the safety
+    net scene, 2026-12-23: with the event step on records the tracker digested 4.6 M events/s,
+    with it on loose arrays 10.6). The frame step takes the records.
+
     ``hw`` (N,) is each line's stroke half width (px), estimated from the paired edges of the
     event frames (:func:`frame_candidates`); the consistency gate of line l is
     ``consistency_px + hw[l]`` so that Algorithm 1 takes the events of both edges of a stroke
-    and its line sits on the stroke's centre, not on one edge.
-
-    ``t_prev`` is the stream time before the packet (for the health bookkeeping of
-    ``fhealth``), ``tau_us`` the time constant of the support-rate average.
+    and its line sits on the stroke's centre, not on one edge. ``t_prev`` is the stream time
+    before the packet (for the health bookkeeping of ``fhealth``), ``tau_us`` the time constant
+    of the support-rate average.
     """
     n_lines = x.shape[0]
-    cx = prm[P_CX]
-    cy = prm[P_CY]
-    gate = prm[P_GATE]
-    near = prm[P_NEAR]
-    spacing = prm[P_SPACING]
-    buffer_size = int(prm[P_BUFSIZE])
-    aging = int(prm[P_AGING])
-    spread2 = prm[P_SPREAD2]
-    min_fit = int(prm[P_MINFIT])
-    max_step = prm[P_MAXSTEP]
-    max_step_rh = prm[P_MAXSTEPRH]
-    stride = int(prm[P_STRIDE])
-    n_frame = ring_u.shape[0]
-    q_th = prm[P_QTH]
-    q_rh = prm[P_QRH]
-    margin = prm[P_MARGIN]
-    reach = prm[P_REACH]
-    hw_gain = prm[P_HWGAIN]
-    lost_miss = int(prm[P_LOSTMISS])
-    f_interval = prm[P_FINTERVAL]
-    f_max_age = prm[P_FMAXAGE]
-    f_min_new = int(prm[P_FMINNEW])
-    thin_frames = int(prm[P_THINFRAMES])
-    edge_var = prm[P_EDGEVAR]
-    min_extent = prm[P_MINEXTENT]
-    ext_gain = prm[P_EXTGAIN]
-    rate_th = prm[P_RATETH]
-    rate_rh = prm[P_RATERH]
-    slack_th = prm[P_SLACKTH]
-    slack_rh = prm[P_SLACKRH]
-    excess_max = prm[P_EXCESS]
-    scale = prm[P_SCALE]
-    thin_sep = prm[P_THINSEP]
-    thin_evidence = int(prm[P_THINEVID])
-    max_resid = prm[P_MAXRESID]
-    rigid_tol = prm[P_RIGID]
-    wknown = np.empty(n_lines, dtype=np.int64)
-    riding = np.zeros(n_lines, dtype=np.int8)  # a lost line placed by its pattern this frame
-    ride_rh = prm[P_RIDERH]
-    ride_hold = prm[P_RIDEHOLD]
-    seg_margin = prm[P_SEGMARGIN]
     gates = np.empty(n_lines)
-    for l in range(n_lines):
-        gates[l] = gate + hw[l]
     theta_t = np.empty(n_lines)
     rho_t = np.empty(n_lines)
+    # per line: stroke width knowledge (WIDTH_*), a lost line placed by its pattern this frame
+    sc = Scratch(gates, theta_t, rho_t, np.empty(n_lines, np.int64), np.zeros(n_lines, np.int8))
     for l in range(n_lines):
+        gates[l] = prm[P_GATE] + hw[l]
         _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
+        health[l, H_PACKET_ACCEPTED] = 0
+    cx = prm[P_CX]
+    cy = prm[P_CY]
+    margin = prm[P_MARGIN]
+    near = prm[P_NEAR]
+    spacing = prm[P_SPACING]
+    reach = prm[P_REACH]
+    buffer_size = int(prm[P_BUFSIZE])
+    aging = int(prm[P_AGING])
+    q_th = prm[P_QTH]
+    q_rh = prm[P_QRH]
+    fit = FitLimits(
+        cx,
+        cy,
+        prm[P_SPREAD2],
+        int(prm[P_MINFIT]),
+        prm[P_MAXRESID] * prm[P_MAXRESID],
+        prm[P_MAXSTEP],
+        prm[P_MAXSTEPRH],
+    )
+    rate = RateLimits(
+        prm[P_RATETH],
+        prm[P_RATERH],
+        prm[P_SLACKTH],
+        prm[P_SLACKRH],
+        prm[P_SCALE],
+        prm[P_EXCESS],
+        aging,
+    )
     t_last = -1
     has_lens = undistort.shape[0] > 0
     width = image.shape[1]
-    for l in range(n_lines):
-        health[l, H_PACKET_ACCEPTED] = 0
     for i in range(t.shape[0]):
         lab = labels[i]
         if lab == 0:
@@ -497,6 +505,42 @@ def process_packet(
         t_last = ti
         xi = np.int64(u[i])
         yi = np.int64(v[i])
+        if lab != 1:
+            if frame_due(xi, yi, ti, pol[i], prm, ring_u, ring_v, ring_t, ring_p, fcount, counters):
+                # the records are made here, not once per packet: each costs a reference count
+                # per array (in numba, per field read too), and most packets make no frame
+                ln = Lines(x, P, Qacc, cos_t, sin_t, lost, health, hw, fhealth)
+                a1 = Algorithm1(
+                    proto_u,
+                    proto_v,
+                    proto_t,
+                    buf_u,
+                    buf_v,
+                    buf_t,
+                    buf_p,
+                    head,
+                    count,
+                    sums,
+                    eline,
+                    evalid,
+                )
+                fr = Frames(
+                    ring_u,
+                    ring_v,
+                    ring_t,
+                    ring_p,
+                    fcount,
+                    image,
+                    pix_x,
+                    pix_y,
+                    pix_p,
+                    acc,
+                    cand,
+                    seg,
+                )
+                frame_step(ti, prm, ln, a1, fr, sc, counters, undistort)
+            continue
+        # --- Algorithm 1 -------------------------------------------------------------------
         if has_lens:  # the sensor pixel's undistorted position (evtau.geometry.undistort)
             k = yi * width + xi
             ui = np.float64(undistort[k, 0])
@@ -504,439 +548,519 @@ def process_packet(
         else:
             ui = np.float64(xi)
             vi = np.float64(yi)
-        if lab == 1:
-            # --- Algorithm 1 -----------------------------------------------------------------
-            counters[C_EVENT] += 1
-            xe = ui - cx
-            ye = vi - cy
-            l = consistent_line(xe, ye, cos_t, sin_t, rho_t, gates, margin)
-            if l == NO_LINE:
-                counters[C_NONE] += 1
-                continue
-            if l == SEVERAL_LINES:  # line intersections: discarded
-                counters[C_MULTI] += 1
-                continue
-            res = assign_event(
-                l,
-                ui,
-                vi,
-                ti,
-                pol[i],
-                near,
-                spacing,
-                reach,
-                buffer_size,
-                ti - aging,
-                proto_u,
-                proto_v,
-                proto_t,
-                buf_u,
-                buf_v,
-                buf_t,
-                buf_p,
-                head,
-                count,
-                sums,
-            )
-            if res != ACCEPTED:
-                counters[C_SPUR] += 1
-                continue
-            health[l, H_LAST_T] = ti
-            health[l, H_ACCEPTED] += 1
-            health[l, H_PACKET_ACCEPTED] += 1
-            # updateHoughSpace(e) happened in assign_event (the sums); its centroid:
-            # B_l must be line-like across the line: its scatter within each edge (both
-            # polarities) or within its one polarity at most max_resid — a stroke's two edges
-            # pooled, or an edge and the leak events inside the stroke, are not one line
-            th, rh, ok = fit_buffer(
-                sums[l], cx, cy, x[l, 0], spread2, min_fit, max_resid * max_resid
-            )
-            dth = 0.0
-            drh = 0.0
-            # a jump of the centroid is a re-anchoring (B_l's composition changed: a prototype
-            # replaced, an edge's polarity class filled up), not a motion of the line; so is
-            # any change after B_l shrank since its last fit: aging removed several entries at
-            # once (a slow or still camera), and the fit of the survivors differs from the last
-            # one by their sampling noise (0.3–0.7° for 10 events), not by a motion
-            n_now = sums[l, 0]
-            if (
-                ok
-                and evalid[l]
-                and n_now >= health[l, H_FIT_N]
-                and abs(th - eline[l, 0]) <= max_step
-                and abs(rh - eline[l, 1]) <= max_step_rh
-            ):
-                dth = th - eline[l, 0]
-                drh = rh - eline[l, 1]
-            if ok:
-                eline[l, 0] = th
-                eline[l, 1] = rh
-                health[l, H_FIT_N] = n_now
-            evalid[l] = 1 if ok else 0
-            if lost[l]:
-                # a lost line holds its last estimate until an event frame re-acquires it there
-                # (the events that made it lost must not carry it away)
-                continue
-            # rate limit: the fused line follows Algorithm 1's increments only as far as a
-            # reference that moves at most rate × time allows (± slack). A pattern line seen
-            # from a vehicle turns and shifts at bounded rates; B_l swamped by clutter (a ball's
-            # rim, a texture) turns and slides faster. Zero-mean jitter of the fit stays inside
-            # the slack; the clamped line keeps the consistency gate where the line plausibly
-            # is, and motion requested beyond the limit (decaying over aging_ms) is evidence
-            # against the line: past `excess_max` it is lost.
-            el = float(ti) - fhealth[l, F_BUD_T] if fhealth[l, F_BUD_T] >= 0.0 else 0.0
-            fhealth[l, F_BUD_T] = float(ti)
-            over = 0.0
-            nth = x[l, 0] + dth
-            nrh = x[l, 1] + drh
-            r_th = fhealth[l, F_BUD_TH]
-            r_rh = fhealth[l, F_BUD_RH]
-            r_th += max(-rate_th * el * 1e-6, min(rate_th * el * 1e-6, nth - r_th))
-            r_rh += max(-rate_rh * el * 1e-6, min(rate_rh * el * 1e-6, nrh - r_rh))
-            fhealth[l, F_BUD_TH] = r_th
-            fhealth[l, F_BUD_RH] = r_rh
-            if abs(nth - r_th) > slack_th:
-                c_th = r_th + math.copysign(slack_th, nth - r_th)
-                over += abs(nth - c_th) * scale
-                dth = c_th - x[l, 0]
-            if abs(nrh - r_rh) > slack_rh:
-                c_rh = r_rh + math.copysign(slack_rh, nrh - r_rh)
-                over += abs(nrh - c_rh)
-                drh = c_rh - x[l, 1]
-            if over > 0.0:
-                # the excess decays with stream time: brought up to date only when it grows
-                # (rare on a tracked line), not once per accepted event
-                decay = math.exp((fhealth[l, F_EXCESS_T] - ti) / aging) if aging > 0 else 0.0
-                fhealth[l, F_EXCESS] = fhealth[l, F_EXCESS] * decay + over
-                fhealth[l, F_EXCESS_T] = float(ti)
-                if fhealth[l, F_EXCESS] > excess_max:
-                    _declare_lost(
-                        l, LOST_MOTION, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH]
-                    )
-                    fhealth[l, F_BUD_TH] = x[l, 0]
-                    fhealth[l, F_BUD_RH] = x[l, 1]
-                    _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
-                    continue
-            # ekfPrediction(l) (ekf.ekf_predict, inlined on the hot path)
-            x[l, 0] += dth
-            x[l, 1] += drh
-            P[l, 0, 0] += q_th
-            P[l, 1, 1] += q_rh
-            Qacc[l, 0] += q_th
-            Qacc[l, 1] += q_rh
-            rho_t[l] = x[l, 1]
-            if abs(x[l, 0] - theta_t[l]) > _RECACHE:
-                _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
-            counters[C_PRED] += 1
-        else:
-            # --- event-frame stream ------------------------------------------------------------
-            counters[C_FRAME_EV] += 1
-            pos = fcount[0]
-            ring_u[pos] = xi
-            ring_v[pos] = yi
-            ring_t[pos] = ti
-            ring_p[pos] = pol[i]
-            fcount[0] = pos + 1 if pos + 1 < n_frame else 0
-            if fcount[1] < n_frame:
-                fcount[1] += 1
-            fcount[2] += 1
-            # a frame every `stride` events once the ring is full (the paper's count window), or,
-            # when events are sparse, every `interval` µs of stream time: then the frame holds the
-            # ring's events of the last `max_age` µs only, so it is not smeared by the motion
-            full = fcount[1] == n_frame and fcount[2] >= stride
-            timed = ti - fcount[4] >= f_interval and fcount[2] >= f_min_new
-            if full or timed:
-                fcount[2] = 0
-                fcount[3] += 1
-                fcount[4] = ti
-                counters[C_FRAMES] += 1
-                if rigid_tol > 0.0:
-                    phi, s_now, tx, ty, sim_ok = pattern_similarity(x, lost, fhealth)
-                    for l in range(n_lines):
-                        if sim_ok:
-                            fhealth[l, F_SCALE] = s_now
-                        # the segments follow the similarity of this frame only: a stale one
-                        # (fewer than three lines tracked) would cut the votes of a moved line
-                        fhealth[l, F_PHI] = phi
-                        fhealth[l, F_TX] = tx
-                        fhealth[l, F_TY] = ty
-                for l in range(n_lines):
-                    if lost[l] and rigid_tol > 0.0:
-                        # a lost line rides with its pattern: the frame looks for it where the
-                        # other lines put it, not where it was lost (the vehicle moved since)
-                        pth, prh, pok = pattern_line(l, x, lost, fhealth)
-                        riding[l] = 1 if pok else 0
-                        if pok:
-                            x[l, 0] = pth
-                            x[l, 1] = prh
-                            _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
-                    if (
-                        health[l, H_PAIRS] == 0
-                        and not lost[l]
-                        and health[l, H_ACCEPTED] - health[l, H_THIN_READ] >= sums[l, 0]
-                    ):
-                        # thin line or stroke, from B_l's own edges: ON and OFF coincide on a
-                        # thin line (its lone Hough peak is the line), 2w apart on a stroke.
-                        # Each reading is of a renewed B_l (independent evidence); a stroke
-                        # seen by one edge in both polarities (a reversal) is rare, not steady.
-                        sep, spread = _edge_separation(sums[l], cos_t[l], sin_t[l])
-                        if sep == sep:  # defined (both polarities in B_l)
-                            health[l, H_THIN_READ] = health[l, H_ACCEPTED]
-                            if abs(sep) <= thin_sep and spread <= thin_sep:
-                                health[l, H_THIN] += 1
-                            else:
-                                health[l, H_THIN] = 0
-                    wknown[l] = _width_known(l, health, hw, thin_frames, thin_evidence)
-                if rigid_tol > 0.0:  # (after the lost lines moved with their pattern)
-                    segment_intervals(x, fhealth, seg_margin, seg)
-                n_pix = frame_pixels(
-                    ring_u,
-                    ring_v,
-                    ring_t,
-                    ring_p,
-                    fcount[1],
-                    ti - f_max_age,
-                    image,
-                    undistort,
-                    cx,
-                    cy,
-                    pix_x,
-                    pix_y,
-                    pix_p,
-                )
-                frame_candidates(
-                    pix_x,
-                    pix_y,
-                    pix_p,
-                    n_pix,
-                    x,
-                    lost,
-                    prm[P_GTH],
-                    prm[P_GRH],
-                    prm[P_WIDEN],
-                    prm[P_DTH],
-                    prm[P_DRH],
-                    prm[P_SCALE],
-                    int(prm[P_MINVOTES]),
-                    int(prm[P_SEGMINVOTES]),
-                    prm[P_PAIRMAX],
-                    hw,
-                    wknown,
-                    prm[P_UNKHW],
-                    prm[P_PAIRPOL],
-                    acc,
-                    cand,
-                    seg,
-                )
-                resolve_shared(cand, prm[P_DTH], prm[P_DRH])
-                for l in range(n_lines):
-                    votes = cand[l, 2]
-                    if votes == AMBIGUOUS:
-                        # a lone edge the stroke explains: support, but no observation
-                        if wknown[l] == WIDTH_UNKNOWN:
-                            health[l, H_SINGLES] += 1
-                        continue
-                    if votes < 0.0:  # no structure near the line: no evidence either way
-                        continue
-                    if votes > 0.0 and fhealth[l, F_EXTENT] > 0.0:
-                        # a short structure where a long line was (the tangent of a curved
-                        # contour, a blob) is not this line
-                        if cand[l, 6] < min_extent * fhealth[l, F_EXTENT]:
-                            votes = 0.0
-                    if votes > 0.0 and lost[l] and wknown[l] == WIDTH_STROKE:
-                        # re-acquire a stroke only on a pair of its width (a lone edge is
-                        # ambiguous by the width; clutter edges are not pairs of this width)
-                        # ... or, while the pattern holds it and its segment is known, on a lone
-                        # edge there: only the segment's pixels voted, so a peak of seg_min_votes
-                        # stands out of the clutter, and the pattern says which edge it is
-                        on_edge = (
-                            cand[l, 5] == CAND_EDGE
-                            and riding[l]
-                            and seg[l, 1] > seg[l, 0]
-                            and float(ti - health[l, H_LAST_UPDATE_T]) < ride_hold
-                        )
-                        if (cand[l, 5] != CAND_DIRECT or cand[l, 4] < 1.0) and not on_edge:
-                            votes = 0.0
-                    if votes > 0.0:
-                        # innovation gate: a tracked line moves little between two frames (the
-                        # events carry it); a candidate far outside the EKF's uncertainty (plus a
-                        # floor) is clutter next to the line (a net strand, a passing edge). A
-                        # lost line waits at its anchor, the state of its last update: there the
-                        # uncertainty grows with the motion the pattern can have made since
-                        # (max_rate × time), so re-acquisition does not jump onto the clutter
-                        # that made it lost.
-                        extra = edge_var if cand[l, 5] != CAND_DIRECT else 0.0
-                        fl = prm[P_INNOVFLOOR]
-                        g_th = prm[P_RMINTH] + (fl / scale) ** 2
-                        g_rh = prm[P_RMINRH] + extra + fl * fl
-                        since_us = max(float(ti - health[l, H_LAST_UPDATE_T]), 0.0)
-                        if lost[l] and riding[l] and ride_rh > 0.0 and since_us < ride_hold:
-                            # placed by its pattern: re-acquired only where the pattern puts it,
-                            # not on the clutter beside it that made it lost; after ride_hold
-                            # (the pattern's fit may be off: perspective, a dragged line) as
-                            # below
-                            d_rh = innovation(x[l, 0], x[l, 1], cand[l, 0], cand[l, 1])[1]
-                            if abs(d_rh) > ride_rh:
-                                votes = 0.0
-                        elif lost[l]:
-                            since_s = since_us * 1e-6
-                            g_th += (rate_th * since_s) ** 2
-                            g_rh += (rate_rh * since_s) ** 2
-                        d2 = innovation_distance2(
-                            x[l], P[l], Qacc[l], cand[l, 0], cand[l, 1], prm[P_REL], g_th, g_rh
-                        )
-                        if d2 > prm[P_INNOV2]:
-                            votes = 0.0
-                        elif rigid_tol > 0.0:
-                            # rigid pattern: a candidate that turns this line away from the
-                            # others' turn is clutter crossing it (a ball's trail, a strand).
-                            # Re-acquisition within rigid_tol; an update of a tracked line within
-                            # the loss threshold (2 × rigid_tol: the candidates of a line fed by
-                            # few events jitter by a few degrees), so that steps each inside the
-                            # innovation gate cannot walk the line onto clutter
-                            tol = rigid_tol if lost[l] else 2.0 * rigid_tol
-                            if rigid_disagreement(l, cand[l, 0], x, lost, fhealth) > tol:
-                                votes = 0.0
-                    if votes == 0.0:
-                        # structure but no association: a line that misses several frames in a row
-                        # is lost (a line the events still feed can run away unnoticed), unless
-                        # its events still feed it and its pattern holds it where it is
-                        health[l, H_MISSES] += 1
-                        if (
-                            not lost[l]
-                            and health[l, H_MISSES] >= lost_miss
-                            and not (
-                                sums[l, 0] >= min_fit
-                                and _held_by_pattern(l, x, lost, fhealth, ride_rh, rigid_tol)
-                            )
-                        ):
-                            _declare_lost(
-                                l,
-                                LOST_MISSES,
-                                x,
-                                P,
-                                lost,
-                                health,
-                                fhealth,
-                                prm[P_RMINTH],
-                                prm[P_RMINRH],
-                            )
-                            _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
-                        continue
-                    health[l, H_MISSES] = 0
-                    if cand[l, 5] == CAND_DIRECT:
-                        if cand[l, 4] > 0.0:  # a pair: the stroke's width
-                            hw[l] += hw_gain * (cand[l, 4] - hw[l])
-                            health[l, H_PAIRS] += 1
-                        elif wknown[l] == WIDTH_UNKNOWN:
-                            health[l, H_SINGLES] += 1
-                    gates[l] = gate + hw[l]
-                    if fhealth[l, F_EXTENT] > 0.0:
-                        fhealth[l, F_EXTENT] += ext_gain * (cand[l, 6] - fhealth[l, F_EXTENT])
-                    else:
-                        fhealth[l, F_EXTENT] = cand[l, 6]
-                    if lost[l]:
-                        # re-acquisition: restart the line at the observation
-                        x[l, 0] = cand[l, 0]
-                        x[l, 1] = cand[l, 1]
-                        P[l, 0, 0] = 4.0 * prm[P_RMINTH]
-                        P[l, 0, 1] = 0.0
-                        P[l, 1, 0] = 0.0
-                        P[l, 1, 1] = 4.0 * prm[P_RMINRH]
-                        Qacc[l, 0] = 0.0
-                        Qacc[l, 1] = 0.0
-                        for k in range(proto_t.shape[1]):
-                            proto_t[l, k] = -1
-                        for k in range(count.shape[1]):
-                            count[l, k] = 0
-                            head[l, k] = 0
-                        for k in range(sums.shape[1]):
-                            sums[l, k] = 0
-                        evalid[l] = 0
-                        lost[l] = 0
-                        health[l, H_LAST_T] = ti
-                        fhealth[l, F_SILENT_US] = 0.0
-                        fhealth[l, F_EXCESS] = 0.0
-                        counters[C_REACQ] += 1
-                    else:
-                        # a lone edge shifted by the width observes the centre less precisely
-                        extra = edge_var if cand[l, 5] != CAND_DIRECT else 0.0
-                        ekf_update(
-                            x[l],
-                            P[l],
-                            Qacc[l],
-                            cand[l, 0],
-                            cand[l, 1],
-                            prm[P_REL],
-                            prm[P_RMINTH],
-                            prm[P_RMINRH] + extra,
-                        )
-                    fhealth[l, F_GOOD_TH] = x[l, 0]
-                    fhealth[l, F_GOOD_RH] = x[l, 1]
-                    fhealth[l, F_BUD_TH] = x[l, 0]  # the rate reference follows the frames
-                    fhealth[l, F_BUD_RH] = x[l, 1]
-                    _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
-                    health[l, H_LAST_UPDATE_T] = ti
-                    health[l, H_UPDATES] += 1
-                    counters[C_UPD] += 1
-    # end of packet: age every line (also those that got no event) and check loss
+        counters[C_EVENT] += 1
+        l = consistent_line(ui - cx, vi - cy, cos_t, sin_t, rho_t, gates, margin)
+        if l == NO_LINE:
+            counters[C_NONE] += 1
+            continue
+        if l == SEVERAL_LINES:  # line intersections: discarded
+            counters[C_MULTI] += 1
+            continue
+        res = assign_event(
+            l,
+            ui,
+            vi,
+            ti,
+            pol[i],
+            near,
+            spacing,
+            reach,
+            buffer_size,
+            ti - aging,
+            proto_u,
+            proto_v,
+            proto_t,
+            buf_u,
+            buf_v,
+            buf_t,
+            buf_p,
+            head,
+            count,
+            sums,
+        )
+        if res != ACCEPTED:
+            counters[C_SPUR] += 1
+            continue
+        health[l, H_LAST_T] = ti
+        health[l, H_ACCEPTED] += 1
+        health[l, H_PACKET_ACCEPTED] += 1
+        dth, drh = _centroid_step(l, fit, x[l, 0], sums, eline, evalid, health)
+        if lost[l]:
+            # a lost line holds its last estimate until an event frame re-acquires it there
+            # (the events that made it lost must not carry it away)
+            continue
+        dth, drh, ok = _rate_limit(l, ti, dth, drh, rate, x, fhealth)
+        if not ok:
+            _declare_lost(l, LOST_MOTION, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH])
+            fhealth[l, F_BUD_TH] = x[l, 0]
+            fhealth[l, F_BUD_RH] = x[l, 1]
+            _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
+            continue
+        # ekfPrediction(l) (ekf.ekf_predict, inlined on the hot path)
+        x[l, 0] += dth
+        x[l, 1] += drh
+        P[l, 0, 0] += q_th
+        P[l, 1, 1] += q_rh
+        Qacc[l, 0] += q_th
+        Qacc[l, 1] += q_rh
+        rho_t[l] = x[l, 1]
+        if abs(x[l, 0] - theta_t[l]) > _RECACHE:
+            _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
+        counters[C_PRED] += 1
     if t_last >= 0:
-        for l in range(n_lines):
-            age_line(l, t_last - aging, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums)
-            if sums[l, 0] < 2:
-                evalid[l] = 0
-        # silence is normal for an event camera that barely moves: it makes a line stale, not
-        # lost. Silence while another tracked line accepts events (the camera moves, this line
-        # does not show: occluded, out of view) counts towards a loss.
+        # the end of the packet
+        _age_lines(t_last - aging, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums, evalid)
         dt_s = float(max(t_last - t_prev, 0))
-        active = 0
-        for l in range(n_lines):
-            if not lost[l] and health[l, H_PACKET_ACCEPTED] > 0:
-                active += 1
-        for l in range(n_lines):
-            if health[l, H_PACKET_ACCEPTED] > 0:
-                fhealth[l, F_SILENT_US] = 0.0
-            elif active > 0:
-                fhealth[l, F_SILENT_US] += dt_s
-            if not lost[l]:
-                if fhealth[l, F_SILENT_US] > prm[P_LOSTAGE]:
-                    _declare_lost(
-                        l, LOST_SILENT, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH]
-                    )
-                elif (
-                    rigid_tol > 0.0
-                    and rigid_disagreement(l, x[l, 0], x, lost, fhealth) > 2.0 * rigid_tol
-                ):
-                    # the line turned away from the rest of its pattern: it follows clutter
-                    # (twice the re-acquisition tolerance: the turns of lines fed by few events
-                    # jitter by a few degrees each)
-                    _declare_lost(
-                        l, LOST_RIGID, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH]
-                    )
-                    _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
-                elif P[l, 1, 1] > prm[P_LOSTVAR]:
-                    _declare_lost(
-                        l,
-                        LOST_COVARIANCE,
-                        x,
-                        P,
-                        lost,
-                        health,
-                        fhealth,
-                        prm[P_RMINTH],
-                        prm[P_RMINRH],
-                    )
-        # health bookkeeping at packet granularity
-        dt = max(t_last - t_prev, 0)
-        a = math.exp(-dt / tau_us)
-        for l in range(n_lines):
-            fhealth[l, F_SUPPORT] = a * fhealth[l, F_SUPPORT] + health[l, H_PACKET_ACCEPTED] * (
-                1e6 / tau_us
-            )
-            if not lost[l]:
-                fhealth[l, F_TRACKED_US] += dt
-            fhealth[l, F_AGE_US] = max(t_last - health[l, H_LAST_T], 0)
+        _check_losses(dt_s, prm, x, P, lost, health, fhealth, theta_t, cos_t, sin_t, rho_t)
+        _line_health(t_last, t_prev, tau_us, lost, health, fhealth)
     return t_last
+
+
+# ------------------------------------------------------------------ the event step (III-A, III-C)
+@njit(cache=True, nogil=True, inline="always")
+def _centroid_step(l, fit, theta_ref, sums, eline, evalid, health):
+    """The motion (dθ, dρ) of B_l's Hough centroid since its last fit (0 when it re-anchored);
+    ``fit`` is records.FitLimits.
+
+    updateHoughSpace(e) happened in assign_event (the sums); its centroid: B_l must be line-like
+    across the line: its scatter within each edge (both polarities) or within its one polarity at
+    most max_resid — a stroke's two edges pooled, or an edge and the leak events inside the
+    stroke, are not one line."""
+    th, rh, ok = fit_buffer(
+        sums[l], fit.cx, fit.cy, theta_ref, fit.min_spread2, fit.min_fit, fit.max_resid2
+    )
+    dth = 0.0
+    drh = 0.0
+    # a jump of the centroid is a re-anchoring (B_l's composition changed: a prototype replaced,
+    # an edge's polarity class filled up), not a motion of the line; so is any change after B_l
+    # shrank since its last fit: aging removed several entries at once (a slow or still camera),
+    # and the fit of the survivors differs from the last one by their sampling noise (0.3–0.7°
+    # for 10 events), not by a motion
+    n_now = sums[l, 0]
+    if (
+        ok
+        and evalid[l]
+        and n_now >= health[l, H_FIT_N]
+        and abs(th - eline[l, 0]) <= fit.max_step
+        and abs(rh - eline[l, 1]) <= fit.max_step_rh
+    ):
+        dth = th - eline[l, 0]
+        drh = rh - eline[l, 1]
+    if ok:
+        eline[l, 0] = th
+        eline[l, 1] = rh
+        health[l, H_FIT_N] = n_now
+    evalid[l] = 1 if ok else 0
+    return dth, drh
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rate_limit(l, ti, dth, drh, lim, x, fhealth):
+    """(dθ, dρ, ok): Algorithm 1's increment as far as a rate-limited reference allows (``lim``:
+    records.RateLimits).
+
+    The fused line follows the increments only as far as a reference that moves at most rate ×
+    time allows (± slack). A pattern line seen from a vehicle turns and shifts at bounded rates;
+    B_l swamped by clutter (a ball's rim, a texture) turns and slides faster. Zero-mean jitter
+    of the fit stays inside the slack; the clamped line keeps the consistency gate where the
+    line plausibly is, and motion requested beyond the limit (decaying over aging_ms) is
+    evidence against the line: past `excess_max` it is to be lost (ok False)."""
+    rate_th = lim.rate_th
+    rate_rh = lim.rate_rh
+    slack_th = lim.slack_th
+    slack_rh = lim.slack_rh
+    el = float(ti) - fhealth[l, F_BUD_T] if fhealth[l, F_BUD_T] >= 0.0 else 0.0
+    fhealth[l, F_BUD_T] = float(ti)
+    over = 0.0
+    nth = x[l, 0] + dth
+    nrh = x[l, 1] + drh
+    r_th = fhealth[l, F_BUD_TH]
+    r_rh = fhealth[l, F_BUD_RH]
+    r_th += max(-rate_th * el * 1e-6, min(rate_th * el * 1e-6, nth - r_th))
+    r_rh += max(-rate_rh * el * 1e-6, min(rate_rh * el * 1e-6, nrh - r_rh))
+    fhealth[l, F_BUD_TH] = r_th
+    fhealth[l, F_BUD_RH] = r_rh
+    if abs(nth - r_th) > slack_th:
+        c_th = r_th + math.copysign(slack_th, nth - r_th)
+        over += abs(nth - c_th) * lim.scale
+        dth = c_th - x[l, 0]
+    if abs(nrh - r_rh) > slack_rh:
+        c_rh = r_rh + math.copysign(slack_rh, nrh - r_rh)
+        over += abs(nrh - c_rh)
+        drh = c_rh - x[l, 1]
+    if over > 0.0:
+        # the excess decays with stream time: brought up to date only when it grows (rare on a
+        # tracked line), not once per accepted event
+        aging = lim.aging
+        decay = math.exp((fhealth[l, F_EXCESS_T] - ti) / aging) if aging > 0 else 0.0
+        fhealth[l, F_EXCESS] = fhealth[l, F_EXCESS] * decay + over
+        fhealth[l, F_EXCESS_T] = float(ti)
+        if fhealth[l, F_EXCESS] > lim.excess_max:
+            return dth, drh, False
+    return dth, drh, True
+
+
+# ------------------------------------------------------------------ the frame step (III-B, III-C)
+@njit(cache=True, nogil=True, inline="always")
+def frame_due(xi, yi, ti, p, prm, ring_u, ring_v, ring_t, ring_p, fc, counters):
+    """One event into the event-frame ring (records.Frames' ring_* and fcount); True when a
+    frame is due.
+
+    A frame every `stride` events once the ring is full (the paper's count window), or, when
+    events are sparse, every `interval` µs of stream time: then the frame holds the ring's events
+    of the last `max_age` µs only, so it is not smeared by the motion."""
+    counters[C_FRAME_EV] += 1
+    n_frame = ring_u.shape[0]
+    pos = fc[0]
+    ring_u[pos] = xi
+    ring_v[pos] = yi
+    ring_t[pos] = ti
+    ring_p[pos] = p
+    fc[0] = pos + 1 if pos + 1 < n_frame else 0
+    if fc[1] < n_frame:
+        fc[1] += 1
+    fc[2] += 1
+    full = fc[1] == n_frame and fc[2] >= int(prm[P_STRIDE])
+    timed = ti - fc[4] >= prm[P_FINTERVAL] and fc[2] >= int(prm[P_FMINNEW])
+    if full or timed:
+        fc[2] = 0
+        fc[3] += 1
+        fc[4] = ti
+        counters[C_FRAMES] += 1
+        return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def frame_step(ti, prm, ln, a1, fr, sc, counters, undistort):
+    """One event frame (Section III-B): Hough line candidates near each line in the frame of the
+    ring's events, each associated with its line or refused, and the EKF update of the line from
+    its candidate (Section III-C) — or the re-acquisition of a lost line."""
+    _frame_prepare(prm, ln, a1, fr, sc)
+    n_pix = frame_pixels(
+        fr.ring_u,
+        fr.ring_v,
+        fr.ring_t,
+        fr.ring_p,
+        fr.fcount[1],
+        ti - prm[P_FMAXAGE],
+        fr.image,
+        undistort,
+        prm[P_CX],
+        prm[P_CY],
+        fr.pix_x,
+        fr.pix_y,
+        fr.pix_p,
+    )
+    frame_candidates(
+        fr.pix_x,
+        fr.pix_y,
+        fr.pix_p,
+        n_pix,
+        ln.x,
+        ln.lost,
+        prm[P_GTH],
+        prm[P_GRH],
+        prm[P_WIDEN],
+        prm[P_DTH],
+        prm[P_DRH],
+        prm[P_SCALE],
+        int(prm[P_MINVOTES]),
+        int(prm[P_SEGMINVOTES]),
+        prm[P_PAIRMAX],
+        ln.hw,
+        sc.wknown,
+        prm[P_UNKHW],
+        prm[P_PAIRPOL],
+        fr.acc,
+        fr.cand,
+        fr.seg,
+    )
+    resolve_shared(fr.cand, prm[P_DTH], prm[P_DRH])
+    for l in range(ln.x.shape[0]):
+        votes = fr.cand[l, 2]
+        if votes == AMBIGUOUS:
+            # a lone edge the stroke explains: support, but no observation
+            if sc.wknown[l] == WIDTH_UNKNOWN:
+                ln.health[l, H_SINGLES] += 1
+            continue
+        if votes < 0.0:  # no structure near the line: no evidence either way
+            continue
+        if votes > 0.0:
+            votes = _gated_votes(l, ti, votes, prm, ln, fr, sc)
+        if votes == 0.0:
+            _missed(l, prm, ln, a1, sc)
+            continue
+        _observe(l, ti, prm, ln, a1, fr, sc, counters)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _frame_prepare(prm, ln, a1, fr, sc):
+    """Before a frame's candidates: the pattern's similarity, the lost lines moved with it, each
+    line's stroke-width knowledge, and the segments that vote."""
+    x, lost, health, fhealth, sums = ln.x, ln.lost, ln.health, ln.fhealth, a1.sums
+    rigid_tol = prm[P_RIGID]
+    n_lines = x.shape[0]
+    if rigid_tol > 0.0:
+        phi, s_now, tx, ty, sim_ok = pattern_similarity(x, lost, fhealth)
+        for l in range(n_lines):
+            if sim_ok:
+                fhealth[l, F_SCALE] = s_now
+            # the segments follow the similarity of this frame only: a stale one (fewer than
+            # three lines tracked) would cut the votes of a moved line
+            fhealth[l, F_PHI] = phi
+            fhealth[l, F_TX] = tx
+            fhealth[l, F_TY] = ty
+    thin_sep = prm[P_THINSEP]
+    for l in range(n_lines):
+        if lost[l] and rigid_tol > 0.0:
+            # a lost line rides with its pattern: the frame looks for it where the other lines
+            # put it, not where it was lost (the vehicle moved since)
+            pth, prh, pok = pattern_line(l, x, lost, fhealth)
+            sc.riding[l] = 1 if pok else 0
+            if pok:
+                x[l, 0] = pth
+                x[l, 1] = prh
+                _recache(l, ln, sc)
+        if (
+            health[l, H_PAIRS] == 0
+            and not lost[l]
+            and health[l, H_ACCEPTED] - health[l, H_THIN_READ] >= sums[l, 0]
+        ):
+            # thin line or stroke, from B_l's own edges: ON and OFF coincide on a thin line (its
+            # lone Hough peak is the line), 2w apart on a stroke. Each reading is of a renewed
+            # B_l (independent evidence); a stroke seen by one edge in both polarities (a
+            # reversal) is rare, not steady.
+            sep, spread = _edge_separation(sums[l], ln.cos[l], ln.sin[l])
+            if sep == sep:  # defined (both polarities in B_l)
+                health[l, H_THIN_READ] = health[l, H_ACCEPTED]
+                if abs(sep) <= thin_sep and spread <= thin_sep:
+                    health[l, H_THIN] += 1
+                else:
+                    health[l, H_THIN] = 0
+        sc.wknown[l] = _width_known(l, health, ln.hw, int(prm[P_THINFRAMES]), int(prm[P_THINEVID]))
+    if rigid_tol > 0.0:  # (after the lost lines moved with their pattern)
+        segment_intervals(x, fhealth, prm[P_SEGMARGIN], fr.seg)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _gated_votes(l, ti, votes, prm, ln, fr, sc):
+    """The votes of line l's candidate (> 0) once the association's gates passed it, else 0."""
+    cand, health, fhealth, lost = fr.cand, ln.health, ln.fhealth, ln.lost
+    if fhealth[l, F_EXTENT] > 0.0:
+        # a short structure where a long line was (the tangent of a curved contour, a blob) is
+        # not this line
+        if cand[l, 6] < prm[P_MINEXTENT] * fhealth[l, F_EXTENT]:
+            return 0.0
+    if lost[l] and sc.wknown[l] == WIDTH_STROKE:
+        # re-acquire a stroke only on a pair of its width (a lone edge is ambiguous by the
+        # width; clutter edges are not pairs of this width) ... or, while the pattern holds it
+        # and its segment is known, on a lone edge there: only the segment's pixels voted, so a
+        # peak of seg_min_votes stands out of the clutter, and the pattern says which edge it is
+        on_edge = (
+            cand[l, 5] == CAND_EDGE
+            and sc.riding[l]
+            and fr.seg[l, 1] > fr.seg[l, 0]
+            and float(ti - health[l, H_LAST_UPDATE_T]) < prm[P_RIDEHOLD]
+        )
+        if (cand[l, 5] != CAND_DIRECT or cand[l, 4] < 1.0) and not on_edge:
+            return 0.0
+    if not _innovation_ok(l, ti, prm, ln, fr, sc):
+        return 0.0
+    return votes
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _innovation_ok(l, ti, prm, ln, fr, sc):
+    """The innovation gate, and the rigid pattern's.
+
+    A tracked line moves little between two frames (the events carry it); a candidate far
+    outside the EKF's uncertainty (plus a floor) is clutter next to the line (a net strand, a
+    passing edge). A lost line waits at its anchor, the state of its last update: there the
+    uncertainty grows with the motion the pattern can have made since (max_rate × time), so
+    re-acquisition does not jump onto the clutter that made it lost."""
+    cand, x, lost = fr.cand, ln.x, ln.lost
+    extra = prm[P_EDGEVAR] if cand[l, 5] != CAND_DIRECT else 0.0
+    fl = prm[P_INNOVFLOOR]
+    g_th = prm[P_RMINTH] + (fl / prm[P_SCALE]) ** 2
+    g_rh = prm[P_RMINRH] + extra + fl * fl
+    since_us = max(float(ti - ln.health[l, H_LAST_UPDATE_T]), 0.0)
+    ride_rh = prm[P_RIDERH]
+    if lost[l] and sc.riding[l] and ride_rh > 0.0 and since_us < prm[P_RIDEHOLD]:
+        # placed by its pattern: re-acquired only where the pattern puts it, not on the clutter
+        # beside it that made it lost; after ride_hold (the pattern's fit may be off:
+        # perspective, a dragged line) as below
+        d_rh = innovation(x[l, 0], x[l, 1], cand[l, 0], cand[l, 1])[1]
+        if abs(d_rh) > ride_rh:
+            return False
+    elif lost[l]:
+        since_s = since_us * 1e-6
+        g_th += (prm[P_RATETH] * since_s) ** 2
+        g_rh += (prm[P_RATERH] * since_s) ** 2
+    d2 = innovation_distance2(
+        x[l], ln.P[l], ln.Qacc[l], cand[l, 0], cand[l, 1], prm[P_REL], g_th, g_rh
+    )
+    if d2 > prm[P_INNOV2]:
+        return False
+    rigid_tol = prm[P_RIGID]
+    if rigid_tol > 0.0:
+        # rigid pattern: a candidate that turns this line away from the others' turn is clutter
+        # crossing it (a ball's trail, a strand). Re-acquisition within rigid_tol; an update of a
+        # tracked line within the loss threshold (2 × rigid_tol: the candidates of a line fed by
+        # few events jitter by a few degrees), so that steps each inside the innovation gate
+        # cannot walk the line onto clutter
+        tol = rigid_tol if lost[l] else 2.0 * rigid_tol
+        if rigid_disagreement(l, cand[l, 0], x, lost, ln.fhealth) > tol:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _missed(l, prm, ln, a1, sc):
+    """Structure but no association: a line that misses several frames in a row is lost (a line
+    the events still feed can run away unnoticed), unless its events still feed it and its
+    pattern holds it where it is."""
+    ln.health[l, H_MISSES] += 1
+    if (
+        not ln.lost[l]
+        and ln.health[l, H_MISSES] >= int(prm[P_LOSTMISS])
+        and not (
+            a1.sums[l, 0] >= int(prm[P_MINFIT])
+            and _held_by_pattern(l, ln.x, ln.lost, ln.fhealth, prm[P_RIDERH], prm[P_RIGID])
+        )
+    ):
+        _lose(l, LOST_MISSES, ln, prm)
+        _recache(l, ln, sc)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _observe(l, ti, prm, ln, a1, fr, sc, counters):
+    """Line l's associated candidate: the stroke's width and extent, then the EKF update
+    (Section III-C, ekf.ekf_update) or, for a lost line, its re-acquisition there."""
+    cand, x, hw, health, fhealth = fr.cand, ln.x, ln.hw, ln.health, ln.fhealth
+    health[l, H_MISSES] = 0
+    if cand[l, 5] == CAND_DIRECT:
+        if cand[l, 4] > 0.0:  # a pair: the stroke's width
+            hw[l] += prm[P_HWGAIN] * (cand[l, 4] - hw[l])
+            health[l, H_PAIRS] += 1
+        elif sc.wknown[l] == WIDTH_UNKNOWN:
+            health[l, H_SINGLES] += 1
+    sc.gates[l] = prm[P_GATE] + hw[l]
+    if fhealth[l, F_EXTENT] > 0.0:
+        fhealth[l, F_EXTENT] += prm[P_EXTGAIN] * (cand[l, 6] - fhealth[l, F_EXTENT])
+    else:
+        fhealth[l, F_EXTENT] = cand[l, 6]
+    if ln.lost[l]:
+        _reacquire(l, ti, prm, ln, a1, cand)
+        counters[C_REACQ] += 1
+    else:
+        # a lone edge shifted by the width observes the centre less precisely
+        extra = prm[P_EDGEVAR] if cand[l, 5] != CAND_DIRECT else 0.0
+        ekf_update(
+            x[l],
+            ln.P[l],
+            ln.Qacc[l],
+            cand[l, 0],
+            cand[l, 1],
+            prm[P_REL],
+            prm[P_RMINTH],
+            prm[P_RMINRH] + extra,
+        )
+    fhealth[l, F_GOOD_TH] = x[l, 0]
+    fhealth[l, F_GOOD_RH] = x[l, 1]
+    fhealth[l, F_BUD_TH] = x[l, 0]  # the rate reference follows the frames
+    fhealth[l, F_BUD_RH] = x[l, 1]
+    _recache(l, ln, sc)
+    health[l, H_LAST_UPDATE_T] = ti
+    health[l, H_UPDATES] += 1
+    counters[C_UPD] += 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _reacquire(l, ti, prm, ln, a1, cand):
+    """Restart lost line l at its observation, with Algorithm 1's P_l and B_l emptied."""
+    x, P = ln.x, ln.P
+    x[l, 0] = cand[l, 0]
+    x[l, 1] = cand[l, 1]
+    P[l, 0, 0] = 4.0 * prm[P_RMINTH]
+    P[l, 0, 1] = 0.0
+    P[l, 1, 0] = 0.0
+    P[l, 1, 1] = 4.0 * prm[P_RMINRH]
+    ln.Qacc[l, 0] = 0.0
+    ln.Qacc[l, 1] = 0.0
+    for k in range(a1.proto_t.shape[1]):
+        a1.proto_t[l, k] = -1
+    for k in range(a1.count.shape[1]):
+        a1.count[l, k] = 0
+        a1.head[l, k] = 0
+    for k in range(a1.sums.shape[1]):
+        a1.sums[l, k] = 0
+    a1.evalid[l] = 0
+    ln.lost[l] = 0
+    ln.health[l, H_LAST_T] = ti
+    ln.fhealth[l, F_SILENT_US] = 0.0
+    ln.fhealth[l, F_EXCESS] = 0.0
+
+
+# ------------------------------------------------------------------ the end of a packet
+@njit(cache=True, nogil=True, inline="always")
+def _age_lines(t_old, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums, evalid):
+    """Age every line's P_l and B_l at the end of a packet (also those that got no event)."""
+    for l in range(sums.shape[0]):
+        age_line(l, t_old, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums)
+        if sums[l, 0] < 2:
+            evalid[l] = 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _check_losses(dt_s, prm, x, P, lost, health, fhealth, theta_t, cos_t, sin_t, rho_t):
+    """At the end of a packet, lose a line that stayed silent, turned from its pattern or grew
+    too uncertain.
+
+    Silence is normal for an event camera that barely moves: it makes a line stale, not lost.
+    Silence while another tracked line accepts events (the camera moves, this line does not
+    show: occluded, out of view) counts towards a loss."""
+    n_lines = x.shape[0]
+    active = 0
+    for l in range(n_lines):
+        if not lost[l] and health[l, H_PACKET_ACCEPTED] > 0:
+            active += 1
+    rigid_tol = prm[P_RIGID]
+    for l in range(n_lines):
+        if health[l, H_PACKET_ACCEPTED] > 0:
+            fhealth[l, F_SILENT_US] = 0.0
+        elif active > 0:
+            fhealth[l, F_SILENT_US] += dt_s
+        if lost[l]:
+            continue
+        why = LOST_NONE
+        if fhealth[l, F_SILENT_US] > prm[P_LOSTAGE]:
+            why = LOST_SILENT
+        elif rigid_tol > 0.0 and rigid_disagreement(l, x[l, 0], x, lost, fhealth) > 2.0 * rigid_tol:
+            # the line turned away from the rest of its pattern: it follows clutter (twice the
+            # re-acquisition tolerance: the turns of lines fed by few events jitter by a few
+            # degrees each)
+            why = LOST_RIGID
+        elif P[l, 1, 1] > prm[P_LOSTVAR]:
+            why = LOST_COVARIANCE
+        if why != LOST_NONE:
+            _declare_lost(l, why, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH])
+            if why == LOST_RIGID:
+                _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _line_health(t_last, t_prev, tau_us, lost, health, fhealth):
+    """Each line's support rate (Hz), tracked time and age of its newest event, per packet."""
+    dt = max(t_last - t_prev, 0)
+    a = math.exp(-dt / tau_us)
+    for l in range(lost.shape[0]):
+        fhealth[l, F_SUPPORT] = a * fhealth[l, F_SUPPORT] + health[l, H_PACKET_ACCEPTED] * (
+            1e6 / tau_us
+        )
+        if not lost[l]:
+            fhealth[l, F_TRACKED_US] += dt
+        fhealth[l, F_AGE_US] = max(t_last - health[l, H_LAST_T], 0)
 
 
 @njit(cache=True, nogil=True)

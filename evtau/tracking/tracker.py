@@ -471,7 +471,7 @@ class LineTracker:
             self._lost,
             self._hl,
             self._hw,
-            *ev.arrays(),
+            *ev.record(),
             fr.ring_u,
             fr.ring_v,
             fr.ring_t,

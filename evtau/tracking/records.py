@@ -1,0 +1,45 @@
+"""The tracker's state as named records of arrays, as the numba kernels take it (packet.py).
+
+Each record groups the arrays of one concern, so that a kernel takes a few records instead of
+dozens of loose arrays. They are plain ``collections.namedtuple`` s, which numba types and reads
+by field name. Reading an array field costs a reference count (an atomic increment and
+decrement), so the per-event step (packet.process_packet's loop) reads its arrays loose, and
+the per-frame and per-packet steps take records. The arrays are owned and allocated by
+:class:`~evtau.tracking.tracker.LineTracker`, :class:`~evtau.tracking.event_tracker.EventTrackerState`
+and :class:`~evtau.tracking.frame_tracker.FrameTrackerState`, and updated in place.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+__all__ = ["Algorithm1", "FitLimits", "Frames", "Lines", "RateLimits", "Scratch"]
+
+Lines = namedtuple("Lines", "x P Qacc cos sin lost health hw fhealth")
+"""Per line: the EKF state [θ, ρ] and covariance, the process noise since the last update, the
+consistency gate's cos/sin of θ, lost flag, integer and float health (packet.py's H_* / F_*
+columns) and the stroke half width (px)."""
+
+Algorithm1 = namedtuple(
+    "Algorithm1", "proto_u proto_v proto_t buf_u buf_v buf_t buf_p head count sums eline evalid"
+)
+"""Algorithm 1's prototypes P_l, buffers B_l (per prototype FIFOs), the Hough sums of B_l and
+its last fitted line (event_tracker.py)."""
+
+Frames = namedtuple(
+    "Frames", "ring_u ring_v ring_t ring_p fcount image pix_x pix_y pix_p acc cand seg"
+)
+"""The event-frame ring, its counters, the frame's scratch image and pixels, the Hough window,
+the per-line candidates and voting segments (frame_tracker.py)."""
+
+Scratch = namedtuple("Scratch", "gates theta rho wknown riding")
+"""Per packet, per line: the consistency gate (px), the θ and ρ its cos/sin were taken at, the
+stroke width knowledge (WIDTH_*) and whether a lost line rides with its pattern."""
+
+FitLimits = namedtuple("FitLimits", "cx cy min_spread2 min_fit max_resid2 max_step max_step_rh")
+"""The event step's limits on B_l's Hough centroid (packet._centroid_step), read from the
+parameter vector once per packet: a record of numbers costs nothing to read, as one of arrays
+does."""
+
+RateLimits = namedtuple("RateLimits", "rate_th rate_rh slack_th slack_rh scale excess_max aging")
+"""The event step's rate limit on the fused line (packet._rate_limit), once per packet."""
