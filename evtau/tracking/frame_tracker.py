@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-from evtau.tracking.records import Frames
+from evtau.tracking.records import Frames, Peaks, Window
 
 __all__ = ["FrameTrackerState", "frame_pixels", "frame_candidates", "resolve_shared"]
 
@@ -73,16 +73,18 @@ class FrameTrackerState:
 
 
 @njit(cache=True, nogil=True)
-def frame_pixels(
-    ring_u, ring_v, ring_t, ring_p, fill, t_min, image, undistort, cx, cy, pix_x, pix_y, pix_p
-):
-    """Binary event image of the ring's events from ``t_min`` on: the distinct sensor pixels,
+def frame_pixels(fr, t_min, undistort, cx, cy):
+    """Binary event image of the ring's events (records.Frames) from ``t_min`` on, into
+    ``fr.pix_*``: the distinct sensor pixels,
     at their undistorted positions (``undistort``, :func:`evtau.geometry.undistort.kernel_table`;
     empty: the sensor pixel itself), centred, with the polarity of each pixel's first event in
     ``pix_p`` (+1 ON, −1 OFF).
 
     Returns their count.
     """
+    ring_u, ring_v, ring_t, ring_p, image = fr.ring_u, fr.ring_v, fr.ring_t, fr.ring_p, fr.image
+    pix_x, pix_y, pix_p = fr.pix_x, fr.pix_y, fr.pix_p
+    fill = fr.fcount[1]
     n = 0
     h, w = image.shape
     has_lens = undistort.shape[0] > 0
@@ -129,34 +131,19 @@ def _peak_polarity(pix_x, pix_y, pix_p, n_pix, theta, rho, d_rho):
 
 
 @njit(cache=True, nogil=True)
-def frame_candidates(
-    pix_x,
-    pix_y,
-    pix_p,
-    n_pix,
-    lines,
-    lost,
-    gate_theta,
-    gate_rho,
-    widen,
-    d_theta,
-    d_rho,
-    scale,
-    min_votes,
-    seg_min_votes,
-    pair_max,
-    hw_lines,
-    width_known,
-    unknown_hw,
-    pol_min,
-    acc,
-    cand,
-    seg,
-):
+def frame_candidates(fr, n_pix, lines, lost, hw_lines, width_known, hp):
     """Windowed Hough of the frame around each tracked line; the associated candidate per line.
 
-    ``cand[l]`` = (θ, ρ, votes, distance, half width); votes = 0 when no candidate passed the
-    gate, −1 when the window holds no cluster of ``min_votes`` at all (no evidence). θ is in the representation of ``lines[l]``.
+    ``fr`` is records.Frames (its first ``n_pix`` frame pixels, the Hough window ``acc``, the
+    voting segments ``seg``; the result in ``cand``), ``hp`` records.HoughParams.
+    ``cand[l]`` = (θ, ρ, votes, distance, half width, kind, extent); votes = 0 when no candidate
+    passed the gate, NO_STRUCTURE when the window holds no cluster of ``min_votes`` at all (no
+    evidence), AMBIGUOUS when only a lone edge the line's stroke explains was found. θ is in the
+    representation of ``lines[l]``.
+
+    Per line: the window's votes (:func:`_vote`), its peaks (:func:`_peaks`), the peaks paired
+    into strokes and gated (:func:`_choose`), and the extent of the chosen candidate's pixels
+    along the line (:func:`_extent`).
 
     Strokes: a painted or taped line of some width gives two parallel edges, ON events on one
     and OFF on the other, hence two Hough peaks |Δρ| = 2w apart. Two strong maxima with the same
@@ -191,202 +178,258 @@ def frame_candidates(
     the whole line, and its clutter that fraction too; with the whole line's threshold a stroke
     seen by few events, in the dark, is not found at all).
     """
-    n_lines = lines.shape[0]
-    pk_t = np.empty(_MAX_PEAKS)
-    pk_p = np.empty(_MAX_PEAKS)
-    pk_r = np.empty(_MAX_PEAKS)
-    pk_v = np.empty(_MAX_PEAKS)
-    pair_th = 3.0 * d_theta + 1e-12
-    pair_min = 1.5 * d_rho
-    for l in range(n_lines):
+    pk = Peaks(
+        np.empty(_MAX_PEAKS), np.empty(_MAX_PEAKS), np.empty(_MAX_PEAKS), np.empty(_MAX_PEAKS)
+    )
+    cand = fr.cand
+    for l in range(lines.shape[0]):
         cand[l, 2] = 0.0
         cand[l, 5] = CAND_DIRECT
         cand[l, 6] = 0.0
-        wk = width_known[l]
-        ambiguous = False
-        g_t = gate_theta * (widen if lost[l] else 1.0)
-        g_r = gate_rho * (widen if lost[l] else 1.0)
-        ht = int(math.ceil(g_t / d_theta))
-        hr = int(math.ceil((g_r + pair_max) / d_rho))
-        nt = 2 * ht + 1
-        nr = 2 * hr + 1
-        th_l = lines[l, 0]
-        rh_l = lines[l, 1]
-        c_l = math.cos(th_l)
-        s_l = math.sin(th_l)
-        sin_g = math.sin(g_t) + d_theta
-        seg_lo = seg[l, 0]
-        seg_hi = seg[l, 1]
-        seg_on = seg_hi > seg_lo
-        for j in range(nt):
-            for k in range(nr):
-                acc[j, k] = 0
-        cos_j = np.empty(nt)
-        sin_j = np.empty(nt)
-        for j in range(nt):
-            a = th_l + (j - ht) * d_theta
-            cos_j[j] = math.cos(a)
-            sin_j[j] = math.sin(a)
-        reach = hr * d_rho + d_rho
-        for i in range(n_pix):
-            x = pix_x[i]
-            y = pix_y[i]
-            d = x * c_l + y * s_l - rh_l
-            along = -x * s_l + y * c_l
-            if abs(d) > reach + abs(along) * sin_g:
-                continue
-            if seg_on and (along < seg_lo or along > seg_hi):
-                continue
-            for j in range(nt):
-                r = (x * cos_j[j] + y * sin_j[j] - rh_l) / d_rho
-                k = int(math.floor(r + 0.5)) + hr
-                if 0 <= k < nr:
-                    acc[j, k] += 1
-        peak = 0
-        for j in range(nt):
-            for k in range(nr):
-                if acc[j, k] > peak:
-                    peak = acc[j, k]
-        mv = seg_min_votes if seg_on else min_votes
-        if peak < mv:
+        win = _window(lines[l, 0], lines[l, 1], lost[l], fr.seg[l, 0], fr.seg[l, 1], hp)
+        _vote(fr, n_pix, win, hp.d_theta, hp.d_rho)
+        n_pk = _peaks(fr.acc, win, hp, pk)
+        if n_pk < 0:
             cand[l, 2] = NO_STRUCTURE
             continue
-        floor_votes = max(mv, (peak + 1) // 2)
-        n_pk = 0
-        for j in range(nt):
-            for k in range(nr):
-                a = acc[j, k]
-                if a < floor_votes:
-                    continue
-                # local maximum (ties broken towards the later bin)
-                is_max = True
-                for dj in range(-1, 2):
-                    for dk in range(-1, 2):
-                        jj = j + dj
-                        kk = k + dk
-                        if (dj == 0 and dk == 0) or jj < 0 or kk < 0 or jj >= nt or kk >= nr:
-                            continue
-                        b = acc[jj, kk]
-                        if b > a or (b == a and (dj > 0 or (dj == 0 and dk > 0))):
-                            is_max = False
-                if not is_max or n_pk >= _MAX_PEAKS:
-                    continue
-                w = 0.0
-                sj = 0.0
-                sk = 0.0
-                for dj in range(-1, 2):
-                    for dk in range(-1, 2):
-                        jj = j + dj
-                        kk = k + dk
-                        if 0 <= jj < nt and 0 <= kk < nr:
-                            b = float(acc[jj, kk])
-                            w += b
-                            sj += b * jj
-                            sk += b * kk
-                pk_t[n_pk] = th_l + (sj / w - ht) * d_theta
-                pk_r[n_pk] = rh_l + (sk / w - hr) * d_rho
-                pk_v[n_pk] = a
-                n_pk += 1
-        for m in range(n_pk):
-            pk_p[m] = math.nan  # mean polarity of the peak's pixels, computed when needed
-        best_d = 1e300
-        for m in range(n_pk):
-            # the strongest partner edge of peak m (not of the same polarity)
-            partner = -1
-            for q in range(n_pk):
-                if q == m:
-                    continue
-                dr = abs(pk_r[q] - pk_r[m])
-                if abs(pk_t[q] - pk_t[m]) <= pair_th and pair_min <= dr <= pair_max:
-                    if pol_min <= 1.0:
-                        if pk_p[m] != pk_p[m]:
-                            pk_p[m] = _peak_polarity(
-                                pix_x, pix_y, pix_p, n_pix, pk_t[m], pk_r[m], d_rho
-                            )
-                        if pk_p[q] != pk_p[q]:
-                            pk_p[q] = _peak_polarity(
-                                pix_x, pix_y, pix_p, n_pix, pk_t[q], pk_r[q], d_rho
-                            )
-                        pure_m = abs(pk_p[m]) >= pol_min
-                        pure_q = abs(pk_p[q]) >= pol_min
-                        if pure_m != pure_q or (pure_m and pk_p[m] * pk_p[q] > 0.0):
-                            continue
-                    if partner < 0 or pk_v[q] > pk_v[partner]:
-                        partner = q
-            kind = CAND_DIRECT
-            if partner >= 0:
-                th = 0.5 * (pk_t[m] + pk_t[partner])
-                rh = 0.5 * (pk_r[m] + pk_r[partner])
-                hw = 0.5 * abs(pk_r[m] - pk_r[partner])
-                votes = pk_v[m] + pk_v[partner]
-            else:
-                th = pk_t[m]
-                rh = pk_r[m]
-                hw = 0.0
-                votes = pk_v[m]
-                if abs(th - th_l) > g_t or abs(rh - rh_l) > g_r + hw_lines[l]:
-                    continue
-                if wk == WIDTH_UNKNOWN and not lost[l]:
-                    # (a lost line's position is itself in doubt: re-acquired on the peak)
-                    # any centre within unknown_hw of the edge is possible: no observation
-                    # unless the line is farther than that (then the nearest such centre)
-                    off = rh - rh_l
-                    if abs(off) <= unknown_hw:
-                        ambiguous = True
-                        continue
-                    rh = rh - unknown_hw if off > 0.0 else rh + unknown_hw
-                    kind = CAND_EDGE
-                if wk == WIDTH_STROKE:
-                    off = rh - rh_l
-                    if abs(off) < 0.5 * hw_lines[l]:
-                        ambiguous = True
-                        continue
-                    rh = rh - hw_lines[l] if off > 0.0 else rh + hw_lines[l]
-                    hw = hw_lines[l]
-                    kind = CAND_EDGE
-            if abs(th - th_l) > g_t or abs(rh - rh_l) > g_r:
-                continue
-            if (
-                kind == CAND_DIRECT
-                and hw_lines[l] >= 1.0
-                and abs(hw - hw_lines[l]) > max(1.0, 0.35 * hw_lines[l])
-            ):
-                continue
-            dist = abs(th - th_l) * scale + abs(rh - rh_l)  # Manhattan Hough distance
-            if dist < best_d:
-                best_d = dist
-                cand[l, 0] = th
-                cand[l, 1] = rh
-                cand[l, 2] = votes
-                cand[l, 3] = dist
-                cand[l, 4] = hw
-                cand[l, 5] = kind
+        ambiguous = _choose(l, fr, n_pix, win, hw_lines[l], width_known[l], lost[l], hp, pk, n_pk)
         if cand[l, 2] <= 0.0:
             if ambiguous:
                 cand[l, 2] = AMBIGUOUS
             continue
-        # extent along the line of the candidate's pixels (both edges of a stroke)
-        c_c = math.cos(cand[l, 0])
-        s_c = math.sin(cand[l, 0])
-        band = cand[l, 4] + 1.5 * d_rho
-        n_in = 0
-        s1 = 0.0
-        s2 = 0.0
-        for i in range(n_pix):
-            x = pix_x[i]
-            y = pix_y[i]
-            if abs(x * c_c + y * s_c - cand[l, 1]) <= band:
-                if seg_on:  # (the segment is in the line's own along-line coordinates)
-                    a_l = -x * s_l + y * c_l
-                    if a_l < seg_lo or a_l > seg_hi:
+        cand[l, 6] = _extent(fr, n_pix, win, cand[l, 0], cand[l, 1], cand[l, 4] + 1.5 * hp.d_rho)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _window(th_l, rh_l, lost_l, seg_lo, seg_hi, hp):
+    """The Hough window around the line (θ, ρ) (records.Window): the gates, widened for a lost
+    line, and the ρ bins beyond them that see a stroke's far edge."""
+    g_t = hp.gate_theta * (hp.widen if lost_l else 1.0)
+    g_r = hp.gate_rho * (hp.widen if lost_l else 1.0)
+    ht = int(math.ceil(g_t / hp.d_theta))
+    hr = int(math.ceil((g_r + hp.pair_max) / hp.d_rho))
+    return Window(
+        th_l,
+        rh_l,
+        math.cos(th_l),
+        math.sin(th_l),
+        ht,
+        hr,
+        2 * ht + 1,
+        2 * hr + 1,
+        g_t,
+        g_r,
+        math.sin(g_t) + hp.d_theta,
+        seg_lo,
+        seg_hi,
+        seg_hi > seg_lo,
+    )
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _vote(fr, n_pix, win, d_theta, d_rho):
+    """The window's Hough votes in ``fr.acc``: every frame pixel near the line (on its segment,
+    if known) votes once per θ column."""
+    acc, pix_x, pix_y = fr.acc, fr.pix_x, fr.pix_y
+    nt, nr, ht, hr = win.nt, win.nr, win.ht, win.hr
+    for j in range(nt):
+        for k in range(nr):
+            acc[j, k] = 0
+    cos_j = np.empty(nt)
+    sin_j = np.empty(nt)
+    for j in range(nt):
+        a = win.th + (j - ht) * d_theta
+        cos_j[j] = math.cos(a)
+        sin_j[j] = math.sin(a)
+    reach = hr * d_rho + d_rho
+    c_l, s_l, rh_l = win.c, win.s, win.rh
+    for i in range(n_pix):
+        x = pix_x[i]
+        y = pix_y[i]
+        d = x * c_l + y * s_l - rh_l
+        along = -x * s_l + y * c_l
+        if abs(d) > reach + abs(along) * win.sin_g:
+            continue
+        if win.seg_on and (along < win.seg_lo or along > win.seg_hi):
+            continue
+        for j in range(nt):
+            r = (x * cos_j[j] + y * sin_j[j] - rh_l) / d_rho
+            k = int(math.floor(r + 0.5)) + hr
+            if 0 <= k < nr:
+                acc[j, k] += 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _peaks(acc, win, hp, pk):
+    """The window's strong local maxima, each at the centroid of its 3 × 3 votes, into ``pk``
+    (records.Peaks); their number, or −1 when no cluster has enough votes (no structure)."""
+    nt, nr = win.nt, win.nr
+    peak = 0
+    for j in range(nt):
+        for k in range(nr):
+            if acc[j, k] > peak:
+                peak = acc[j, k]
+    mv = hp.seg_min_votes if win.seg_on else hp.min_votes
+    if peak < mv:
+        return -1
+    floor_votes = max(mv, (peak + 1) // 2)
+    n_pk = 0
+    for j in range(nt):
+        for k in range(nr):
+            a = acc[j, k]
+            if a < floor_votes:
+                continue
+            # local maximum (ties broken towards the later bin)
+            is_max = True
+            for dj in range(-1, 2):
+                for dk in range(-1, 2):
+                    jj = j + dj
+                    kk = k + dk
+                    if (dj == 0 and dk == 0) or jj < 0 or kk < 0 or jj >= nt or kk >= nr:
                         continue
-                a = -x * s_c + y * c_c
-                n_in += 1
-                s1 += a
-                s2 += a * a
-        if n_in > 1:
-            mean = s1 / n_in
-            cand[l, 6] = math.sqrt(max(s2 / n_in - mean * mean, 0.0))
+                    b = acc[jj, kk]
+                    if b > a or (b == a and (dj > 0 or (dj == 0 and dk > 0))):
+                        is_max = False
+            if not is_max or n_pk >= _MAX_PEAKS:
+                continue
+            w = 0.0
+            sj = 0.0
+            sk = 0.0
+            for dj in range(-1, 2):
+                for dk in range(-1, 2):
+                    jj = j + dj
+                    kk = k + dk
+                    if 0 <= jj < nt and 0 <= kk < nr:
+                        b = float(acc[jj, kk])
+                        w += b
+                        sj += b * jj
+                        sk += b * kk
+            pk.theta[n_pk] = win.th + (sj / w - win.ht) * hp.d_theta
+            pk.rho[n_pk] = win.rh + (sk / w - win.hr) * hp.d_rho
+            pk.votes[n_pk] = a
+            n_pk += 1
+    for m in range(n_pk):
+        pk.polarity[m] = math.nan  # mean polarity of the peak's pixels, computed when needed
+    return n_pk
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _partner(m, fr, n_pix, hp, pk, n_pk):
+    """The strongest peak that pairs with peak m into a stroke (−1: none): parallel, 2w apart,
+    and of opposite pure polarities or both mixed."""
+    pk_t, pk_r, pk_v, pk_p = pk.theta, pk.rho, pk.votes, pk.polarity
+    pair_th = 3.0 * hp.d_theta + 1e-12
+    pair_min = 1.5 * hp.d_rho
+    pol_min = hp.pol_min
+    partner = -1
+    for q in range(n_pk):
+        if q == m:
+            continue
+        dr = abs(pk_r[q] - pk_r[m])
+        if abs(pk_t[q] - pk_t[m]) <= pair_th and pair_min <= dr <= hp.pair_max:
+            if pol_min <= 1.0:
+                if pk_p[m] != pk_p[m]:
+                    pk_p[m] = _peak_polarity(
+                        fr.pix_x, fr.pix_y, fr.pix_p, n_pix, pk_t[m], pk_r[m], hp.d_rho
+                    )
+                if pk_p[q] != pk_p[q]:
+                    pk_p[q] = _peak_polarity(
+                        fr.pix_x, fr.pix_y, fr.pix_p, n_pix, pk_t[q], pk_r[q], hp.d_rho
+                    )
+                pure_m = abs(pk_p[m]) >= pol_min
+                pure_q = abs(pk_p[q]) >= pol_min
+                if pure_m != pure_q or (pure_m and pk_p[m] * pk_p[q] > 0.0):
+                    continue
+            if partner < 0 or pk_v[q] > pk_v[partner]:
+                partner = q
+    return partner
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _choose(l, fr, n_pix, win, hw_l, wk, lost_l, hp, pk, n_pk):
+    """Line l's candidate among the peaks, into ``fr.cand[l]``: each peak paired into a stroke
+    or taken as a thin line, or as one edge of the line's stroke; gated; the nearest in the
+    Manhattan Hough distance. True when a lone edge was ambiguous (support, no observation)."""
+    cand = fr.cand
+    th_l, rh_l, g_t, g_r = win.th, win.rh, win.g_t, win.g_r
+    pk_t, pk_r, pk_v = pk.theta, pk.rho, pk.votes
+    ambiguous = False
+    best_d = 1e300
+    for m in range(n_pk):
+        partner = _partner(m, fr, n_pix, hp, pk, n_pk)
+        kind = CAND_DIRECT
+        if partner >= 0:
+            th = 0.5 * (pk_t[m] + pk_t[partner])
+            rh = 0.5 * (pk_r[m] + pk_r[partner])
+            hw = 0.5 * abs(pk_r[m] - pk_r[partner])
+            votes = pk_v[m] + pk_v[partner]
+        else:
+            th = pk_t[m]
+            rh = pk_r[m]
+            hw = 0.0
+            votes = pk_v[m]
+            if abs(th - th_l) > g_t or abs(rh - rh_l) > g_r + hw_l:
+                continue
+            if wk == WIDTH_UNKNOWN and not lost_l:
+                # (a lost line's position is itself in doubt: re-acquired on the peak)
+                # any centre within unknown_hw of the edge is possible: no observation
+                # unless the line is farther than that (then the nearest such centre)
+                off = rh - rh_l
+                if abs(off) <= hp.unknown_hw:
+                    ambiguous = True
+                    continue
+                rh = rh - hp.unknown_hw if off > 0.0 else rh + hp.unknown_hw
+                kind = CAND_EDGE
+            if wk == WIDTH_STROKE:
+                off = rh - rh_l
+                if abs(off) < 0.5 * hw_l:
+                    ambiguous = True
+                    continue
+                rh = rh - hw_l if off > 0.0 else rh + hw_l
+                hw = hw_l
+                kind = CAND_EDGE
+        if abs(th - th_l) > g_t or abs(rh - rh_l) > g_r:
+            continue
+        if kind == CAND_DIRECT and hw_l >= 1.0 and abs(hw - hw_l) > max(1.0, 0.35 * hw_l):
+            continue
+        dist = abs(th - th_l) * hp.scale + abs(rh - rh_l)  # Manhattan Hough distance
+        if dist < best_d:
+            best_d = dist
+            cand[l, 0] = th
+            cand[l, 1] = rh
+            cand[l, 2] = votes
+            cand[l, 3] = dist
+            cand[l, 4] = hw
+            cand[l, 5] = kind
+    return ambiguous
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _extent(fr, n_pix, win, th, rh, band):
+    """The spread (std, px) along the line (θ, ρ) of the frame pixels within ``band`` of it (both
+    edges of a stroke; on the line's segment, if known): the candidate's extent."""
+    pix_x, pix_y = fr.pix_x, fr.pix_y
+    c_c = math.cos(th)
+    s_c = math.sin(th)
+    n_in = 0
+    s1 = 0.0
+    s2 = 0.0
+    for i in range(n_pix):
+        x = pix_x[i]
+        y = pix_y[i]
+        if abs(x * c_c + y * s_c - rh) <= band:
+            if win.seg_on:  # (the segment is in the line's own along-line coordinates)
+                a_l = -x * win.s + y * win.c
+                if a_l < win.seg_lo or a_l > win.seg_hi:
+                    continue
+            a = -x * s_c + y * c_c
+            n_in += 1
+            s1 += a
+            s2 += a * a
+    if n_in > 1:
+        mean = s1 / n_in
+        return math.sqrt(max(s2 / n_in - mean * mean, 0.0))
+    return 0.0
 
 
 @njit(cache=True, nogil=True)

@@ -44,7 +44,15 @@ from evtau.tracking.frame_tracker import (
     frame_pixels,
     resolve_shared,
 )
-from evtau.tracking.records import Algorithm1, FitLimits, Frames, Lines, RateLimits, Scratch
+from evtau.tracking.records import (
+    Algorithm1,
+    FitLimits,
+    Frames,
+    HoughParams,
+    Lines,
+    RateLimits,
+    Scratch,
+)
 
 # process_packet inlines the kernels of these modules: drop its cache when they change
 drop_stale_cache(__file__, _ekf.__file__, _event_tracker.__file__, _frame_tracker.__file__)
@@ -737,28 +745,8 @@ def frame_step(ti, prm, ln, a1, fr, sc, counters, undistort):
     ring's events, each associated with its line or refused, and the EKF update of the line from
     its candidate (Section III-C) — or the re-acquisition of a lost line."""
     _frame_prepare(prm, ln, a1, fr, sc)
-    n_pix = frame_pixels(
-        fr.ring_u,
-        fr.ring_v,
-        fr.ring_t,
-        fr.ring_p,
-        fr.fcount[1],
-        ti - prm[P_FMAXAGE],
-        fr.image,
-        undistort,
-        prm[P_CX],
-        prm[P_CY],
-        fr.pix_x,
-        fr.pix_y,
-        fr.pix_p,
-    )
-    frame_candidates(
-        fr.pix_x,
-        fr.pix_y,
-        fr.pix_p,
-        n_pix,
-        ln.x,
-        ln.lost,
+    n_pix = frame_pixels(fr, ti - prm[P_FMAXAGE], undistort, prm[P_CX], prm[P_CY])
+    hough = HoughParams(
         prm[P_GTH],
         prm[P_GRH],
         prm[P_WIDEN],
@@ -768,14 +756,10 @@ def frame_step(ti, prm, ln, a1, fr, sc, counters, undistort):
         int(prm[P_MINVOTES]),
         int(prm[P_SEGMINVOTES]),
         prm[P_PAIRMAX],
-        ln.hw,
-        sc.wknown,
         prm[P_UNKHW],
         prm[P_PAIRPOL],
-        fr.acc,
-        fr.cand,
-        fr.seg,
     )
+    frame_candidates(fr, n_pix, ln.x, ln.lost, ln.hw, sc.wknown, hough)
     resolve_shared(fr.cand, prm[P_DTH], prm[P_DRH])
     for l in range(ln.x.shape[0]):
         votes = fr.cand[l, 2]

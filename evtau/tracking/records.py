@@ -13,7 +13,17 @@ from __future__ import annotations
 
 from collections import namedtuple
 
-__all__ = ["Algorithm1", "FitLimits", "Frames", "Lines", "RateLimits", "Scratch"]
+__all__ = [
+    "Algorithm1",
+    "FitLimits",
+    "Frames",
+    "HoughParams",
+    "Lines",
+    "Peaks",
+    "RateLimits",
+    "Scratch",
+    "Window",
+]
 
 Lines = namedtuple("Lines", "x P Qacc cos sin lost health hw fhealth")
 """Per line: the EKF state [θ, ρ] and covariance, the process noise since the last update, the
@@ -43,3 +53,21 @@ does."""
 
 RateLimits = namedtuple("RateLimits", "rate_th rate_rh slack_th slack_rh scale excess_max aging")
 """The event step's rate limit on the fused line (packet._rate_limit), once per packet."""
+
+HoughParams = namedtuple(
+    "HoughParams",
+    "gate_theta gate_rho widen d_theta d_rho scale min_votes seg_min_votes pair_max unknown_hw "
+    "pol_min",
+)
+"""The event frame's Hough window and association (frame_tracker.frame_candidates): the gates
+(rad, px) and their widening for a lost line, the bins (rad, px), the θ weight of the Hough
+distance, the votes of a cluster (whole line, segment), the widest stroke (px), the half width
+assumed of a stroke not yet measured (px) and the polarity purity of a stroke's edge."""
+
+Window = namedtuple("Window", "th rh c s ht hr nt nr g_t g_r sin_g seg_lo seg_hi seg_on")
+"""One line's Hough window (frame_tracker._window): the line, cos/sin of θ, half and full sizes
+in bins (θ, ρ), the gates, the reach of the θ columns, and the voting segment (seg_on False:
+the whole line)."""
+
+Peaks = namedtuple("Peaks", "theta rho votes polarity")
+"""The window's peaks (frame_tracker._peaks): θ, ρ, votes, and mean polarity (NaN until needed)."""

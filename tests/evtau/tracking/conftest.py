@@ -6,6 +6,7 @@ import pytest
 from evtau.events.dtype import make_events
 from evtau.geometry.camera import Camera
 from evtau.tracking.frame_tracker import WIDTH_UNKNOWN, FrameTrackerState, frame_candidates
+from evtau.tracking.records import HoughParams
 
 
 @pytest.fixture
@@ -38,28 +39,27 @@ def frame_candidate(x, y, p, seg=(0.0, 0.0)):
     """
     fr = FrameTrackerState(1, x.size, 346, 260, (2 * 16 + 3, 2 * 24 + 3))
     fr.seg[:] = seg
+    fr.pix_x[:], fr.pix_y[:], fr.pix_p[:] = x, y, p
+    hough = HoughParams(
+        gate_theta=math.radians(4.0),
+        gate_rho=6.0,
+        widen=2.0,  # for lost lines
+        d_theta=math.radians(0.5),  # Hough bins
+        d_rho=1.0,
+        scale=100.0,  # θ weight of the Hough distance
+        min_votes=12,  # votes of a cluster (whole line)
+        seg_min_votes=8,  # votes of a cluster (segment)
+        pair_max=12.0,  # widest stroke
+        unknown_hw=0.5,
+        pol_min=0.5,  # polarity purity
+    )
     frame_candidates(
-        x,
-        y,
-        p,
+        fr.record(),
         x.size,
         np.array([[math.pi / 2, 0.5]]),
         np.zeros(1, dtype=np.int8),
-        math.radians(4.0),  # gate θ
-        6.0,  # gate ρ
-        2.0,  # widened for lost lines
-        math.radians(0.5),  # Hough bins
-        1.0,
-        100.0,  # θ weight of the Hough distance
-        12,  # votes of a cluster (whole line)
-        8,  # votes of a cluster (segment)
-        12.0,  # widest stroke
         np.zeros(1),
         np.array([WIDTH_UNKNOWN]),
-        0.5,
-        0.5,  # polarity purity
-        fr.acc,
-        fr.cand,
-        fr.seg,
+        hough,
     )
     return fr.cand[0]
