@@ -428,7 +428,7 @@ def _write_out(path: str, res: dict) -> None:
                 w.writerow(row)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="evtau track",
         description=__doc__.split("\n")[0],
@@ -473,53 +473,56 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--json", action="store_true", help="print one JSON object as the last line"
     )
-    ns = parser.parse_args(argv)
-    try:
-        if ns.out is not None and Path(ns.out).suffix not in (".csv", ".json"):
-            raise ValueError(f"--out: expected a .csv or .json file, got {ns.out!r}")
-        if ns.source == "sim":
-            if ns.seeds < 1:
-                raise ValueError(f"--seeds: expected ≥ 1, got {ns.seeds}")
-            runs = [
-                run_sim(
-                    ns.scene,
-                    ns.lighting,
-                    ns.duration,
-                    motion=ns.motion,
-                    config_path=ns.config,
-                    overrides=(*ns.set, f"sim.seed={seed}") if ns.seeds > 1 else tuple(ns.set),
-                    gate_px=ns.gate,
-                    canny=not ns.no_canny and seed == 0,
-                    record=seed == 0,
-                )
-                for seed in range(ns.seeds)
-            ]
-            res = runs[0]
-            if ns.seeds > 1:
-                mins = [r["lifetime"]["min"] for r in runs]
-                errs = [r["tracking_error_px"] for r in runs]
-                res["seeds"] = {
-                    "n": ns.seeds,
-                    "lifetime_min_by_seed": mins,
-                    "lifetime_min_mean": float(np.mean(mins)),
-                    "tracking_error_px_by_seed": errs,
-                    "tracking_error_px_mean": float(np.mean(errs)),
-                }
-        else:
-            res = run_file(
-                ns.source,
-                ns.lines,
-                segments_text=ns.segments,
+    return parser
+
+
+def _run(ns: argparse.Namespace) -> dict:
+    """The results of ``evtau track`` for the parsed arguments (ValueError: a bad argument)."""
+    if ns.out is not None and Path(ns.out).suffix not in (".csv", ".json"):
+        raise ValueError(f"--out: expected a .csv or .json file, got {ns.out!r}")
+    if ns.source == "sim":
+        if ns.seeds < 1:
+            raise ValueError(f"--seeds: expected ≥ 1, got {ns.seeds}")
+        runs = [
+            run_sim(
+                ns.scene,
+                ns.lighting,
+                ns.duration,
+                motion=ns.motion,
                 config_path=ns.config,
-                overrides=tuple(ns.set),
-                detect=ns.detect,
+                overrides=(*ns.set, f"sim.seed={seed}") if ns.seeds > 1 else tuple(ns.set),
+                gate_px=ns.gate,
+                canny=not ns.no_canny and seed == 0,
+                record=seed == 0,
             )
-        if ns.out:
-            _write_out(ns.out, res)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    out = {k: v for k, v in res.items() if not k.startswith("_")}
+            for seed in range(ns.seeds)
+        ]
+        res = runs[0]
+        if ns.seeds > 1:
+            mins = [r["lifetime"]["min"] for r in runs]
+            errs = [r["tracking_error_px"] for r in runs]
+            res["seeds"] = {
+                "n": ns.seeds,
+                "lifetime_min_by_seed": mins,
+                "lifetime_min_mean": float(np.mean(mins)),
+                "tracking_error_px_by_seed": errs,
+                "tracking_error_px_mean": float(np.mean(errs)),
+            }
+    else:
+        res = run_file(
+            ns.source,
+            ns.lines,
+            segments_text=ns.segments,
+            config_path=ns.config,
+            overrides=tuple(ns.set),
+            detect=ns.detect,
+        )
+    if ns.out:
+        _write_out(ns.out, res)
+    return res
+
+
+def _print(ns: argparse.Namespace, out: dict) -> None:
     if ns.source == "sim":
         print(
             f"scene {out['scene']} ({out['lighting']} light, {out['motion']}, {out['duration_s']:.1f} s, "
@@ -556,6 +559,17 @@ def main(argv: list[str] | None = None) -> int:
         )
         if "note" in out:
             print(f"note: {out['note']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = _parser().parse_args(argv)
+    try:
+        res = _run(ns)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = {k: v for k, v in res.items() if not k.startswith("_")}
+    _print(ns, out)
     if ns.json:
         print(json.dumps(out))
     return 0
