@@ -634,3 +634,33 @@ def test_the_velocity_estimates_bias_is_seen_in_the_lines_while_hovering():
     errors, sizes = np.array(errors), np.array(sizes)
     assert errors.mean() < 0.08 and errors.max() < 0.2, errors
     assert sizes.mean() > 0.1  # a bias worth measuring: reading zero would fail the above
+
+
+def test_the_recent_events_ring_keeps_the_newest_events_in_order_across_wraps():
+    """The ring the snapshots' event view, picking and the pattern's fit read (copied as bytes,
+    runtime._copy_events): after packets of every size, wrapping and larger than the ring, it
+    holds exactly the newest events, oldest first."""
+    cfg = load_config()
+    world = SimWorld(cfg)
+    rt = Runtime(cfg, world, world, paced=False, recent_events=50)
+    rng = np.random.default_rng(3)
+    sent = []
+    t0 = 0
+    for n in [0, 7, 30, 13, 49, 50, 1, 120, 3, 44]:
+        ev = np.zeros(n, EVENT_DTYPE)
+        ev["t"] = t0 + np.arange(n)
+        ev["x"], ev["y"] = rng.integers(0, 346, n), rng.integers(0, 260, n)
+        ev["p"] = rng.choice([-1, 1], n)
+        t0 += n
+        sent.append(ev)
+        rt._remember(ev)
+        got = rt.recent_events()
+        want = np.concatenate(sent)[-50:]
+        assert np.array_equal(got, want), n
+        got["x"] = 0  # a copy: the ring is not changed through it
+        assert np.array_equal(rt.recent_events(), want)
+    # events of another layout (not contiguous) are copied field by field
+    wide = np.zeros(10, [("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "i1"), ("z", "f8")])
+    wide["t"] = t0 + np.arange(10)
+    rt._remember(wide[["t", "x", "y", "p"]])
+    assert np.array_equal(rt.recent_events()["t"][-10:], t0 + np.arange(10))
