@@ -35,7 +35,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 from evtau.config import Config, ConfigError, GuidanceConfig
-from evtau.events.dtype import EVENT_DTYPE
+from evtau.events.dtype import EVENT_DTYPE, copy_events, copy_events_into
 from evtau.geometry.camera import Camera
 from evtau.geometry.frames import rot_z, transform_from, virtual_from_camera_rotation
 from evtau.geometry.lines import (
@@ -113,21 +113,6 @@ class Goal:
     yaw: float
     """The vehicle yaw at the goal, rad."""
     description: str = ""
-
-
-def _copy_events(dst: np.ndarray, src: np.ndarray) -> None:
-    """``dst[:] = src`` for event arrays, as bytes when both are contiguous EVENT_DTYPE: numpy
-    copies a packed structured dtype field by field, 8× slower for a packet (24 → 3 µs for 1500
-    events) and 50× for the snapshot's 30 000 (0.8 → 0.015 ms), both on the loop thread."""
-    if (
-        src.dtype == dst.dtype
-        and src.flags.c_contiguous
-        and dst.flags.c_contiguous
-        and len(src) == len(dst)
-    ):
-        dst.view(np.uint8)[:] = src.view(np.uint8)
-    else:
-        dst[:] = src
 
 
 def _percentile(values: collections.deque, q: float) -> float:
@@ -884,27 +869,27 @@ class Runtime:
     def _remember(self, events: np.ndarray) -> None:
         n, cap = len(events), len(self._recent)
         if n >= cap:
-            _copy_events(self._recent, events[-cap:])
+            copy_events_into(self._recent, events[-cap:])
             self._recent_head, self._recent_n = 0, cap
             return
         end = self._recent_head + n
         if end <= cap:
-            _copy_events(self._recent[self._recent_head : end], events)
+            copy_events_into(self._recent[self._recent_head : end], events)
         else:
             k = cap - self._recent_head
-            _copy_events(self._recent[self._recent_head :], events[:k])
-            _copy_events(self._recent[: n - k], events[k:])
+            copy_events_into(self._recent[self._recent_head :], events[:k])
+            copy_events_into(self._recent[: n - k], events[k:])
         self._recent_head = end % cap
         self._recent_n = min(cap, self._recent_n + n)
 
     def recent_events(self) -> np.ndarray:
         """The newest events (up to the ring size), oldest first (a copy)."""
         if self._recent_n < len(self._recent):
-            return self._recent[: self._recent_n].copy()
+            return copy_events(self._recent[: self._recent_n])
         out = np.empty_like(self._recent)
         k = len(self._recent) - self._recent_head
-        _copy_events(out[:k], self._recent[self._recent_head :])
-        _copy_events(out[k:], self._recent[: self._recent_head])
+        copy_events_into(out[:k], self._recent[self._recent_head :])
+        copy_events_into(out[k:], self._recent[: self._recent_head])
         return out
 
     def _publish(self, t: float, state: VehicleState) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["EVENT_DTYPE", "empty_events", "make_events"]
+__all__ = ["EVENT_DTYPE", "copy_events", "copy_events_into", "empty_events", "make_events"]
 
 #: Fields: ``t`` µs (int64), ``x``/``y`` pixel column/row (uint16), ``p`` polarity (int8: 1 brighter,
 #: 0 darker, as in the paper).
@@ -24,3 +24,32 @@ def make_events(t_us, x, y, p) -> np.ndarray:
     ev = np.empty(t_us.shape[0] if t_us.ndim else 1, dtype=EVENT_DTYPE)
     ev["t"], ev["x"], ev["y"], ev["p"] = t_us, x, y, p
     return ev
+
+
+def _as_bytes(events: np.ndarray) -> np.ndarray | None:
+    """The events' memory as bytes, or None unless they are contiguous EVENT_DTYPE."""
+    if events.dtype == EVENT_DTYPE and events.flags.c_contiguous:
+        return events.view(np.uint8)
+    return None
+
+
+def copy_events_into(dst: np.ndarray, src: np.ndarray) -> None:
+    """``dst[:] = src`` for event arrays, as bytes where both are contiguous EVENT_DTYPE.
+
+    numpy copies this packed (13-byte) structured dtype field by field: 24 µs for a packet of
+    1500 events against 3 µs as bytes, 0.56 ms against 0.017 ms for 30 000 (2026-12-23)."""
+    d, s = _as_bytes(dst), _as_bytes(src)
+    if d is not None and s is not None and len(dst) == len(src):
+        d[:] = s
+    else:
+        dst[:] = src
+
+
+def copy_events(events: np.ndarray) -> np.ndarray:
+    """A copy of the events as EVENT_DTYPE (as bytes when they are contiguous EVENT_DTYPE,
+    see :func:`copy_events_into`; another layout is converted)."""
+    if _as_bytes(events) is None:
+        return np.array(events, dtype=EVENT_DTYPE, copy=True)
+    out = np.empty(len(events), EVENT_DTYPE)
+    copy_events_into(out, events)
+    return out

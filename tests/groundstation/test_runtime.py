@@ -638,7 +638,7 @@ def test_the_velocity_estimates_bias_is_seen_in_the_lines_while_hovering():
 
 def test_the_recent_events_ring_keeps_the_newest_events_in_order_across_wraps():
     """The ring the snapshots' event view, picking and the pattern's fit read (copied as bytes,
-    runtime._copy_events): after packets of every size, wrapping and larger than the ring, it
+    evtau.events.dtype.copy_events_into): after packets of every size, wrapping and larger than the ring, it
     holds exactly the newest events, oldest first."""
     cfg = load_config()
     world = SimWorld(cfg)
