@@ -63,6 +63,23 @@ def _answer(fut, what, timeout=30.0):
     return res
 
 
+def _launch(ground, snap, why, presses=3):
+    """Press Launch as an operator does: the onboard loop re-checks the preflight when the press
+    arrives, and a check can fail in between (a fresh-clone CI saw real_time refuse it: events
+    222 ms old for a moment while PX4, the loop and the ground shared two cores); the refusal
+    names the check, and the operator presses again once it is ready."""
+    last = None
+    for _ in range(presses):
+        wait_for(lambda: snap().maneuver_state == "ready", timeout=30, what="ready", explain=why)
+        try:
+            return _answer(ground.launch(), "launch")
+        except ValueError as exc:
+            if "failing checks" not in str(exc):
+                raise
+            last = exc
+    raise AssertionError(f"not launched in {presses} presses: {last}")
+
+
 def test_onboard_on_px4_flies_the_maneuver_commanded_over_the_link(onboard):
     proc, ground = onboard
 
@@ -118,8 +135,7 @@ def test_onboard_on_px4_flies_the_maneuver_commanded_over_the_link(onboard):
             lambda: snap().lines.healthy.sum() >= 3, timeout=60, what="the pad tracked", explain=why
         )
         _answer(ground.set_goal_spec("above pattern", np.array([0.0, 0.0, -1.0]), 0.0), "goal")
-        wait_for(lambda: snap().maneuver_state == "ready", timeout=30, what="ready", explain=why)
-        _answer(ground.launch(), "launch")
+        _launch(ground, snap, why)
         wait_for(
             lambda: snap().maneuver_state in ("done", "aborted"),
             timeout=90,
