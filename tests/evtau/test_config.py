@@ -1,11 +1,13 @@
 """Configuration: defaults of the paper, and every invalid value refused with where and why."""
 
+import dataclasses
 import subprocess
 import sys
+import tomllib
 
 import pytest
 
-from evtau.config import ConfigError, config_dir, load_config
+from evtau.config import Config, ConfigError, config_dir, load_config
 
 
 def test_defaults_are_the_papers():
@@ -133,3 +135,34 @@ def test_evtau_does_not_import_the_app_viser_or_mavsdk():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def _plain(value):
+    """Tuples (the dataclasses' frozen lists) as lists, to compare with TOML's."""
+    return [_plain(v) for v in value] if isinstance(value, (tuple, list)) else value
+
+
+def test_default_toml_and_the_dataclasses_agree_key_by_key():
+    """The defaults live in the dataclasses (evtau/config.py, evtau/tracking/params.py, …);
+    config/default.toml shows every one of them to the user with its comment. Neither may drift:
+    a key in one and not the other, or a different value, fails here by its dotted name."""
+    raw = tomllib.loads((config_dir() / "default.toml").read_text())
+    problems = []
+
+    def walk(table: dict, obj, path: str) -> None:
+        names = {f.name for f in dataclasses.fields(obj)}
+        for key, value in table.items():
+            if key not in names:
+                problems.append(f"{path}{key}: in default.toml, not in {type(obj).__name__}")
+                continue
+            default = getattr(obj, key)
+            if isinstance(value, dict) and dataclasses.is_dataclass(default):
+                walk(value, default, f"{path}{key}.")
+            elif _plain(default) != value:
+                problems.append(f"{path}{key}: default.toml {value!r}, dataclass {default!r}")
+        problems.extend(
+            f"{path}{n}: in {type(obj).__name__}, not in default.toml" for n in names - set(table)
+        )
+
+    walk(raw, Config(), "")
+    assert problems == []
