@@ -57,7 +57,7 @@ from evtau.tracking.records import (
 # process_packet inlines the kernels of these modules: drop its cache when they change
 drop_stale_cache(__file__, _ekf.__file__, _event_tracker.__file__, _frame_tracker.__file__)
 
-__all__ = ["N_COUNTERS", "N_PARAMS", "process_packet"]
+__all__ = ["N_COUNTERS", "N_PARAMS", "param_names", "process_packet"]
 
 # parameter vector layout
 P_CX, P_CY, P_GATE, P_NEAR, P_SPACING, P_BUFSIZE, P_AGING = 0, 1, 2, 3, 4, 5, 6
@@ -82,6 +82,13 @@ P_PAIRPOL = 51
 P_RIDERH, P_RIDEHOLD = 52, 53
 P_SEGMARGIN, P_SEGMINVOTES = 54, 55
 N_PARAMS = 56
+_SLOT_NAMES = {v: k for k, v in list(globals().items()) if k.startswith("P_")}
+
+
+def param_names(slots) -> list[str]:
+    """The names (P_*) of parameter vector slots, for messages."""
+    return [_SLOT_NAMES.get(int(i), f"slot {int(i)}") for i in slots]
+
 
 # counters (per packet)
 C_PRED, C_UPD, C_MULTI, C_NONE, C_SPUR, C_FRAMES, C_REACQ, C_EVENT, C_FRAME_EV = range(9)

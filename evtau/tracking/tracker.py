@@ -120,6 +120,7 @@ from evtau.tracking.packet import (
     P_WIDEN,
     carried_segment,
     check_packet,
+    param_names,
     process_packet,
 )
 from evtau.tracking.params import EkfConfig, TrackerConfig
@@ -320,7 +321,7 @@ class LineTracker:
 
     def _params(self) -> np.ndarray:
         c, e, cam = self.config, self.ekf_config, self.camera
-        p = np.zeros(N_PARAMS)
+        p = np.full(N_PARAMS, np.nan)  # a slot left unfilled is found below, not read as 0
         p[P_CX], p[P_CY] = cam.cx, cam.cy
         p[P_GATE] = c.consistency_px
         p[P_NEAR] = c.prototype_near_px
@@ -376,6 +377,8 @@ class LineTracker:
         p[P_SLACKTH] = math.radians(c.rate_slack_deg)
         p[P_SLACKRH] = c.rate_slack_px
         p[P_EXCESS] = c.max_excess_px
+        if missing := param_names(np.flatnonzero(np.isnan(p))):
+            raise ValueError(f"tracker parameters not set (or NaN): {', '.join(missing)}")
         return p
 
     def _init_state(self, lines: np.ndarray, segments: np.ndarray) -> None:

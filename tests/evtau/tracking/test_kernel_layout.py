@@ -38,3 +38,27 @@ def test_no_tracking_function_is_long_or_takes_many_arguments_but_the_event_step
     # the exceptions stay what they are now: the event step's loop, not the whole kernel
     lines, _ = long_or_wide[("packet.py", "process_packet")]
     assert lines <= 210, lines
+
+
+def test_every_parameter_slot_has_one_name_and_the_tracker_fills_each(monkeypatch):
+    """The kernel's parameter vector: 0 … N_PARAMS − 1, each slot one P_* name, and every slot
+    set by the tracker (a slot it forgot would have been read as 0 by the kernel)."""
+    import numpy as np
+
+    from evtau.config import load_config
+    from evtau.tracking import packet, tracker
+    from evtau.tracking.tracker import LineTracker
+
+    slots = {k: v for k, v in vars(packet).items() if k.startswith("P_")}
+    assert sorted(slots.values()) == list(range(packet.N_PARAMS))
+    cfg = load_config()
+    lines = np.array([[0.0, 10.0], [1.5, -20.0]])
+    tr = LineTracker.from_config(cfg, lines)
+    assert not np.isnan(tr._prm).any() and len(tr._prm) == packet.N_PARAMS
+    monkeypatch.setattr(tracker, "N_PARAMS", packet.N_PARAMS + 1)  # one slot nobody fills
+    try:
+        LineTracker.from_config(cfg, lines)
+    except ValueError as exc:
+        assert f"slot {packet.N_PARAMS}" in str(exc)
+    else:
+        raise AssertionError("an unfilled parameter slot was not reported")
