@@ -140,9 +140,9 @@ class _Sink:
         from groundstation.link import codec
         from groundstation.link.session import key
 
-        self.received = 0
         self._decl = [
-            session.declare_subscriber(f"evtau/v{i}/*", self._on_sample) for i in range(vehicles)
+            session.declare_subscriber(f"evtau/v{i}/*", lambda _sample: None)
+            for i in range(vehicles)
         ]
         beats = [session.declare_publisher(key(f"v{i}", "ground")) for i in range(vehicles)]
         self._decl += beats
@@ -154,9 +154,6 @@ class _Sink:
                     b.put(codec.encode({"wall": time.time()}))
 
         self._thread = threading.Thread(target=beat, daemon=True)
-
-    def _on_sample(self, sample) -> None:
-        self.received += 1
 
     def __enter__(self) -> _Sink:
         self._thread.start()

@@ -755,7 +755,7 @@ class Runtime:
         if exc is not None:
             self.log.add("error", f"offboard start refused: {exc}")
             self.maneuver.reason = f"offboard start refused: {exc}"
-            self._send_zero()
+            self.commander.zero()
             return
         state = self.vehicle.state()
         self._evaluate(state)
@@ -834,7 +834,7 @@ class Runtime:
         return w if int(np.count_nonzero(w)) >= 3 else None
 
     def _finish(self, t: float, state: VehicleState) -> None:
-        self._send_zero()
+        self.commander.zero()
         if self.maneuver.state != ManeuverState.DONE:
             self.log.add("error", f"maneuver aborted: {self.maneuver.reason}")
             self.summary["state_end"] = state
@@ -852,9 +852,6 @@ class Runtime:
             if self.maneuver.end_line_hold(why):
                 self._finish(self._step_t, self.vehicle.state())
             self.maneuver.reset()
-
-    def _send_zero(self) -> None:
-        self.commander.zero()
 
     def _fut_report(self, fut: Future, what: str) -> Future:
         def done(f: Future) -> None:
@@ -1189,7 +1186,7 @@ class Runtime:
                 names = ", ".join(f"{c.name} ({c.detail})" for c in self.maneuver.failing)
                 raise ValueError(f"cannot launch, failing checks: {names}")
             if self._pending_start is None:
-                self._send_zero()
+                self.commander.zero()
                 self._launch_aborts = aborts
                 self._pending_start = self.vehicle.start_offboard()
 
@@ -1219,7 +1216,7 @@ class Runtime:
         def apply() -> Future:
             with self.commander.lock:  # it takes the vehicle over: a line hold ends (zero)
                 if self.maneuver.end_line_hold(f"operator {name}"):
-                    self._send_zero()
+                    self.commander.zero()
             return self._fut_report(getattr(self.vehicle, name)(*args), name)
 
         return self.call(apply)

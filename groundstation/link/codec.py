@@ -36,7 +36,6 @@ __all__ = [
     "decode",
     "encode",
     "events_from_counts",
-    "png_from_counts",
     "png_from_keys",
     "rates_from_wire",
     "state_from_wire",
@@ -84,17 +83,12 @@ def array_from_wire(w: Any, where: str) -> np.ndarray | None:
     return a.astype(np.float64) if a.dtype.kind == "f" else a.copy()
 
 
-def png_from_counts(counts: np.ndarray) -> bytes:
-    """(H, W, 2) OFF/ON counts → PNG of one byte per pixel (OFF + 4·ON, each saturated at 3)."""
-    c = np.minimum(counts, 3).astype(np.uint8)
-    return _png(c[..., 0] | (c[..., 1] << 2))
-
-
 def png_from_keys(keys: np.ndarray, shape: tuple[int, int]) -> bytes:
-    """The same PNG as :func:`png_from_counts` from the events' flat (H, W, 2) indices
-    (overlay.event_keys), without the full count image: the work is in the events (a few
-    thousand), not the 180 k counts, so the link's thread holds the GIL ~20 µs here where the
-    count image's passes held it ~0.3 ms a snapshot (the loop's steps wait for the GIL)."""
+    """The event image as PNG, one byte per pixel (OFF + 4·ON, each saturated at 3), from the
+    events' flat (H, W, 2) indices (overlay.event_keys). The work is in the events (a few
+    thousand), not in a 180 k-entry count image, so the link's thread holds the GIL ~20 µs here
+    where the count image's passes held it ~0.3 ms a snapshot (the loop's steps wait for the
+    GIL); OpenCV encodes with the GIL released."""
     packed = np.zeros(shape[0] * shape[1], np.uint8)
     if len(keys):
         key, n = np.unique(keys, return_counts=True)
@@ -103,19 +97,14 @@ def png_from_keys(keys: np.ndarray, shape: tuple[int, int]) -> bytes:
         packed[key[~on] >> 1] = sat[~on]  # each pixel once per polarity: plain assignment
         pix = key[on] >> 1
         packed[pix] |= sat[on] << 2
-    return _png(packed.reshape(shape))
-
-
-def _png(img: np.ndarray) -> bytes:
-    # OpenCV encodes with the GIL released
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    ok, buf = cv2.imencode(".png", packed.reshape(shape), [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
         raise RuntimeError("PNG encoding of the event image failed")
     return buf.tobytes()
 
 
 def counts_from_png(data: bytes, shape: tuple[int, int]) -> np.ndarray:
-    """Inverse of :func:`png_from_counts`; LinkError unless it is a PNG of ``shape`` (H, W)."""
+    """Inverse of :func:`png_from_keys`: the (H, W, 2) counts, saturated at 3; LinkError unless it is a PNG of ``shape`` (H, W)."""
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if img is None or img.shape != tuple(shape) or img.dtype != np.uint8:
         got = "not a PNG" if img is None else f"{img.shape} {img.dtype}"

@@ -110,12 +110,11 @@ def test_the_event_image_crosses_the_link_exactly_as_the_view_draws_it():
     ev["x"][:40], ev["y"][:40] = 7, 9  # one pixel past the saturation
     ev["p"] = rng.choice([-1, 1], 3000)
     counts = event_counts(ev, 346, 260, "count", 3000)
-    png = codec.png_from_counts(counts)
+    # what the link sends, made from the events alone: the view's counts, saturated; also in
+    # the "time" mode
+    png = codec.png_from_keys(event_keys(ev, 346, 260, "count", 3000), (260, 346))
     back = codec.counts_from_png(png, (260, 346))
     assert np.array_equal(back, np.minimum(counts, 3))
-    # what the link sends: the same image from the events alone, also in the "time" mode
-    keys = event_keys(ev, 346, 260, "count", 3000)
-    assert codec.png_from_keys(keys, (260, 346)) == png
     for mode, value in (("count", 500), ("time", 1)):
         c = event_counts(ev, 346, 260, mode, value)
         got = codec.png_from_keys(event_keys(ev, 346, 260, mode, value), (260, 346))
