@@ -181,6 +181,24 @@ class GuidanceConfig(Section):
         ge=0.0,
         le=10.0,
     )
+    tilt_bias_tau_s: float = param(
+        0.5,
+        "The roll/pitch bias of the vehicle's attitude estimate is measured against the level "
+        "ground pattern the tracked lines show (evtau/guidance/tilt.py), low-passed with this "
+        "time constant, and taken out of the attitude the virtual plane (Eq. 6–7), the goal and "
+        "the servo use: PX4 SITL's EKF2 was 1–3.4° off for whole flights, 5 cm at 1 m; 0: off",
+        unit="s",
+        ge=0.0,
+        le=30.0,
+    )
+    tilt_bias_limit_deg: float = param(
+        6.0,
+        "A tilt seen in the lines further than this from the estimate is not taken (a wrong "
+        "line or a pattern that is not level), and the correction never exceeds it",
+        unit="deg",
+        gt=0.0,
+        le=20.0,
+    )
     max_condition: float = param(
         200.0, "Largest condition number of J accepted before launch", gt=1.0
     )

@@ -119,6 +119,17 @@ def _pose_error(state, goal) -> tuple[float, float]:
     return d, yaw
 
 
+def _tilt_errors(out: dict[str, Any], estimate, used, truth) -> None:
+    """The roll/pitch error against the truth (deg, magnitude) of the vehicle's attitude
+    estimate (``tilt_error_estimate_tg_deg``) and of the attitude the station used, its tilt
+    bias taken out (``tilt_error_tg_deg``; evtau/guidance/tilt.py)."""
+    if estimate is None or used is None or truth is None:
+        return
+    for key, s in (("tilt_error_estimate_tg_deg", estimate), ("tilt_error_tg_deg", used)):
+        d = (np.array([s.roll - truth.roll, s.pitch - truth.pitch]) + np.pi) % (2 * np.pi) - np.pi
+        out[key] = float(np.degrees(np.hypot(*d)))
+
+
 def fly(
     config: Config,
     spec: ManeuverSpec,
@@ -221,7 +232,7 @@ def _fly_lockstep(
         n_commands += 1
 
     rt.on_command = on_command
-    state_at_tg = truth_at_tg = None
+    state_at_tg = truth_at_tg = attitude_at_tg = None
     Tg = rt.guidance.Tg_s
     t_end = None
     while True:
@@ -233,6 +244,7 @@ def _fly_lockstep(
             _trace_sample(trace, tm, world)
         if state_at_tg is None and np.isfinite(tm) and tm >= Tg:
             state_at_tg, truth_at_tg = world.true_state(), world.ground_truth()
+            attitude_at_tg = (world.state(), rt.vehicle_state())
         if st in (ManeuverState.DONE, ManeuverState.ABORTED):
             t_end = t
             break
@@ -262,6 +274,7 @@ def _fly_lockstep(
     if state_at_tg is not None:
         d, y = _pose_error(state_at_tg, goal)
         out["pose_error_tg_m"], out["yaw_error_tg_deg"] = d, y
+        _tilt_errors(out, *attitude_at_tg, state_at_tg)
     d, y = _pose_error(end, goal)
     out["pose_error_settled_m"], out["yaw_error_settled_deg"] = d, y
     out["predicted_arrival_error_m"] = float(rt.summary.get("predicted_arrival_m", np.nan))
@@ -280,6 +293,7 @@ def _fly_lockstep(
         out["hold_error_max_m"] = float(np.max(held))
         out["hold_error_mean_m"] = float(np.mean(held))
         out["hold_reason"] = rt.maneuver.reason
+    out["tilt_bias_deg"] = np.degrees(rt.tilt_bias.value).tolist()
     out["Tg_s"] = Tg
     out["seed"] = rt.config.sim.seed
     out["self_reported"] = [k for k in SELF_REPORTED if k in out]
@@ -417,12 +431,13 @@ def fly_mavsdk(
                 "messages": list(rt._messages)[-20:],
             }
         Tg = rt.guidance.Tg_s
-        at_tg = true_at_tg = lines_at_tg = None
+        at_tg = true_at_tg = lines_at_tg = used_at_tg = None
         _wait(lambda: rt.maneuver.state != ManeuverState.READY, 10, 0.002)
         steps0, wall0 = rt.steps, time.monotonic()
         while rt.maneuver.state not in (ManeuverState.DONE, ManeuverState.ABORTED):
             if at_tg is None and rt.maneuver.elapsed(rt.source.now()) >= Tg:
                 at_tg, true_at_tg = vehicle.state(), vehicle.true_state()
+                used_at_tg = rt.vehicle_state()
                 lines_at_tg = source.ground_truth() if source.truth else None
             if time.monotonic() - wall0 > Tg + rt.guidance.settle_s + 30:
                 rt.abort("headless timeout").result(5)
@@ -453,6 +468,7 @@ def fly_mavsdk(
             if fit is not None:
                 pos = fit.pattern_from_world(pos, est.yaw)[0]
             out["launch_position_error_m"] = float(np.linalg.norm(pos - truth.position_ned_m))
+        _tilt_errors(out, at_tg, used_at_tg, true_at_tg)
         for key, truth in (("tg", true_at_tg), ("settled", vehicle.true_state())):
             if truth is not None:
                 d, y = _pose_error(truth, true_goal)
@@ -471,6 +487,7 @@ def fly_mavsdk(
         out["camera_dropped_events"] = source.dropped_events
         out["camera_truth"] = source.truth
         out["warm_up_s"] = warm_s
+        out["tilt_bias_deg"] = np.degrees(rt.tilt_bias.value).tolist()
         out["Tg_s"] = Tg
         rt._take_messages()
         out["messages"] = list(rt._messages)[-20:]

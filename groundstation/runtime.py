@@ -49,6 +49,7 @@ from evtau.guidance.ibvs import ServoError, saturate
 from evtau.guidance.kernels import virtual_lines
 from evtau.guidance.servo import TauServo
 from evtau.guidance.tau import peak_speed
+from evtau.guidance.tilt import TiltBias, level_plane_coordinates
 from evtau.guidance.visual_velocity import VelocityBias, VisualVelocity
 from evtau.tracking.tracker import LineTracker, TrackerOutput
 from groundstation.commander import Commander
@@ -187,6 +188,12 @@ class Runtime:
         self.reference_planes: np.ndarray | None = None
         self.visual_velocity = VisualVelocity(self.R_body_cam)
         self.velocity_bias = VelocityBias(self.guidance.velocity_bias_tau_s)
+        self.tilt_bias = TiltBias(
+            self.guidance.tilt_bias_tau_s, math.radians(self.guidance.tilt_bias_limit_deg)
+        )
+        """The attitude estimate's roll/pitch bias seen in the lines (evtau/guidance/tilt.py):
+        :meth:`vehicle_state` takes it out; a reference that is not a level pattern resets it."""
+        self._level_xy: np.ndarray | None = None  # the reference's plane coordinates, if level
         self.reference_fit = None
         """Where the pattern was found against the estimate (evtau/tracking/locate.py), or None."""
         self.servo: TauServo | None = None
@@ -484,12 +491,15 @@ class Runtime:
             self._last_event_t = t
             if rec is not None:
                 rec.add_events(events)
-        state = self.vehicle.state()
+        raw = self.vehicle.state()
         if self.tracker is not None and len(events):
             self.output = self.tracker.process(events)
             if self.output.n_estimates:
                 self._last_estimate_t = t
                 self._meter.add("estimates", self.output.n_estimates)
+        if self.guidance.tilt_bias_tau_s > 0 and self.output is not None:
+            self._observe_tilt(t, raw)
+        state = self._corrected(raw)
         if self.guidance.velocity_bias_tau_s > 0 and self.output is not None:
             self._observe_velocity_bias(t, state)
         self._maybe_started(t)
@@ -573,6 +583,38 @@ class Runtime:
             v_visual, v_estimate = seen
             self.velocity_bias.update(t, v_estimate, v_visual)
         self.velocity_bias.tau_s = self.guidance.velocity_bias_tau_s
+
+    def _observe_tilt(self, t: float, raw: VehicleState) -> None:
+        """Measure the attitude estimate's tilt against the level reference pattern seen in the
+        tracked lines (evtau/guidance/tilt.py), on the uncorrected attitude."""
+        tb, out, xy = self.tilt_bias, self.output, self._level_xy
+        if xy is None or len(out.lines_px) != len(xy) or not tb.due(t):
+            return
+        tb.tau_s = self.guidance.tilt_bias_tau_s
+        tb.limit_rad = math.radians(self.guidance.tilt_bias_limit_deg)
+        seen = np.asarray(out.tracked, dtype=bool)
+        if np.count_nonzero(seen) < 4:
+            return
+        tb.update(
+            t,
+            self.virtual_lines(out.lines_px[seen], raw),
+            xy[seen],
+            raw.roll,
+            raw.pitch,
+            float(np.hypot(*raw.angular_velocity_body[:2])),
+            self.R_body_cam,
+        )
+
+    def vehicle_state(self) -> VehicleState:
+        """The vehicle's state with its attitude's tilt bias taken out (:attr:`tilt_bias`): the
+        one attitude that the virtual plane, the pattern's fit, the goal and the servo use."""
+        return self._corrected(self.vehicle.state())
+
+    def _corrected(self, state: VehicleState) -> VehicleState:
+        b = self.tilt_bias.value
+        if self.guidance.tilt_bias_tau_s <= 0 or not np.any(b):
+            return state
+        return replace(state, roll=state.roll + b[0], pitch=state.pitch + b[1])
 
     def _fault(self, t: float, state: VehicleState) -> str:
         if not self.maneuver.commanding:
@@ -757,7 +799,7 @@ class Runtime:
             self.maneuver.reason = f"offboard start refused: {exc}"
             self.commander.zero()
             return
-        state = self.vehicle.state()
+        state = self.vehicle_state()
         self._evaluate(state)
         if self.maneuver.state != ManeuverState.READY:
             self.log.add("error", f"launch cancelled: {self.maneuver.reason}")
@@ -850,7 +892,7 @@ class Runtime:
         link would otherwise go on streaming its last setpoint)."""
         with self.commander.lock:
             if self.maneuver.end_line_hold(why):
-                self._finish(self._step_t, self.vehicle.state())
+                self._finish(self._step_t, self.vehicle_state())
             self.maneuver.reset()
 
     def _fut_report(self, fut: Future, what: str) -> Future:
@@ -930,6 +972,7 @@ class Runtime:
             goal_pose=goal_pose,
             trail=np.array([p[:3] for p in self._trail]) if self._trail else np.zeros((0, 3)),
             velocity_bias=self.velocity_bias.value.copy(),
+            tilt_bias_deg=np.degrees(self.tilt_bias.value),
         )
         self.latest.put(snap)
 
@@ -984,7 +1027,7 @@ class Runtime:
 
         def apply() -> int:
             self._require_not_flying()
-            state = self.vehicle.state()
+            state = self.vehicle_state()
             lines_v = lines_from_segments(segments_world, self.T_world_virtual(state))
             hw = None
             if stroke_width_m is not None:
@@ -1006,7 +1049,7 @@ class Runtime:
         usable state, or a fit no better than the pattern where the estimate puts it."""
         from evtau.tracking.locate import locate_ground_pattern
 
-        state = self.vehicle.state()
+        state = self.vehicle_state()
         _, snap = self.latest.get()
         if snap is None or not np.all(np.isfinite(state.position_ned_m)):
             return None
@@ -1041,6 +1084,9 @@ class Runtime:
         ``half_width_px`` their strokes' half widths when known."""
         self.reference_segments = np.asarray(segments_world, dtype=float)
         self.reference_planes = np.asarray(planes_world, dtype=float)
+        self._level_xy = level_plane_coordinates(self.reference_segments)
+        if self._level_xy is None:
+            self.tilt_bias.reset()  # nothing reads it any more: not kept stale
         self.visual_velocity.reset()
         self.velocity_bias.reset()
         self.tracker = LineTracker.from_config(
@@ -1107,7 +1153,7 @@ class Runtime:
 
         def apply() -> int:
             self._require_not_flying()
-            state = self.vehicle.state()
+            state = self.vehicle_state()
             T = self.T_world_virtual(state)
             virtual = self.virtual_lines(picked, state)
             seg = np.array([ground_segment_from_line(v, T) for v in virtual])
@@ -1126,7 +1172,7 @@ class Runtime:
             raise ValueError(f"goal offset: expected 3 finite numbers, got {offset_m}")
 
         def compute() -> tuple[np.ndarray, float]:
-            state = self.vehicle.state()
+            state = self.vehicle_state()
             R = rot_z(state.yaw)
             if mode == "above pattern":
                 if self.reference_segments is None:
@@ -1178,7 +1224,7 @@ class Runtime:
         def apply() -> None:
             if self.commander.aborts != aborts:
                 raise ValueError("launch cancelled: aborted after Launch was pressed")
-            state = self.vehicle.state()
+            state = self.vehicle_state()
             if self.maneuver.state in (ManeuverState.DONE, ManeuverState.ABORTED):
                 self._reset_maneuver("launch")
             self._evaluate(state)

@@ -94,6 +94,9 @@ class Snapshot:
     trail: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     velocity_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
     """The velocity estimate's bias seen in the lines (forward, right, down; m/s), flown out."""
+    tilt_bias_deg: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """The attitude estimate's roll/pitch bias seen in the level pattern's lines (deg), taken
+    out of the attitude the station uses."""
     onboard_link: str = ""
     """A dashboard on the ground (groundstation/link): why the link to the onboard loop is not
     up ("" while it is, and always in one process)."""

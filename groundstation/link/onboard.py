@@ -207,6 +207,7 @@ class OnboardLink:
                 "trail": codec.wire_from_array(trail[start:], "<f4"),
                 "trail_reset": trail_reset,
                 "velocity_bias": np.asarray(snap.velocity_bias, float).tolist(),
+                "tilt_bias_deg": np.asarray(snap.tilt_bias_deg, float).tolist(),
                 "guidance": self._guidance_dict(),
                 "recorder": rec.status if rec is not None else None,
                 "ground": {"ok": not self.ground_lost, "age_s": ground_age},

@@ -229,6 +229,7 @@ class RemoteRuntime:
                 rates=rates,
                 goal_pose=codec.array_from_wire(msg.get("goal_pose"), "state.goal_pose"),
                 velocity_bias=np.asarray(msg.get("velocity_bias", np.zeros(3)), float),
+                tilt_bias_deg=np.asarray(msg.get("tilt_bias_deg", np.zeros(2)), float),
                 onboard_link="" if ground.get("ok", True) else "the onboard side lost the ground",
             )
         self.latest.put(snap)

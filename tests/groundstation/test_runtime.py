@@ -636,6 +636,38 @@ def test_the_velocity_estimates_bias_is_seen_in_the_lines_while_hovering():
     assert sizes.mean() > 0.1  # a bias worth measuring: reading zero would fail the above
 
 
+def _tilt_error_deg(state, truth) -> float:
+    return float(np.degrees(np.hypot(state.roll - truth.roll, state.pitch - truth.pitch)))
+
+
+def test_the_attitude_estimates_tilt_is_read_from_the_pattern_and_taken_out():
+    """Hovering at 2.5 m over the found pattern with the real tracker, an estimate off by a
+    constant tilt (0.9–4.2°, 4 seeds): after 1.5 s the attitude the station uses
+    (vehicle_state) was 0.5–1.1° from the simulator's truth, and the snapshot shows the
+    correction; off (tilt_bias_tau_s = 0) the station uses the estimate as it is."""
+    still = ["sim.estimate.attitude_std_deg=2.0", "sim.estimate.attitude_tau_s=1000"]
+    raw, used = [], []
+    for seed in range(4):
+        _, world, rt, t = found_pattern(f"sim.seed={seed}", *still, first_events_s=0.3)
+        t = run(rt, 1.5, t)
+        truth = world.true_state()
+        raw.append(_tilt_error_deg(world.state(), truth))
+        used.append(_tilt_error_deg(rt.vehicle_state(), truth))
+        rt._publish(t, world.state())
+        np.testing.assert_allclose(
+            rt.latest.get()[1].tilt_bias_deg, np.degrees(rt.tilt_bias.value), atol=1e-9
+        )
+    raw, used = np.array(raw), np.array(used)
+    assert raw.mean() > 2.0, raw  # the estimate is off: reading nothing would fail below
+    assert used.mean() < 0.5 * raw.mean() and used.max() < 1.5, (used, raw)
+    _, world, rt, t = found_pattern(
+        "sim.seed=0", *still, "guidance.tilt_bias_tau_s=0", first_events_s=0.3
+    )
+    t = run(rt, 0.5, t)
+    s = rt.vehicle_state()
+    assert (s.roll, s.pitch) == (world.state().roll, world.state().pitch)
+
+
 def test_the_recent_events_ring_keeps_the_newest_events_in_order_across_wraps():
     """The ring the snapshots' event view, picking and the pattern's fit read (copied as bytes,
     evtau.events.dtype.copy_events_into): after packets of every size, wrapping and larger than the ring, it
