@@ -181,6 +181,15 @@ class GuidanceConfig(Section):
         ge=0.0,
         le=10.0,
     )
+    velocity_bias_vertical_max_m_s: float = param(
+        0.2,
+        "The vertical bias is measured only while the lines show the camera moving vertically "
+        "slower than this (the depth in J comes from the estimate's altitude, and its error "
+        "scales a descent's speed into the bias), and held otherwise; 0: horizontal only",
+        unit="m/s",
+        ge=0.0,
+        le=2.0,
+    )
     tilt_bias_tau_s: float = param(
         0.5,
         "The roll/pitch bias of the vehicle's attitude estimate is measured against the level "

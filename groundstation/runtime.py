@@ -187,7 +187,10 @@ class Runtime:
         self.reference_segments: np.ndarray | None = None
         self.reference_planes: np.ndarray | None = None
         self.visual_velocity = VisualVelocity(self.R_body_cam)
-        self.velocity_bias = VelocityBias(self.guidance.velocity_bias_tau_s)
+        self.velocity_bias = VelocityBias(
+            self.guidance.velocity_bias_tau_s,
+            vertical_max_m_s=self.guidance.velocity_bias_vertical_max_m_s,
+        )
         self.tilt_bias = TiltBias(
             self.guidance.tilt_bias_tau_s, math.radians(self.guidance.tilt_bias_limit_deg)
         )
@@ -583,6 +586,7 @@ class Runtime:
             v_visual, v_estimate = seen
             self.velocity_bias.update(t, v_estimate, v_visual)
         self.velocity_bias.tau_s = self.guidance.velocity_bias_tau_s
+        self.velocity_bias.vertical_max_m_s = self.guidance.velocity_bias_vertical_max_m_s
 
     def _observe_tilt(self, t: float, raw: VehicleState) -> None:
         """Measure the attitude estimate's tilt against the level reference pattern seen in the

@@ -11,10 +11,14 @@ measured instead of endured:
   lines gives ṡ; Eq. 4–5's interaction matrix relates it to the camera's twist, ṡ = J ν, so the
   camera's translational velocity is the least-squares solution of J_v v = ṡ − J_ω ω_z, with the
   yaw rate ω_z from the gyro (level frame: forward, right, down).
-- :class:`VelocityBias`: b̂ = low-pass(v_estimate − v_visual) over the horizontal axes. Only
-  horizontal: J's depth comes from the estimate's altitude (off by 0.3–0.6 m on PX4), which
-  scales v_visual; at a 0.8 m/s descent that would put 0.1–0.2 m/s into a vertical bias, while
-  the horizontal velocities of a descent are small, so their scale error is too.
+- :class:`VelocityBias`: b̂ = low-pass(v_estimate − v_visual). The vertical axis is measured only
+  while the camera's vertical speed is small (``vertical_max_m_s``): J's depth comes from the
+  estimate's altitude (off by 0.3–0.6 m on PX4), which scales v_visual, and at a 0.8 m/s descent
+  that would put 0.1–0.2 m/s into a vertical bias; hovering or settling, the scale error times a
+  small speed is small. Left out, PX4 SITL's vertical bias (the estimate descending at 0.15 m/s
+  while the truth held its height, 2026-12-23) held the vehicle 3.5–5.4 cm above the goal
+  through the whole settling. The horizontal velocities of a descent are small, so their scale
+  error is too: they are measured throughout.
 
 The runtime flies ``v + b̂`` (or closes its outer velocity loop on ``v_estimate − b̂``), so the
 vehicle truly flies the IBVS velocity.
@@ -102,11 +106,15 @@ class VisualVelocity:
 
 class VelocityBias:
     """b̂ (3,): the low-passed difference between the estimate's and the visual velocity,
-    horizontal axes only, clamped to ``limit_m_s``."""
+    clamped to ``limit_m_s``; the vertical axis only from measurements whose visual vertical
+    speed is within ``vertical_max_m_s`` (0: horizontal only)."""
 
-    def __init__(self, tau_s: float = 0.5, limit_m_s: float = 0.5) -> None:
+    def __init__(
+        self, tau_s: float = 0.5, limit_m_s: float = 0.5, vertical_max_m_s: float = 0.0
+    ) -> None:
         self.tau_s = float(tau_s)
         self.limit_m_s = float(limit_m_s)
+        self.vertical_max_m_s = float(vertical_max_m_s)
         self.value = np.zeros(3)
         self._t = math.nan
 
@@ -124,6 +132,7 @@ class VelocityBias:
         if dt <= 0.0:
             return self.value
         a = 1.0 - math.exp(-dt / self.tau_s)
-        diff[2] = 0.0  # horizontal only (module docstring)
+        if not abs(float(v_visual[2])) < self.vertical_max_m_s:
+            diff[2] = self.value[2]  # moving vertically: the vertical bias is held (docstring)
         self.value = np.clip(self.value + a * (diff - self.value), -self.limit_m_s, self.limit_m_s)
         return self.value

@@ -845,8 +845,9 @@ class Dashboard:
             f"battery {v.battery_percent:.0f} % · health {'ok' if v.health_ok else 'NOT OK'}\n\n"
             f"position NED {np.array2string(v.position_ned_m, precision=2)} m · yaw {np.degrees(v.yaw):.1f}° · "
             f"command F/R/D {cmd[0]:+.2f} {cmd[1]:+.2f} {cmd[2]:+.2f} m/s, {cmd[3]:+.1f}°/s · "
-            f"velocity estimate's bias seen in the lines F/R {snap.velocity_bias[0]:+.2f} "
-            f"{snap.velocity_bias[1]:+.2f} m/s, attitude's tilt roll/pitch "
+            f"velocity estimate's bias seen in the lines F/R/D {snap.velocity_bias[0]:+.2f} "
+            f"{snap.velocity_bias[1]:+.2f} {snap.velocity_bias[2]:+.2f} m/s, attitude's tilt "
+            f"roll/pitch "
             f"{snap.tilt_bias_deg[0]:+.1f}° {snap.tilt_bias_deg[1]:+.1f}°"
         )
         fresh = min(snap.messages_total - self._messages_seen, len(snap.messages))

@@ -25,16 +25,16 @@ def test_every_default_flight_is_done(flights):
 
 
 def test_pose_errors_against_the_truth(flights):
-    """README: at Tg 3.1 cm mean, 4.8 worst; settled 3.2 / 4.6 cm."""
+    """README: at Tg 3.4 cm mean, 5.8 worst; settled 2.6 / 4.1 cm."""
     tg = np.array([f["pose_error_tg_m"] for f in flights])
     settled = np.array([f["pose_error_settled_m"] for f in flights])
-    assert tg.mean() < 0.04 and tg.max() < 0.065, tg
-    assert settled.mean() < 0.045 and settled.max() < 0.07, settled
+    assert tg.mean() < 0.045 and tg.max() < 0.075, tg
+    assert settled.mean() < 0.035 and settled.max() < 0.06, settled
 
 
 def test_gap_errors_self_reported_and_true(flights):
-    """README: ρ 3.6 px mean (4.8 worst) as the servo sees it, 3.9 px (6.0) as the truth has
-    it; θ 0.44° (0.55°)."""
+    """README: ρ 3.5 px mean (4.8 worst) as the servo sees it, 3.9 px (6.4) as the truth has
+    it; θ 0.47° (0.56°)."""
     rho = np.array([f["gap_error_rho_px"] for f in flights])
     true_rho = np.array([f["true_gap_error_rho_px"] for f in flights])
     theta = np.array([f["gap_error_theta_deg"] for f in flights])
@@ -45,8 +45,8 @@ def test_gap_errors_self_reported_and_true(flights):
 
 
 def test_the_attitude_the_station_uses_has_the_tilt_seen_in_the_lines_taken_out(flights):
-    """README: at Tg the roll/pitch the station used was 0.57° off the truth on average (0.73°
-    worst) where the vehicle's estimate was 1.38° (2.26°) off (evtau/guidance/tilt.py)."""
+    """README: at Tg the roll/pitch the station used was 0.57° off the truth on average (0.74°
+    worst) where the vehicle's estimate was 1.40° (2.26°) off (evtau/guidance/tilt.py)."""
     estimate = np.array([f["tilt_error_estimate_tg_deg"] for f in flights])
     used = np.array([f["tilt_error_tg_deg"] for f in flights])
     assert estimate.mean() > 1.0  # the estimate is off here: the test can tell
@@ -70,13 +70,13 @@ def test_flying_the_velocity_bias_out_is_what_keeps_the_vehicle_on_the_pattern()
 def test_done_the_line_hold_keeps_the_vehicle_on_the_goal_where_hold_lets_it_drift(flights):
     """Issue 19: after done the vehicle sat in Hold, which holds the estimate's drifting
     position, and the lines drifted off the goal lines. The line hold goes on servoing on them.
-    README: in the HOLD_S s after done it stayed 3.1 cm from the goal on average, 5.1 cm at most
-    (mean of the 5 seeds; 6.2 cm worst); without it (line_hold_s = 0), Hold let seed 0 wander
+    README: in the HOLD_S s after done it stayed 2.7 cm from the goal on average, 4.6 cm at most
+    (mean of the 5 seeds; 6.1 cm worst); without it (line_hold_s = 0), Hold let seed 0 wander
     36 cm (2026-12-18)."""
     held = np.array([f["hold_error_max_m"] for f in flights])
     assert all("holding the lines" in f["hold_reason"] for f in flights), flights[0]["hold_reason"]
     mean = np.array([f["hold_error_mean_m"] for f in flights])
-    assert mean.mean() < 0.045 and held.mean() < 0.075 and held.max() < 0.1, (mean, held)
+    assert mean.mean() < 0.04 and held.mean() < 0.065 and held.max() < 0.085, (mean, held)
     hold = fly(
         load_config(overrides=["sim.seed=0", "guidance.line_hold_s=0"]),
         ManeuverSpec(hold_s=HOLD_S),

@@ -614,10 +614,11 @@ def test_pattern_lines_are_tracked_from_a_standing_start_close_to_the_pattern(he
 
 def test_the_velocity_estimates_bias_is_seen_in_the_lines_while_hovering():
     """Hovering over the found pattern with the real tracker, the station measures the
-    estimate's horizontal velocity bias in the lines' motion (what it flies out) and shows it
-    in its snapshot: within 0.05 m/s of the simulator's truth on average (4 seeds, 0.8–2.3 s
-    after the pattern was found; up to 0.15 m/s while the bias changes), where the bias itself
-    averages 0.15 m/s per axis."""
+    estimate's velocity bias in the lines' motion (what it flies out), the vertical too while
+    the camera moves vertically slower than velocity_bias_vertical_max_m_s, and shows it in its
+    snapshot: within 0.05 m/s of the simulator's truth on average (4 seeds, 0.8–2.3 s after
+    the pattern was found; up to 0.15 m/s while the bias changes), where the bias itself
+    averages 0.15 m/s per horizontal axis, 0.09 vertically."""
     errors, sizes = [], []
     for seed in range(4):
         _, world, rt, t = found_pattern(f"sim.seed={seed}", first_events_s=0.3)
@@ -625,15 +626,25 @@ def test_the_velocity_estimates_bias_is_seen_in_the_lines_while_hovering():
             t = run(rt, 0.5, t)
             e, yaw = world._errors.current.velocity_m_s, world.true_state().yaw
             c, s_ = np.cos(yaw), np.sin(yaw)
-            truth = np.array([c * e[0] + s_ * e[1], -s_ * e[0] + c * e[1]])
+            truth = np.array([c * e[0] + s_ * e[1], -s_ * e[0] + c * e[1], e[2]])
             rt._publish(t, world.state())
             seen = rt.latest.get()[1].velocity_bias
-            assert seen[2] == 0.0  # horizontal only
-            errors.append(np.abs(seen[:2] - truth))
+            errors.append(np.abs(seen - truth))
             sizes.append(np.abs(truth))
     errors, sizes = np.array(errors), np.array(sizes)
     assert errors.mean() < 0.08 and errors.max() < 0.2, errors
-    assert sizes.mean() > 0.1  # a bias worth measuring: reading zero would fail the above
+    assert errors[:, 2].mean() < 0.06, errors[:, 2]
+    assert sizes[:, :2].mean() > 0.1 and sizes[:, 2].mean() > 0.04  # worth measuring
+
+
+def test_the_vertical_bias_is_held_while_the_camera_moves_vertically():
+    """The same hover with velocity_bias_vertical_max_m_s = 0: the vertical bias stays 0 (the
+    horizontal-only measurement of before)."""
+    _, world, rt, t = found_pattern(
+        "sim.seed=0", "guidance.velocity_bias_vertical_max_m_s=0", first_events_s=0.3
+    )
+    t = run(rt, 1.0, t)
+    assert rt.velocity_bias.value[2] == 0.0 and np.any(rt.velocity_bias.value[:2])
 
 
 def _tilt_error_deg(state, truth) -> float:

@@ -70,6 +70,16 @@ def test_the_bias_follows_a_constant_offset_horizontally_only():
     assert b[0] == pytest.approx(bias.limit_m_s)
 
 
+def test_the_vertical_bias_is_measured_only_while_the_vertical_speed_is_small():
+    bias = VelocityBias(tau_s=0.25, vertical_max_m_s=0.2)
+    for k in range(100):  # hovering: the vertical bias is seen
+        b = bias.update(0.05 * k, np.array([0.0, 0.0, 0.15]), np.array([0.0, 0.0, 0.01]))
+    assert b[2] == pytest.approx(0.14, abs=1e-3)
+    for k in range(100, 200):  # descending at 0.8 m/s: held, whatever the difference
+        b = bias.update(0.05 * k, np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.8]))
+    assert b[2] == pytest.approx(0.14, abs=1e-3)
+
+
 def test_a_missing_measurement_never_reaches_the_bias():
     bias = VelocityBias(tau_s=0.25)
     bias.update(0.0, np.array([0.2, 0.0, 0.0]), np.zeros(3))
