@@ -444,7 +444,9 @@ def fly_mavsdk(
             time.sleep(0.002)
         wall = time.monotonic() - wall0
         steps = rt.steps - steps0
+        t_end = rt.maneuver.elapsed(rt.source.now())
         out: dict[str, Any] = {"state": rt.maneuver.state.value, "reason": rt.maneuver.reason}
+        out["t_end_s"] = float(t_end)  # since launch: when it was done, or stopped
         _gap_figures(out, "", rt.summary.get("gaps_at_tg"), rt.camera.fx)
         _gap_figures(out, "true_", _true_gaps(rt, lines_at_tg, true_at_tg), rt.camera.fx)
         if at_tg is not None:
@@ -489,7 +491,10 @@ def fly_mavsdk(
         out["warm_up_s"] = warm_s
         out["tilt_bias_deg"] = np.degrees(rt.tilt_bias.value).tolist()
         out["Tg_s"] = Tg
-        rt._take_messages()
+        # the thread that ended the maneuver (the watchdog's, an abort's) may log its message
+        # just after the state changed: it belongs in the summary
+        why = out["reason"][:40]
+        _wait(lambda: (rt._take_messages(), any(why in m for m in rt._messages))[1], 1.0, 0.02)
         out["messages"] = list(rt._messages)[-20:]
         # PX4's estimate, not the truth: pose_error_*; the servo's own gaps
         out["self_reported"] = [

@@ -45,8 +45,9 @@ ATTEMPTS = 4
 def flights(px4):
     """The default maneuver (Tg = 3 s, 1.5 m descent, 20° yaw) flown headless on PX4 with the
     real tracker, with the PX4 profile `--connect` brings: the JSON summaries of up to ATTEMPTS
-    flights, until one is done. On this build, with the velocity bias flown out and the profile's
-    settle_K = 3, 6 of 6 were done (2026-12-18; with settle_K = 5, 6 of 9: the others stopped
+    flights, until one is done. On this build 18 of 19 were done (2026-12-23, the tilt read from
+    the lines; the other stopped safely, "tracker lost" early in the descent); on 2026-12-18,
+    with the profile's settle_K = 3, 6 of 6 (with settle_K = 5, 6 of 9: the others stopped
     safely with "tracker lost" while settling at 1 m, where the pad's sides lie 20 px inside the
     image)."""
     config = load_config(config_dir() / PX4_PROFILE)
@@ -102,7 +103,7 @@ def test_px4_received_the_setpoints_without_gaps(px4, flights):
 def test_the_maneuver_reaches_the_goal_on_px4(flights):
     """Done in one of ATTEMPTS flights, the vehicle truly (SIH's truth, relative to the pattern)
     near the goal; a flight that is not done was stopped by a safety check, with its reason.
-    The bounds are twice the worst done flight measured, not the paper's figures."""
+    The bounds are 1.5–2× the worst done flight measured, not the paper's figures."""
     done = [f for f in flights if f["state"] == "done"]
     keys = ("state", "reason", "gap_error_rho_px", "true_pose_error_tg_m", "event_age_p99_ms")
     assert done, [{k: f.get(k) for k in keys} for f in flights]
@@ -110,12 +111,18 @@ def test_the_maneuver_reaches_the_goal_on_px4(flights):
         assert f["state"] in ("done", "aborted") or f.get("error", "").startswith(
             "cannot launch"
         ), f
-    # measured on this build, 6 flights: 2.9–15 cm at Tg, 5–15 cm settled (before the bias was
-    # flown out: 6–28 cm and 10–41 cm; with the pattern in the air (the local origin) or the
-    # camera on the loop's thread it was 0.9–1.9 m, or never launched)
+    # measured on this build, 18 done flights (2026-12-23): 2.2–19 cm at Tg, 1.4–9.8 cm settled
+    # (before the tilt was read from the lines and the vertical bias measured: 2.9–15 and
+    # 5–15 cm; before the bias was flown out: 6–28 cm and 10–41 cm; with the pattern in the air
+    # (the local origin) or the camera on the loop's thread it was 0.9–1.9 m, or never launched)
     f = done[0]
     assert f["true_pose_error_tg_m"] <= 0.3, f
-    assert f["true_pose_error_settled_m"] <= 0.3, f
+    assert f["true_pose_error_settled_m"] <= 0.2, f
+    # the summary says when it ended and why, in the messages too (the ending thread's)
+    assert f["t_end_s"] >= f["Tg_s"], f
+    assert any("maneuver done" in m for m in f["messages"]), f["messages"]
+    # PX4's roll/pitch was 0.3–3.2° off SIH's truth at Tg, the attitude used 0.05–0.63°
+    assert f["tilt_error_tg_deg"] <= 1.0, f
 
 
 def test_abort_gives_zero_velocity_then_hold(px4, flights):
