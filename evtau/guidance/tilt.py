@@ -30,8 +30,8 @@ import math
 
 import numpy as np
 
-from evtau.geometry.frames import virtual_from_camera_rotation
-from evtau.geometry.lines import homogeneous_from_line
+from evtau.geometry.frames import matrix_from_axis_angle, skew, virtual_from_camera_rotation
+from evtau.geometry.lines import homogeneous_from_line, line_from_points
 
 __all__ = [
     "TiltBias",
@@ -57,14 +57,6 @@ def level_plane_coordinates(segments_world: np.ndarray) -> np.ndarray | None:
     return xy - xy.reshape(-1, 2).mean(axis=0)
 
 
-def _plane_lines(segments_xy: np.ndarray) -> np.ndarray:
-    """Homogeneous lines (N, 3), unit norm, through the plane segments' endpoints."""
-    a = np.concatenate([segments_xy[:, 0], np.ones((len(segments_xy), 1))], axis=1)
-    b = np.concatenate([segments_xy[:, 1], np.ones((len(segments_xy), 1))], axis=1)
-    L = np.cross(a, b)
-    return L / np.linalg.norm(L, axis=1, keepdims=True)
-
-
 def ground_normal_from_lines(
     lines: np.ndarray, segments_xy: np.ndarray
 ) -> tuple[np.ndarray, float] | None:
@@ -86,13 +78,10 @@ def ground_normal_from_lines(
         )
     if len(lines) < 4:
         return None
-    L = _plane_lines(segments_xy)
+    L = homogeneous_from_line(line_from_points(segments_xy[:, 0], segments_xy[:, 1]))
     ell = homogeneous_from_line(lines)
-    # L × (M ℓ) = 0 with M = Hᵀ: the cross-product matrix of L times M ℓ = kron(I, ℓᵀ) vec(M)
-    rows = []
-    for Li, li in zip(L, ell, strict=True):
-        C = np.array([[0.0, -Li[2], Li[1]], [Li[2], 0.0, -Li[0]], [-Li[1], Li[0], 0.0]])
-        rows.append(C @ np.kron(np.eye(3), li[None, :]))
+    # L × (M ℓ) = 0 with M = Hᵀ: [L]× M ℓ, and M ℓ = kron(I, ℓᵀ) vec(M)
+    rows = [skew(Li) @ np.kron(np.eye(3), li[None, :]) for Li, li in zip(L, ell, strict=True)]
     _, s, Vt = np.linalg.svd(np.vstack(rows))
     H = Vt[-1].reshape(3, 3).T
     n = np.cross(H[:, 0], H[:, 1])  # λ² r₁ × r₂: the sign of λ cancels
@@ -108,8 +97,8 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     c = float(np.dot(a, b))
     if c <= -1.0 + 1e-12:
         raise ValueError("the normals are opposite: no smallest rotation")
-    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    return np.eye(3) + K + K @ K / (1.0 + c)
+    s = float(np.linalg.norm(v))
+    return matrix_from_axis_angle(v * (math.atan2(s, c) / s) if s > 0.0 else v)
 
 
 def corrected_roll_pitch(
