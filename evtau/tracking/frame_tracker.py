@@ -46,9 +46,8 @@ class FrameTrackerState:
         self.pix_y = np.zeros(frame_events, dtype=np.float64)
         self.pix_p = np.zeros(frame_events, dtype=np.float64)  # +1 ON, −1 OFF (first event)
         self.acc = np.zeros(acc_shape, dtype=np.int32)
-        # θ, ρ, votes, distance, half width, kind (CAND_*), along-line extent (std, px), and the
-        # half width of a pair centred on the line of another width than its stroke (0: none)
-        self.cand = np.zeros((n_lines, 8), dtype=np.float64)
+        # θ, ρ, votes, distance, half width, kind (CAND_*), along-line extent (std, px)
+        self.cand = np.zeros((n_lines, 7), dtype=np.float64)
         # the along-line interval [lo, hi] (px) whose pixels vote for line l; lo ≥ hi: all
         self.seg = np.zeros((n_lines, 2), dtype=np.float64)
 
@@ -114,13 +113,6 @@ def frame_pixels(fr, t_min, undistort, cx, cy):
 
 
 _MAX_PEAKS = 64
-# A pair of another width than the line's stroke is clutter when its centre moved by more than
-# this fraction of the change in width: a clutter edge that pairs with one of the stroke's own
-# edges shifts the pair's centre by exactly as much as its half width (|Δρ| = |Δw|), whereas
-# the stroke itself seen wider or narrower than the running estimate (still converging from
-# its first pairs, or widening in a descent) stays centred on the line (|Δρ| ≈ the line's own
-# error, a few tenths of a pixel)
-_CLUTTER_PAIR_SHIFT = 0.5
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -144,8 +136,7 @@ def frame_candidates(fr, n_pix, lines, lost, hw_lines, width_known, hp):
 
     ``fr`` is records.Frames (its first ``n_pix`` frame pixels, the Hough window ``acc``, the
     voting segments ``seg``; the result in ``cand``), ``hp`` records.HoughParams.
-    ``cand[l]`` = (θ, ρ, votes, distance, half width, kind, extent, the half width of a centred
-    pair of another width, below; 0: none); votes = 0 when no candidate
+    ``cand[l]`` = (θ, ρ, votes, distance, half width, kind, extent); votes = 0 when no candidate
     passed the gate, NO_STRUCTURE when the window holds no cluster of ``min_votes`` at all (no
     evidence), AMBIGUOUS when only a lone edge the line's stroke explains was found. θ is in the
     representation of ``lines[l]``.
@@ -166,12 +157,7 @@ def frame_candidates(fr, n_pix, lines, lost, hw_lines, width_known, hp):
     paired candidates of a similar half width (within max(1 px, 35 %)) are associated with it: a
     lone edge is ambiguous by 2w, and the edges of clutter crossing the line (a ball flying
     through the view, a texture edge) are not pairs of this width. This is what lets a line that
-    has been pulled off its stroke miss its frames and be reported lost. A pair of another width
-    whose centre stays on the line (within ``_CLUTTER_PAIR_SHIFT`` of the width's change) may be
-    the stroke seen better: it is not associated, but its half width goes to ``cand[l, 7]``, and
-    the frame step moves the running width towards it (the running width starts at 0 and would
-    otherwise lock out a wide stroke's pairs once it passes 1 px); the line is moved only by
-    pairs of its width.
+    has been pulled off its stroke miss its frames and be reported lost.
 
     Polarity: the two edges of a moving stroke have opposite polarities (the stroke's leading
     edge brightens, its trailing edge darkens, or the reverse). A peak is pure when the mean
@@ -200,7 +186,6 @@ def frame_candidates(fr, n_pix, lines, lost, hw_lines, width_known, hp):
         cand[l, 2] = 0.0
         cand[l, 5] = CAND_DIRECT
         cand[l, 6] = 0.0
-        cand[l, 7] = 0.0
         win = _window(lines[l, 0], lines[l, 1], lost[l], fr.seg[l, 0], fr.seg[l, 1], hp)
         _vote(fr, n_pix, win, hp.d_theta, hp.d_rho)
         n_pk = _peaks(fr.acc, win, hp, pk)
@@ -370,7 +355,6 @@ def _choose(l, fr, n_pix, win, hw_l, wk, lost_l, hp, pk, n_pk):
     pk_t, pk_r, pk_v = pk.theta, pk.rho, pk.votes
     ambiguous = False
     best_d = 1e300
-    width_votes = 0.0
     for m in range(n_pk):
         partner = _partner(m, fr, n_pix, hp, pk, n_pk)
         kind = CAND_DIRECT
@@ -406,14 +390,8 @@ def _choose(l, fr, n_pix, win, hw_l, wk, lost_l, hp, pk, n_pk):
                 kind = CAND_EDGE
         if abs(th - th_l) > g_t or abs(rh - rh_l) > g_r:
             continue
-        if kind == CAND_DIRECT and hw_l >= 1.0:
-            d_hw = abs(hw - hw_l)
-            if d_hw > max(1.0, 0.35 * hw_l):
-                if abs(rh - rh_l) <= _CLUTTER_PAIR_SHIFT * d_hw and votes > width_votes:
-                    # the stroke seen wider or narrower: its width, not an observation
-                    width_votes = votes
-                    cand[l, 7] = hw
-                continue
+        if kind == CAND_DIRECT and hw_l >= 1.0 and abs(hw - hw_l) > max(1.0, 0.35 * hw_l):
+            continue
         dist = abs(th - th_l) * hp.scale + abs(rh - rh_l)  # Manhattan Hough distance
         if dist < best_d:
             best_d = dist

@@ -770,12 +770,6 @@ def frame_step(ti, prm, ln, a1, fr, sc, counters, undistort):
     resolve_shared(fr.cand, prm[P_DTH], prm[P_DRH])
     for l in range(ln.x.shape[0]):
         votes = fr.cand[l, 2]
-        if votes == 0.0 and fr.cand[l, 7] > 0.0:
-            # no pair of the stroke's width, one of another width centred on the line: the
-            # stroke's width moves towards it (the running width starts at 0 and lags a wide
-            # stroke's), the line does not; support, not a miss
-            ln.hw[l] += prm[P_HWGAIN] * (fr.cand[l, 7] - ln.hw[l])
-            continue
         if votes == AMBIGUOUS:
             # a lone edge the stroke explains: support, but no observation
             if sc.wknown[l] == WIDTH_UNKNOWN:
@@ -785,8 +779,6 @@ def frame_step(ti, prm, ln, a1, fr, sc, counters, undistort):
             continue
         if votes > 0.0:
             votes = _gated_votes(l, ti, votes, prm, ln, fr, sc)
-        if votes > 0.0 and _lone_edge_unsupported(l, ln, a1, fr, sc):
-            votes = 0.0
         if votes == 0.0:
             _missed(l, prm, ln, a1, sc)
             continue
@@ -867,20 +859,6 @@ def _gated_votes(l, ti, votes, prm, ln, fr, sc):
     if not _innovation_ok(l, ti, prm, ln, fr, sc):
         return 0.0
     return votes
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _lone_edge_unsupported(l, ln, a1, fr, sc):
-    """Whether line l's candidate is one edge of its known stroke (CAND_EDGE) while B_l holds
-    one polarity only: a moving stroke feeds B_l from both its edges (ON on one, OFF on the
-    other, whichever way it moves), so a single polarity there is a single edge, a clutter
-    edge beside the stroke (a ball's rim sweeping along it) as likely as the stroke's own, and
-    it must not keep confirming the line (the line misses the frame). A lost line re-acquired on
-    a lone edge is gated by its pattern instead (_gated_votes)."""
-    if ln.lost[l] or sc.wknown[l] != WIDTH_STROKE or fr.cand[l, 5] != CAND_EDGE:
-        return False
-    n_off = a1.sums[l, 6]
-    return n_off < _MIN_PER_POLARITY or a1.sums[l, 0] - n_off < _MIN_PER_POLARITY
 
 
 @njit(cache=True, nogil=True, inline="always")

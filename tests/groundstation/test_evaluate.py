@@ -82,7 +82,7 @@ def test_quick_evaluation_figures_are_the_pipelines(quick):
     main = r["fig4"]["panels"]["main_rho"]
     assert abs(main["at_tg"]) < 0.3 * abs(main["at_launch"])
     assert set(r["fig4"]["panels"]) == {"main_rho", "theta", "best_rho", "worst_rho"}
-    # README: 6.3 cm at Tg on the default maneuver; 3.4-6.6 cm means over Tg (20 runs each)
+    # README: 5.0 cm at Tg on the default maneuver; 3.8-6.7 cm means over Tg (20 runs each)
     assert r["fig5"]["distance_at_tg_m"] < 0.08 and r["fig5"]["start_distance_m"] > 1.0
     assert r["fig5"]["distance_at_tg_m"] == pytest.approx(s["pose_error_tg_m"], abs=0.02)
     for Tg in ("3", "6"):
@@ -95,7 +95,7 @@ def test_quick_evaluation_figures_are_the_pipelines(quick):
         assert r["tracking"][light]["tracking_error_px"] < bound
         assert 2.8 < r["tracking"][light]["canny_error_px"] < 3.8
         assert r["tracking"][light]["canny_line_error_px"] < 1.0
-    for t in r["table1"].values():  # README: worst seed of 16 at 92.7 %; these are seeds 0-1
+    for t in r["table1"].values():  # README: worst seed of 16 at 92.2 %; this is seed 0
         assert 0.9 < t["lifetime_worst"] <= 1.0
     t2 = r["table2"]
     assert t2["ratio_vs_method2"] > 1.0
