@@ -494,7 +494,12 @@ def fly_mavsdk(
         # the thread that ended the maneuver (the watchdog's, an abort's) may log its message
         # just after the state changed: it belongs in the summary
         why = out["reason"][:40]
-        _wait(lambda: (rt._take_messages(), any(why in m for m in rt._messages))[1], 1.0, 0.02)
+
+        def reason_logged() -> bool:
+            rt._take_messages()
+            return any(why in m for m in rt._messages)
+
+        _wait(reason_logged, 1.0, 0.02)
         out["messages"] = list(rt._messages)[-20:]
         # PX4's estimate, not the truth: pose_error_*; the servo's own gaps
         out["self_reported"] = [
