@@ -83,6 +83,20 @@ def array_from_wire(w: Any, where: str) -> np.ndarray | None:
     return a.astype(np.float64) if a.dtype.kind == "f" else a.copy()
 
 
+# The event image is mostly zeros with runs of a few values along the strokes: no row filter
+# (libpng's adaptive choice tries all five per row, the bulk of the encoding's time) and zlib's
+# run-length strategy. Measured on a 346 × 260 image of 2570 event pixels: 0.31 ms and 3.3 kB,
+# where the defaults at level 1 took 0.88 ms and 5.5 kB (the link's CPU; the same PNG decoder)
+_PNG_PARAMS = [
+    cv2.IMWRITE_PNG_COMPRESSION,
+    1,
+    cv2.IMWRITE_PNG_FILTER,
+    cv2.IMWRITE_PNG_FILTER_NONE,
+    cv2.IMWRITE_PNG_STRATEGY,
+    cv2.IMWRITE_PNG_STRATEGY_RLE,
+]
+
+
 def png_from_keys(keys: np.ndarray, shape: tuple[int, int]) -> bytes:
     """The event image as PNG, one byte per pixel (OFF + 4·ON, each saturated at 3), from the
     events' flat (H, W, 2) indices (overlay.event_keys). The work is in the events (a few
@@ -97,7 +111,7 @@ def png_from_keys(keys: np.ndarray, shape: tuple[int, int]) -> bytes:
         packed[key[~on] >> 1] = sat[~on]  # each pixel once per polarity: plain assignment
         pix = key[on] >> 1
         packed[pix] |= sat[on] << 2
-    ok, buf = cv2.imencode(".png", packed.reshape(shape), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    ok, buf = cv2.imencode(".png", packed.reshape(shape), _PNG_PARAMS)
     if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
         raise RuntimeError("PNG encoding of the event image failed")
     return buf.tobytes()
