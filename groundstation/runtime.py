@@ -227,7 +227,7 @@ class Runtime:
         """Set to record the run (every event, step, line, gap and message); see recorder.py."""
         self._messages: collections.deque[str] = collections.deque(maxlen=100)
         self._messages_total = 0
-        self._next_snapshot_wall = 0.0
+        self._next_snapshot = 0.0  # on the wall clock paced, on the source's lockstep
         self._last_gap_t = -1.0
         self._seq = 0
         self.steps = 0
@@ -547,12 +547,16 @@ class Runtime:
                 lag_ms=self._recent_lateness() * 1e3 if self.paced else math.nan,
                 latency_p99_ms=_percentile(self._latency_ms, 99),
             )
-        now = time.monotonic()
-        if now >= self._next_snapshot_wall:
+        # paced, snapshots follow the wall clock (a display's rate); lockstep, the source's
+        # clock, so that what reads a snapshot (the pattern's fit to its events, the tests) sees
+        # the same one whatever the CPU's speed: a headless flight is deterministic given its
+        # seed (on the wall clock, the same test gave 0.17 alone and 0.26 after other tests)
+        now = time.monotonic() if self.paced else t
+        if now >= self._next_snapshot:
             # on a fixed schedule: "period since the last" would round up to whole packets
             # (30 Hz → 29.4 Hz) and beat against a 30 fps display
-            self._next_snapshot_wall = max(
-                self._next_snapshot_wall + self.snapshot_period, now - self.snapshot_period
+            self._next_snapshot = max(
+                self._next_snapshot + self.snapshot_period, now - self.snapshot_period
             )
             self._publish(t, state)
 

@@ -620,9 +620,10 @@ def test_the_velocity_estimates_bias_is_seen_in_the_lines_while_hovering():
     estimate's velocity bias in the lines' motion (what it flies out), the vertical too while
     the camera moves vertically slower than velocity_bias_vertical_max_m_s, and shows it in its
     snapshot: within 0.05 m/s of the simulator's truth on average (4 seeds, 0.8–2.3 s after
-    the pattern was found; up to 0.26 m/s while the bias changes, as the tests before it leave
-    the simulator's random streams), where
-    the bias itself averages 0.15 m/s per horizontal axis, 0.09 vertically."""
+    the pattern was found; up to 0.18 m/s horizontally and 0.12 m/s vertically while the bias
+    changes), where the bias itself averages 0.15 m/s per horizontal axis, 0.09 vertically. (The
+    maxima were 0.17 alone and 0.26 after other tests while lockstep snapshots followed the wall
+    clock: the pattern was fitted to whichever snapshot's events the CPU's speed left newest.)"""
     errors, sizes = [], []
     for seed in range(4):
         _, world, rt, t = found_pattern(f"sim.seed={seed}", first_events_s=0.3)
@@ -636,8 +637,8 @@ def test_the_velocity_estimates_bias_is_seen_in_the_lines_while_hovering():
             errors.append(np.abs(seen - truth))
             sizes.append(np.abs(truth))
     errors, sizes = np.array(errors), np.array(sizes)
-    assert errors[:, :2].mean() < 0.08 and errors[:, :2].max() < 0.3, errors
-    assert errors[:, 2].mean() < 0.06 and errors[:, 2].max() < 0.3, errors[:, 2]
+    assert errors[:, :2].mean() < 0.08 and errors[:, :2].max() < 0.25, errors
+    assert errors[:, 2].mean() < 0.06 and errors[:, 2].max() < 0.2, errors[:, 2]
     assert sizes[:, :2].mean() > 0.1 and sizes[:, 2].mean() > 0.04  # worth measuring
 
 
