@@ -82,7 +82,7 @@ def test_quick_evaluation_figures_are_the_pipelines(quick):
     main = r["fig4"]["panels"]["main_rho"]
     assert abs(main["at_tg"]) < 0.3 * abs(main["at_launch"])
     assert set(r["fig4"]["panels"]) == {"main_rho", "theta", "best_rho", "worst_rho"}
-    # README: 5.0 cm at Tg on the default maneuver; 3.8-6.7 cm means over Tg (20 runs each)
+    # README: 5.8 cm at Tg on the default maneuver; 3.3-6.7 cm means over Tg (20 runs each)
     assert r["fig5"]["distance_at_tg_m"] < 0.08 and r["fig5"]["start_distance_m"] > 1.0
     assert r["fig5"]["distance_at_tg_m"] == pytest.approx(s["pose_error_tg_m"], abs=0.02)
     for Tg in ("3", "6"):
