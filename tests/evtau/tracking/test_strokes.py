@@ -156,7 +156,10 @@ def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
     "2026-12-18 (16 seeds, mean / worst): the polarity of the stroke's last pure pair refuting "
     "a lone edge, flying object 0.986 / 0.922 → 0.976 / 0.912; a 25 ms limit on lone-edge-only "
     "confirmation while the other edge is in view, safety net 0.994 / 0.989 → 0.982 / 0.954, "
-    "and it broke test_segments' net and test_tracker's pattern-held line",
+    "and it broke test_segments' net and test_tracker's pattern-held line. Tried 2026-12-24: a "
+    "lone edge refused while B_l holds one polarity: the landing pad's real strokes feed one "
+    "polarity for hundreds of events (line 2 of a hover: 421 OFF, 25 ON since its last pair), "
+    "and a simulated flight (seed 0, launched after 3.6 s of hover) aborted, tracker lost",
     strict=True,
 )
 def test_line_pulled_off_its_stroke_is_reported_lost(rng, camera):
