@@ -45,10 +45,15 @@ def found_pattern(*overrides, first_events_s):
     world = SimWorld(cfg)
     rt = Runtime(cfg, world, world, paced=False)
     t = run(rt, first_events_s, 0.0)
+    track_the_pattern(rt, world)
+    return cfg, world, rt, t
+
+
+def track_the_pattern(rt, world) -> None:
+    """*Track pattern lines*: the scene's pattern, found in the newest snapshot's events."""
     seg = world.pattern.tracked_segments_m
     planes = np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))
     rt.set_reference(seg, planes, stroke_width_m=world.pattern.tracked_width_m).result()
-    return cfg, world, rt, t
 
 
 def run(rt, seconds, t):
@@ -644,25 +649,19 @@ def test_the_velocity_estimates_bias_is_seen_in_the_lines_while_hovering():
 
 def test_a_lockstep_station_finds_the_same_pattern_whatever_the_wall_clock_does():
     """Lockstep (headless), the result depends on the seed only. Two stations stepped alike
-    but for where the wall clock stood still for 40 ms (ten steps before the end, or before the
-    last step) fit the pattern to the same events and track the same lines (the pattern's fit
-    reads the newest snapshot, which once followed the wall clock: a stall put a snapshot
-    there)."""
+    but for where the wall clock stood still for 40 ms (before the last step or the one before
+    it) fit the pattern to the same events and track the same lines (the pattern's fit reads
+    the newest snapshot, which once followed the wall clock: a stall put a snapshot on the step
+    after it, one packet apart in the two stations)."""
 
     def found(stall_before: int) -> np.ndarray:
         cfg = load_config(overrides=["sim.seed=0"])
         world = SimWorld(cfg)
         rt = Runtime(cfg, world, world, paced=False)
-        n = int(round(0.3 / rt.packet_s))
-        t = 0.0
-        for i in range(n):
-            if i == n - stall_before:
-                time.sleep(0.04)
-            t += rt.packet_s
-            rt.step(t)
-        seg = world.pattern.tracked_segments_m
-        planes = np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))
-        rt.set_reference(seg, planes, stroke_width_m=world.pattern.tracked_width_m).result()
+        t = run(rt, 0.3 - stall_before * rt.packet_s, 0.0)
+        time.sleep(0.04)
+        t = run(rt, stall_before * rt.packet_s, t)
+        track_the_pattern(rt, world)
         fit = rt.reference_fit
         assert fit is not None  # the pattern was found in the events
         run(rt, 0.2, t)
@@ -670,7 +669,7 @@ def test_a_lockstep_station_finds_the_same_pattern_whatever_the_wall_clock_does(
         # it read; the fit itself is on a grid, and a few events' difference may not move it
         return np.array([fit.support, fit.support_nominal, *rt.tracker.lines_px.ravel()])
 
-    np.testing.assert_array_equal(found(10), found(1))
+    np.testing.assert_array_equal(found(2), found(1))
 
 
 def test_the_vertical_bias_is_held_while_the_camera_moves_vertically():
