@@ -381,7 +381,7 @@ def fly_mavsdk(
         if record:
             rt.start_recording(record).result(10)
 
-        # the pattern is found in the events of the newest 0.3 s (Runtime.set_reference)
+        # the pattern is found in the newest snapshot's events (Runtime.set_reference)
         def seeing() -> bool:
             snap = rt.latest.get()[1]
             return snap is not None and len(snap.recent_events) >= 2000

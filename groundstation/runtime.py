@@ -71,6 +71,13 @@ __all__ = ["EventSource", "Goal", "Runtime"]
 GROUND_PLANE_NED = np.array([0.0, 0.0, 1.0, 0.0])
 _FIT_MIN_SUPPORT = 0.4
 """The fraction of the events a pattern fit must put on its strokes to be used (set_reference)."""
+_FIT_WINDOW_US = 100_000
+"""The pattern is fitted to the newest 0.1 s of events (Runtime._locate_pattern)."""
+_RETAIN_MAX_EVENTS = 4_000_000
+_RETAIN_MAX_S = 5.0
+"""At most this many events (64 MB), or seconds of them, are kept for a fit's catch-up."""
+_INTENT_WAIT_S = 10.0
+"""How long set_reference waits for the loop to start keeping events for the fit."""
 
 
 def _done(result: Any) -> Future:
@@ -210,6 +217,12 @@ class Runtime:
         self._recent = np.zeros(recent_events, dtype=EVENT_DTYPE)
         self._recent_n = 0
         self._recent_head = 0
+        self._retained: list[np.ndarray] | None = None
+        """While a pattern is being fitted: the events since the fitted snapshot's newest, which the
+        new tracker catches up on (set_reference); None when nothing is kept."""
+        self._retained_n = 0
+        self._retained_since = 0
+        self._retain_why = ""
         self._gaps: collections.deque[GapSample] = collections.deque(maxlen=4000)
         self._trail: collections.deque[np.ndarray] = collections.deque(maxlen=2000)
         self.step_times_s: collections.deque[float] = collections.deque(maxlen=20000)
@@ -491,6 +504,8 @@ class Runtime:
         if len(events):
             self._meter.add("events", len(events))
             self._remember(events)
+            if self._retained is not None:
+                self._retain(events)
             self._last_event_t = t
             if rec is not None:
                 rec.add_events(events)
@@ -1013,29 +1028,50 @@ class Runtime:
         """Track these 3-D reference lines: the tracker starts from their projection now.
 
         With ``stroke_width_m`` the lines are the strokes of a ground pattern (planes z = 0), and
-        the pattern is first found in the newest events (evtau/tracking/locate.py): where the
-        vehicle's estimate is off (PX4: degrees of yaw, decimetres of position and height), the
-        strokes are tracked, and the goal is set, where the camera sees them. The fit (about
-        0.5 s) runs in the caller's thread on a copy of the events, not in the loop.
+        the pattern is first found in the newest snapshot's events (evtau/tracking/locate.py):
+        where the vehicle's estimate is off (PX4: degrees of yaw, decimetres of position and
+        height), the strokes are tracked, and the goal is set, where the camera sees them. The
+        fit (about 0.5 s, more on a loaded machine) runs in the caller's thread on a copy of the
+        events, not in the loop. Meanwhile the loop keeps the events it reads; the tracker then
+        starts from the fit projected through the snapshot's own state, at the snapshot's time,
+        and catches up on those events. Projected through the state at the end of the fit
+        instead, it missed the strokes by 10–20 px on PX4 SITL (issue 17): in the fit's half
+        second the camera moved by as much while PX4's estimate said it stood still.
         """
         segments_world = np.asarray(segments_world, dtype=float)
         with self._reference_lock:  # a goal asked for meanwhile is queued after this reference
-            fit = None
-            if stroke_width_m is not None:
-                fit = self._locate_pattern(segments_world, stroke_width_m)
-                if fit is not None:
-                    segments_world = fit.apply(segments_world)
-                    planes_world = np.tile(
-                        [0.0, 0.0, 1.0, -fit.plane_down_m], (len(segments_world), 1)
-                    )
-            return self._queue_reference(segments_world, planes_world, fit, stroke_width_m)
+            if stroke_width_m is None:
+                return self._queue_reference(segments_world, planes_world, None)
+            _, snap = self.latest.get()
+            if snap is None or not len(snap.recent_events):
+                return self._queue_reference(segments_world, planes_world, None, stroke_width_m)
+            self._start_retaining(int(snap.recent_events["t"][-1])).result(_INTENT_WAIT_S)
+            try:
+                fit = self._locate_pattern(segments_world, stroke_width_m, snap)
+            except BaseException:
+                self.call(self._stop_retaining)
+                raise
+            if fit is not None:
+                segments_world = fit.apply(segments_world)
+                planes_world = np.tile([0.0, 0.0, 1.0, -fit.plane_down_m], (len(segments_world), 1))
+            return self._queue_reference(
+                segments_world, planes_world, fit, stroke_width_m, seen=snap.vehicle
+            )
 
-    def _queue_reference(self, segments_world, planes_world, fit, stroke_width_m=None) -> Future:
-        """Queue tracking ``segments_world`` on the loop (``fit``: where they were found)."""
+    def _queue_reference(
+        self, segments_world, planes_world, fit, stroke_width_m=None, *, seen=None
+    ) -> Future:
+        """Queue tracking ``segments_world`` on the loop (``fit``: where they were found).
+
+        ``seen``: the state of the snapshot the pattern was found in; the lines are projected
+        through it and the tracker catches up on the events kept since (see set_reference).
+        Without it, or when the loop could not keep those events, they are projected through
+        the state now."""
 
         def apply() -> int:
             self._require_not_flying()
-            state = self.vehicle_state()
+            retained = self._stop_retaining()
+            state = seen if seen is not None and retained is not None else self.vehicle_state()
             lines_v = lines_from_segments(segments_world, self.T_world_virtual(state))
             hw = None
             if stroke_width_m is not None:
@@ -1048,22 +1084,86 @@ class Runtime:
                 half_width_px=hw,
             )
             self.reference_fit = fit
+            if retained is not None:
+                self._catch_up(retained)
+            elif seen is not None:
+                self.log.add(
+                    "warning",
+                    "the pattern's lines start from the state after the fit, not the one it was "
+                    f"found in, and may miss the strokes: the loop could not keep the events "
+                    f"since ({self._retain_why})",
+                )
             return n
 
-        return self.call(apply)
+        fut = self.call(apply)
+        if seen is not None:  # refused (flying) or failed: the loop keeps no events for it
+            fut.add_done_callback(lambda f: f.exception() and self.call(self._stop_retaining))
+        return fut
 
-    def _locate_pattern(self, segments_world: np.ndarray, stroke_width_m: float):
-        """The pattern's fit to the events of the newest 0.3 s, or None: too few events, no
-        usable state, or a fit no better than the pattern where the estimate puts it."""
+    def _start_retaining(self, since_us: int) -> Future:
+        """Keep, from now on, the events the loop reads that are newer than ``since_us`` (the
+        ring's newer ones first): the tracker of a pattern being fitted catches up on them."""
+
+        def start() -> None:
+            ev = self.recent_events()
+            self._retained_since = since_us
+            if not len(ev) or ev["t"][0] > since_us:
+                self._retained, self._retained_n = None, 0
+                self._retain_why = f"the newest {len(ev)} events no longer reach back to them"
+                return
+            newer = ev[ev["t"] > since_us]
+            self._retained, self._retained_n, self._retain_why = [newer], len(newer), ""
+
+        return self.call(start)
+
+    def _retain(self, events: np.ndarray) -> None:
+        n = self._retained_n + len(events)
+        if n > _RETAIN_MAX_EVENTS or events["t"][-1] - self._retained_since > _RETAIN_MAX_S * 1e6:
+            # too many for memory: the fit's lines start from the state now, the loop goes on
+            self._retained, self._retained_n = None, 0
+            self._retain_why = (
+                f"more than {_RETAIN_MAX_EVENTS} events or {_RETAIN_MAX_S:g} s of them came"
+            )
+            return
+        self._retained.append(copy_events(events))
+        self._retained_n = n
+
+    def _stop_retaining(self) -> np.ndarray | None:
+        """The events kept (oldest first), or None when none were being kept or too many came."""
+        kept, self._retained, self._retained_n = self._retained, None, 0
+        if kept is None:
+            return None
+        return np.concatenate(kept) if len(kept) > 1 else kept[0]
+
+    def _catch_up(self, events: np.ndarray) -> None:
+        """Run the new tracker over ``events`` (stream order) in packets of the loop's length,
+        as the loop would have given them to it."""
+        if not len(events):
+            return
+        t = events["t"]
+        step = max(1, int(round(self.packet_s * 1e6)))
+        edges = np.arange(int(t[0]), int(t[-1]) + step + 1, step)
+        idx = np.searchsorted(t, edges)
+        for a, b in zip(idx[:-1], idx[1:], strict=True):
+            if b > a:
+                self.output = self.tracker.process(events[a:b])
+
+    def _locate_pattern(self, segments_world: np.ndarray, stroke_width_m: float, snap):
+        """The pattern's fit to the newest events of ``snap`` (a snapshot), from the state it
+        holds, or None: too few events, no usable state, or a fit no better than the pattern
+        where the estimate puts it."""
         from evtau.tracking.locate import locate_ground_pattern
 
-        state = self.vehicle_state()
-        _, snap = self.latest.get()
-        if snap is None or not np.all(np.isfinite(state.position_ned_m)):
+        state = snap.vehicle
+        if not np.all(np.isfinite(state.position_ned_m)):
             return None
         ev = snap.recent_events
         if len(ev):
-            ev = ev[ev["t"] >= ev["t"][-1] - 300_000]
+            # the newest 0.1 s (at least 3000 events): over 0.3 s a hovering PX4 SITL camera
+            # moved 5 px and the fit's lines scored 0.26–0.6 of the newest events against
+            # 0.5–0.8 (issue 17)
+            t_from = min(ev["t"][-1] - _FIT_WINDOW_US, ev["t"][max(0, len(ev) - 3000)])
+            ev = ev[ev["t"] >= t_from]
         T = self.T_world_virtual(state)
         R_vc = virtual_from_camera_rotation(state.roll, state.pitch, self.R_body_cam)
         if not T[2, 3] < -0.2:

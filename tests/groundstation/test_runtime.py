@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from waiting import wait_for
 
 from evtau.config import load_config
 from evtau.events.dtype import EVENT_DTYPE
@@ -570,6 +571,12 @@ def test_a_goal_asked_for_while_the_pattern_is_found_is_kept(monkeypatch):
     monkeypatch.setattr(rt, "_locate_pattern", slow_fit)
     rt.start()
     try:
+        # the pattern is fitted to a snapshot's events: the first comes within a packet or two
+        def events_seen() -> bool:
+            snap = rt.latest.get()[1]
+            return snap is not None and len(snap.recent_events) > 0
+
+        wait_for(events_seen, timeout=30, what="a snapshot with events")
         planes = np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))
         ref: list = []
         thread = threading.Thread(
@@ -742,3 +749,38 @@ def test_the_recent_events_ring_keeps_the_newest_events_in_order_across_wraps():
     wide["t"] = t0 + np.arange(10)
     rt._remember(wide[["t", "x", "y", "p"]])
     assert np.array_equal(rt.recent_events()["t"][-10:], t0 + np.arange(10))
+
+
+def test_the_pattern_found_while_the_camera_moved_is_tracked_where_the_camera_sees_it(monkeypatch):
+    """Issue 17: on PX4 SITL the fit (half a second or more on a loaded machine) ended with the
+    camera 10–20 px from where it was fitted while PX4's estimate said it stood still; projected
+    through the state after the fit, the lines missed the strokes, and 3 of 12 flights aborted
+    with the tracker lost. The tracker now starts from the fitted snapshot's own state and
+    catches up on the events the loop read meanwhile.
+
+    Here the loop steps 0.6 s during the fit while the vehicle slides 0.1–0.2 m east in Hold,
+    and its reported state stays what it was when the fit began, as PX4's did: projected through
+    that state, two lines started 5 and 7 px off their strokes."""
+    cfg, world, rt, t = found_pattern(first_events_s=0.3)
+    clock = [t]
+    real_fit = rt._locate_pattern
+    frozen = world.state()
+
+    def slow_fit(*args):
+        fit = real_fit(*args)
+        monkeypatch.setattr(world, "state", lambda: frozen)
+        world._hold_p = world._hold_p + np.array([0.0, 0.3, 0.0])
+        clock[0] = run(rt, 0.6, clock[0])  # the loop goes on while the fit ran
+        return fit
+
+    monkeypatch.setattr(rt, "_locate_pattern", slow_fit)
+    track_the_pattern(rt, world)
+    moved = world.true_state().position_ned_m[1] - frozen.position_ned_m[1]
+    assert moved > 0.1, moved  # the camera really moved while the fit ran
+    t = run(rt, 0.05, clock[0])
+    gt = world.ground_truth()
+    truth = gt.hough_px[gt.tracked]
+    assert rt.output.tracked.all(), rt.output.tracked
+    got = closest_representation(rt.output.lines_px, truth)
+    err = np.abs(got[:, 1] - truth[:, 1])  # px, against the simulator's analytic lines
+    assert err.max() < 2.0, err
