@@ -12,8 +12,12 @@ Layout (every time in seconds on the runtime clock unless said otherwise)::
     /t, /x, /y, /p            the events, as evtau's HDF5 reader reads them (t in µs); attrs
                               width, height, calibration — `evtau track FILE` replays them
     /flight/steps             one row per loop step: t, position_ned[3], velocity_ned[3],
-                              attitude[3] (roll, pitch, yaw), command[4] (F, R, D m/s, yaw °/s),
-                              state (index into attrs maneuver_states), t_maneuver
+                              attitude[3] (roll, pitch, yaw) as the station flew them (the
+                              vehicle's estimate), command[4] (F, R, D m/s, yaw °/s), state
+                              (index into attrs maneuver_states), t_maneuver, and the truth
+                              where the vehicle has one (the simulator, PX4 SITL's SIH; NaN on
+                              hardware): true_position_ned[3], true_velocity_ned[3],
+                              true_attitude[3]
     /flight/lines             one row per line per step with a tracker output: t, line, theta,
                               rho (pixel-centred Hough), tracked
     /flight/gaps              one row per gap component per command: t_maneuver, index
@@ -69,6 +73,9 @@ STEP_DTYPE = np.dtype(
         ("command", "<f4", (4,)),
         ("state", "i1"),
         ("t_maneuver", "<f4"),
+        ("true_position_ned", "<f4", (3,)),
+        ("true_velocity_ned", "<f4", (3,)),
+        ("true_attitude", "<f4", (3,)),
     ]
 )
 LINE_DTYPE = np.dtype(
@@ -313,7 +320,7 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
         ]
         return Recording(
             events=ev,
-            steps=g["steps"][:],
+            steps=_steps_with_truth(g["steps"][:]),
             lines=g["lines"][:],
             gaps=g["gaps"][:],
             segments=g["segments"][:] if "segments" in g else np.zeros(0, SEGMENT_DTYPE),
@@ -322,9 +329,31 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
         )
 
 
-def step_row(t: float, state, command: np.ndarray, maneuver_state: str, t_maneuver: float):
-    """One STEP_DTYPE row from a VehicleState, the command and the maneuver state."""
+def _steps_with_truth(steps: np.ndarray) -> np.ndarray:
+    """Steps of a recording made before the truth was recorded, as STEP_DTYPE (truth NaN)."""
+    if steps.dtype == STEP_DTYPE:
+        return steps
+    out = np.zeros(len(steps), dtype=STEP_DTYPE)
+    for name in STEP_DTYPE.names:
+        if name in (steps.dtype.names or ()):
+            out[name] = steps[name]
+        else:
+            out[name] = np.nan
+    return out
+
+
+def step_row(
+    t: float, state, command: np.ndarray, maneuver_state: str, t_maneuver: float, truth=None
+):
+    """One STEP_DTYPE row from a VehicleState, the command and the maneuver state; ``truth``
+    the vehicle's true state (a VehicleState) where it has one, else the truth columns are NaN."""
     row = np.zeros(1, dtype=STEP_DTYPE)
+    if truth is None:
+        row["true_position_ned"] = row["true_velocity_ned"] = row["true_attitude"] = np.nan
+    else:
+        row["true_position_ned"] = truth.position_ned_m
+        row["true_velocity_ned"] = truth.velocity_ned_m_s
+        row["true_attitude"] = (truth.roll, truth.pitch, truth.yaw)
     row["t"] = t
     row["position_ned"] = state.position_ned_m
     row["velocity_ned"] = state.velocity_ned_m_s

@@ -542,9 +542,15 @@ class Runtime:
                 self._latency_ms.append((time.perf_counter() - wall_in) * 1e3)
         if rec is not None:
             out = self.output if self.tracker is not None and len(events) else None
+            true_state = getattr(self.vehicle, "true_state", None)
             rec.add_step(
                 step_row(
-                    t, state, self.command, self.maneuver.state.value, self.maneuver.elapsed(t)
+                    t,
+                    state,
+                    self.command,
+                    self.maneuver.state.value,
+                    self.maneuver.elapsed(t),
+                    true_state() if true_state is not None else None,
                 ),
                 line_rows(t, out.lines_px, out.tracked) if out is not None else None,
             )

@@ -9,7 +9,14 @@ from evtau.config import load_config
 from evtau.events import open_source
 from evtau.events.dtype import make_events
 from groundstation.headless import ManeuverSpec, fly
-from groundstation.recorder import Recorder, read_recording, step_row
+from groundstation.recorder import (
+    GAP_DTYPE,
+    LINE_DTYPE,
+    STEP_DTYPE,
+    Recorder,
+    read_recording,
+    step_row,
+)
 from groundstation.vehicles.base import VehicleState
 from groundstation.vehicles.sim import SimWorld
 
@@ -173,3 +180,52 @@ def test_a_recording_keeps_the_segments_its_tracker_votes_along(tmp_path):
     bad = ";".join(["10,10,20,20"] * len(want))
     with pytest.raises(ValueError, match=r"segments_px\[0\]: an endpoint is .* px from line 0"):
         run_file(str(path), None, segments_text=bad)
+
+
+def test_a_recording_holds_the_truth_beside_the_estimate_the_station_flew(tmp_path):
+    """The steps keep the vehicle's truth where it has one (the simulator; PX4 SITL's SIH) beside
+    the estimate: a flight's figures can be checked against the truth afterwards (issue 17's
+    PX4 aborts were diagnosed from recordings that lacked it)."""
+    from groundstation.runtime import Runtime
+
+    cfg = load_config()  # the default PX4-like estimate: off the truth by centimetres
+    world = SimWorld(cfg)
+    rt = Runtime(cfg, world, world, paced=False)
+    path = tmp_path / "hover.h5"
+    rt.start_recording(str(path)).result(10)
+    t = 0.0
+    for _ in range(250):
+        t += rt.packet_s
+        rt.step(t)
+    truth = world.true_state()
+    rt.stop_recording(wait=True).result(10)
+    steps = read_recording(path).steps
+    last = steps[-1]
+    np.testing.assert_allclose(last["true_position_ned"], truth.position_ned_m, atol=1e-5)
+    np.testing.assert_allclose(
+        last["true_attitude"], (truth.roll, truth.pitch, truth.yaw), atol=1e-5
+    )
+    # the flown columns are the estimate's, a few centimetres from the truth
+    err = np.linalg.norm(steps["position_ned"] - steps["true_position_ned"], axis=1)
+    assert 1e-3 < np.median(err) < 0.5, np.median(err)
+
+
+def test_a_recording_made_before_the_truth_was_kept_reads_with_the_truth_unknown(tmp_path):
+    import h5py
+
+    path = tmp_path / "old.h5"
+    old = np.dtype([(n, STEP_DTYPE.fields[n][0]) for n in STEP_DTYPE.names[:7]])
+    with h5py.File(path, "w") as f:
+        for name in ("t", "x", "y", "p"):
+            f[name] = np.zeros(0, dtype="<i8" if name == "t" else "<u2")
+        g = f.create_group("flight")
+        g["steps"] = np.zeros(3, dtype=old)
+        for name, dt in (
+            ("lines", LINE_DTYPE),
+            ("gaps", GAP_DTYPE),
+            ("messages", np.dtype([("wall_time", "<f8"), ("text", h5py.string_dtype())])),
+        ):
+            g.create_dataset(name, data=np.zeros(0, dtype=dt))
+    steps = read_recording(path).steps
+    assert steps.dtype == STEP_DTYPE and len(steps) == 3
+    assert np.isnan(steps["true_position_ned"]).all() and not np.isnan(steps["position_ned"]).any()
