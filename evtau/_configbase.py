@@ -39,9 +39,17 @@ def param(
     le: float | None = None,
     lt: float | None = None,
     choices: tuple[Any, ...] | None = None,
+    kernel: str = "",
+    squared: bool = False,
 ) -> Any:
-    """Declare a configuration field with its documentation and allowed range."""
+    """Declare a configuration field with its documentation and allowed range.
+
+    ``kernel`` names the slot the value fills in a compiled kernel's parameter vector (the line
+    tracker's: evtau/tracking/layout.py), in the kernel's units (ms → µs, deg → rad), squared
+    when ``squared``."""
     meta = {"doc": doc, "unit": unit, "ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices}
+    if kernel:
+        meta |= {"kernel": kernel, "squared": squared}
     return dataclasses.field(default=default, metadata=meta)
 
 

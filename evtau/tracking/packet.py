@@ -21,6 +21,8 @@ from numba import njit
 from evtau.tracking import ekf as _ekf
 from evtau.tracking import event_tracker as _event_tracker
 from evtau.tracking import frame_tracker as _frame_tracker
+from evtau.tracking import layout as _layout
+from evtau.tracking import params as _params
 from evtau.tracking._numba_cache import drop_stale_cache
 from evtau.tracking.ekf import ekf_update, innovation, innovation_distance2
 from evtau.tracking.event_tracker import (
@@ -44,6 +46,7 @@ from evtau.tracking.frame_tracker import (
     frame_pixels,
     resolve_shared,
 )
+from evtau.tracking.layout import Param
 from evtau.tracking.records import (
     Algorithm1,
     FitLimits,
@@ -55,40 +58,19 @@ from evtau.tracking.records import (
 )
 
 # process_packet inlines the kernels of these modules: drop its cache when they change
-drop_stale_cache(__file__, _ekf.__file__, _event_tracker.__file__, _frame_tracker.__file__)
-
-__all__ = ["N_COUNTERS", "N_PARAMS", "param_names", "process_packet"]
-
-# parameter vector layout
-P_CX, P_CY, P_GATE, P_NEAR, P_SPACING, P_BUFSIZE, P_AGING = 0, 1, 2, 3, 4, 5, 6
-P_SPREAD2, P_MAXSTEP, P_STRIDE, P_DTH, P_DRH, P_GTH, P_GRH = 7, 8, 9, 10, 11, 12, 13
-P_SCALE, P_MINVOTES, P_WIDEN, P_QTH, P_QRH, P_REL, P_RMINTH, P_RMINRH = (
-    14,
-    15,
-    16,
-    17,
-    18,
-    19,
-    20,
-    21,
+# (and its parameters' slots, numba constants: when params.py or layout.py change the layout)
+drop_stale_cache(
+    __file__,
+    _ekf.__file__,
+    _event_tracker.__file__,
+    _frame_tracker.__file__,
+    _layout.__file__,
+    _params.__file__,
 )
-P_LOSTAGE, P_LOSTVAR, P_MINFIT = 22, 23, 24
-P_MARGIN, P_REACH, P_PAIRMAX, P_LOSTMISS, P_HWGAIN = 25, 26, 27, 28, 29
-P_FINTERVAL, P_FMAXAGE, P_FMINNEW, P_MAXSTEPRH = 30, 31, 32, 33
-P_STALEAGE, P_THINFRAMES, P_EDGEVAR, P_MINEXTENT, P_EXTGAIN = 34, 35, 36, 37, 38
-P_UNKHW, P_RATETH, P_RATERH, P_SLACKTH, P_SLACKRH, P_EXCESS = 39, 40, 41, 42, 43, 44
-P_THINSEP, P_THINEVID, P_MAXRESID, P_INNOV2, P_INNOVFLOOR, P_RIGID = 45, 46, 47, 48, 49, 50
-P_PAIRPOL = 51
-P_RIDERH, P_RIDEHOLD = 52, 53
-P_SEGMARGIN, P_SEGMINVOTES = 54, 55
-N_PARAMS = 56
-_SLOT_NAMES = {v: k for k, v in list(globals().items()) if k.startswith("P_")}
 
+__all__ = ["N_COUNTERS", "process_packet"]
 
-def param_names(slots) -> list[str]:
-    """The names (P_*) of parameter vector slots, for messages."""
-    return [_SLOT_NAMES.get(int(i), f"slot {int(i)}") for i in slots]
-
+# the parameters: prm[Param.<slot>], the layout generated from params.py (layout.py)
 
 # counters (per packet)
 C_PRED, C_UPD, C_MULTI, C_NONE, C_SPUR, C_FRAMES, C_REACQ, C_EVENT, C_FRAME_EV = range(9)
@@ -397,7 +379,9 @@ def _held_by_pattern(l, x, lost, fhealth, gate_rho, gate_theta):
 
 @njit(cache=True, nogil=True, inline="always")
 def _lose(l, why, ln, prm):
-    _declare_lost(l, why, ln.x, ln.P, ln.lost, ln.health, ln.fhealth, prm[P_RMINTH], prm[P_RMINRH])
+    _declare_lost(
+        l, why, ln.x, ln.P, ln.lost, ln.health, ln.fhealth, prm[Param.RMINTH], prm[Param.RMINRH]
+    )
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -478,35 +462,35 @@ def process_packet(
     # per line: stroke width knowledge (WIDTH_*), a lost line placed by its pattern this frame
     sc = Scratch(gates, theta_t, rho_t, np.empty(n_lines, np.int64), np.zeros(n_lines, np.int8))
     for l in range(n_lines):
-        gates[l] = prm[P_GATE] + hw[l]
+        gates[l] = prm[Param.GATE] + hw[l]
         _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
         health[l, H_PACKET_ACCEPTED] = 0
-    cx = prm[P_CX]
-    cy = prm[P_CY]
-    margin = prm[P_MARGIN]
-    near = prm[P_NEAR]
-    spacing = prm[P_SPACING]
-    reach = prm[P_REACH]
-    buffer_size = int(prm[P_BUFSIZE])
-    aging = int(prm[P_AGING])
-    q_th = prm[P_QTH]
-    q_rh = prm[P_QRH]
+    cx = prm[Param.CX]
+    cy = prm[Param.CY]
+    margin = prm[Param.MARGIN]
+    near = prm[Param.NEAR]
+    spacing = prm[Param.SPACING]
+    reach = prm[Param.REACH]
+    buffer_size = int(prm[Param.BUFSIZE])
+    aging = int(prm[Param.AGING])
+    q_th = prm[Param.QTH]
+    q_rh = prm[Param.QRH]
     fit = FitLimits(
         cx,
         cy,
-        prm[P_SPREAD2],
-        int(prm[P_MINFIT]),
-        prm[P_MAXRESID] * prm[P_MAXRESID],
-        prm[P_MAXSTEP],
-        prm[P_MAXSTEPRH],
+        prm[Param.SPREAD2],
+        int(prm[Param.MINFIT]),
+        prm[Param.MAXRESID] * prm[Param.MAXRESID],
+        prm[Param.MAXSTEP],
+        prm[Param.MAXSTEPRH],
     )
     rate = RateLimits(
-        prm[P_RATETH],
-        prm[P_RATERH],
-        prm[P_SLACKTH],
-        prm[P_SLACKRH],
-        prm[P_SCALE],
-        prm[P_EXCESS],
+        prm[Param.RATETH],
+        prm[Param.RATERH],
+        prm[Param.SLACKTH],
+        prm[Param.SLACKRH],
+        prm[Param.SCALE],
+        prm[Param.EXCESS],
         aging,
     )
     t_last = -1
@@ -606,7 +590,9 @@ def process_packet(
             continue
         dth, drh, ok = _rate_limit(l, ti, dth, drh, rate, x, fhealth)
         if not ok:
-            _declare_lost(l, LOST_MOTION, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH])
+            _declare_lost(
+                l, LOST_MOTION, x, P, lost, health, fhealth, prm[Param.RMINTH], prm[Param.RMINRH]
+            )
             fhealth[l, F_BUD_TH] = x[l, 0]
             fhealth[l, F_BUD_RH] = x[l, 1]
             _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
@@ -735,8 +721,8 @@ def frame_due(xi, yi, ti, p, prm, ring_u, ring_v, ring_t, ring_p, fc, counters):
     if fc[1] < n_frame:
         fc[1] += 1
     fc[2] += 1
-    full = fc[1] == n_frame and fc[2] >= int(prm[P_STRIDE])
-    timed = ti - fc[4] >= prm[P_FINTERVAL] and fc[2] >= int(prm[P_FMINNEW])
+    full = fc[1] == n_frame and fc[2] >= int(prm[Param.STRIDE])
+    timed = ti - fc[4] >= prm[Param.FINTERVAL] and fc[2] >= int(prm[Param.FMINNEW])
     if full or timed:
         fc[2] = 0
         fc[3] += 1
@@ -752,22 +738,22 @@ def frame_step(ti, prm, ln, a1, fr, sc, counters, undistort):
     ring's events, each associated with its line or refused, and the EKF update of the line from
     its candidate (Section III-C) — or the re-acquisition of a lost line."""
     _frame_prepare(prm, ln, a1, fr, sc)
-    n_pix = frame_pixels(fr, ti - prm[P_FMAXAGE], undistort, prm[P_CX], prm[P_CY])
+    n_pix = frame_pixels(fr, ti - prm[Param.FMAXAGE], undistort, prm[Param.CX], prm[Param.CY])
     hough = HoughParams(
-        prm[P_GTH],
-        prm[P_GRH],
-        prm[P_WIDEN],
-        prm[P_DTH],
-        prm[P_DRH],
-        prm[P_SCALE],
-        int(prm[P_MINVOTES]),
-        int(prm[P_SEGMINVOTES]),
-        prm[P_PAIRMAX],
-        prm[P_UNKHW],
-        prm[P_PAIRPOL],
+        prm[Param.GTH],
+        prm[Param.GRH],
+        prm[Param.WIDEN],
+        prm[Param.DTH],
+        prm[Param.DRH],
+        prm[Param.SCALE],
+        int(prm[Param.MINVOTES]),
+        int(prm[Param.SEGMINVOTES]),
+        prm[Param.PAIRMAX],
+        prm[Param.UNKHW],
+        prm[Param.PAIRPOL],
     )
     frame_candidates(fr, n_pix, ln.x, ln.lost, ln.hw, sc.wknown, hough)
-    resolve_shared(fr.cand, prm[P_DTH], prm[P_DRH])
+    resolve_shared(fr.cand, prm[Param.DTH], prm[Param.DRH])
     for l in range(ln.x.shape[0]):
         votes = fr.cand[l, 2]
         if votes == AMBIGUOUS:
@@ -790,7 +776,7 @@ def _frame_prepare(prm, ln, a1, fr, sc):
     """Before a frame's candidates: the pattern's similarity, the lost lines moved with it, each
     line's stroke-width knowledge, and the segments that vote."""
     x, lost, health, fhealth, sums = ln.x, ln.lost, ln.health, ln.fhealth, a1.sums
-    rigid_tol = prm[P_RIGID]
+    rigid_tol = prm[Param.RIGID]
     n_lines = x.shape[0]
     if rigid_tol > 0.0:
         phi, s_now, tx, ty, sim_ok = pattern_similarity(x, lost, fhealth)
@@ -802,7 +788,7 @@ def _frame_prepare(prm, ln, a1, fr, sc):
             fhealth[l, F_PHI] = phi
             fhealth[l, F_TX] = tx
             fhealth[l, F_TY] = ty
-    thin_sep = prm[P_THINSEP]
+    thin_sep = prm[Param.THINSEP]
     for l in range(n_lines):
         if lost[l] and rigid_tol > 0.0:
             # a lost line rides with its pattern: the frame looks for it where the other lines
@@ -829,9 +815,11 @@ def _frame_prepare(prm, ln, a1, fr, sc):
                     health[l, H_THIN] += 1
                 else:
                     health[l, H_THIN] = 0
-        sc.wknown[l] = _width_known(l, health, ln.hw, int(prm[P_THINFRAMES]), int(prm[P_THINEVID]))
+        sc.wknown[l] = _width_known(
+            l, health, ln.hw, int(prm[Param.THINFRAMES]), int(prm[Param.THINEVID])
+        )
     if rigid_tol > 0.0:  # (after the lost lines moved with their pattern)
-        segment_intervals(x, fhealth, prm[P_SEGMARGIN], fr.seg)
+        segment_intervals(x, fhealth, prm[Param.SEGMARGIN], fr.seg)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -841,7 +829,7 @@ def _gated_votes(l, ti, votes, prm, ln, fr, sc):
     if fhealth[l, F_EXTENT] > 0.0:
         # a short structure where a long line was (the tangent of a curved contour, a blob) is
         # not this line
-        if cand[l, 6] < prm[P_MINEXTENT] * fhealth[l, F_EXTENT]:
+        if cand[l, 6] < prm[Param.MINEXTENT] * fhealth[l, F_EXTENT]:
             return 0.0
     if lost[l] and sc.wknown[l] == WIDTH_STROKE:
         # re-acquire a stroke only on a pair of its width (a lone edge is ambiguous by the
@@ -852,7 +840,7 @@ def _gated_votes(l, ti, votes, prm, ln, fr, sc):
             cand[l, 5] == CAND_EDGE
             and sc.riding[l]
             and fr.seg[l, 1] > fr.seg[l, 0]
-            and float(ti - health[l, H_LAST_UPDATE_T]) < prm[P_RIDEHOLD]
+            and float(ti - health[l, H_LAST_UPDATE_T]) < prm[Param.RIDEHOLD]
         )
         if (cand[l, 5] != CAND_DIRECT or cand[l, 4] < 1.0) and not on_edge:
             return 0.0
@@ -871,13 +859,13 @@ def _innovation_ok(l, ti, prm, ln, fr, sc):
     uncertainty grows with the motion the pattern can have made since (max_rate × time), so
     re-acquisition does not jump onto the clutter that made it lost."""
     cand, x, lost = fr.cand, ln.x, ln.lost
-    extra = prm[P_EDGEVAR] if cand[l, 5] != CAND_DIRECT else 0.0
-    fl = prm[P_INNOVFLOOR]
-    g_th = prm[P_RMINTH] + (fl / prm[P_SCALE]) ** 2
-    g_rh = prm[P_RMINRH] + extra + fl * fl
+    extra = prm[Param.EDGEVAR] if cand[l, 5] != CAND_DIRECT else 0.0
+    fl = prm[Param.INNOVFLOOR]
+    g_th = prm[Param.RMINTH] + (fl / prm[Param.SCALE]) ** 2
+    g_rh = prm[Param.RMINRH] + extra + fl * fl
     since_us = max(float(ti - ln.health[l, H_LAST_UPDATE_T]), 0.0)
-    ride_rh = prm[P_RIDERH]
-    if lost[l] and sc.riding[l] and ride_rh > 0.0 and since_us < prm[P_RIDEHOLD]:
+    ride_rh = prm[Param.RIDERH]
+    if lost[l] and sc.riding[l] and ride_rh > 0.0 and since_us < prm[Param.RIDEHOLD]:
         # placed by its pattern: re-acquired only where the pattern puts it, not on the clutter
         # beside it that made it lost; after ride_hold (the pattern's fit may be off:
         # perspective, a dragged line) as below
@@ -886,14 +874,14 @@ def _innovation_ok(l, ti, prm, ln, fr, sc):
             return False
     elif lost[l]:
         since_s = since_us * 1e-6
-        g_th += (prm[P_RATETH] * since_s) ** 2
-        g_rh += (prm[P_RATERH] * since_s) ** 2
+        g_th += (prm[Param.RATETH] * since_s) ** 2
+        g_rh += (prm[Param.RATERH] * since_s) ** 2
     d2 = innovation_distance2(
-        x[l], ln.P[l], ln.Qacc[l], cand[l, 0], cand[l, 1], prm[P_REL], g_th, g_rh
+        x[l], ln.P[l], ln.Qacc[l], cand[l, 0], cand[l, 1], prm[Param.REL], g_th, g_rh
     )
-    if d2 > prm[P_INNOV2]:
+    if d2 > prm[Param.INNOV2]:
         return False
-    rigid_tol = prm[P_RIGID]
+    rigid_tol = prm[Param.RIGID]
     if rigid_tol > 0.0:
         # rigid pattern: a candidate that turns this line away from the others' turn is clutter
         # crossing it (a ball's trail, a strand). Re-acquisition within rigid_tol; an update of a
@@ -914,10 +902,10 @@ def _missed(l, prm, ln, a1, sc):
     ln.health[l, H_MISSES] += 1
     if (
         not ln.lost[l]
-        and ln.health[l, H_MISSES] >= int(prm[P_LOSTMISS])
+        and ln.health[l, H_MISSES] >= int(prm[Param.LOSTMISS])
         and not (
-            a1.sums[l, 0] >= int(prm[P_MINFIT])
-            and _held_by_pattern(l, ln.x, ln.lost, ln.fhealth, prm[P_RIDERH], prm[P_RIGID])
+            a1.sums[l, 0] >= int(prm[Param.MINFIT])
+            and _held_by_pattern(l, ln.x, ln.lost, ln.fhealth, prm[Param.RIDERH], prm[Param.RIGID])
         )
     ):
         _lose(l, LOST_MISSES, ln, prm)
@@ -932,13 +920,13 @@ def _observe(l, ti, prm, ln, a1, fr, sc, counters):
     health[l, H_MISSES] = 0
     if cand[l, 5] == CAND_DIRECT:
         if cand[l, 4] > 0.0:  # a pair: the stroke's width
-            hw[l] += prm[P_HWGAIN] * (cand[l, 4] - hw[l])
+            hw[l] += prm[Param.HWGAIN] * (cand[l, 4] - hw[l])
             health[l, H_PAIRS] += 1
         elif sc.wknown[l] == WIDTH_UNKNOWN:
             health[l, H_SINGLES] += 1
-    sc.gates[l] = prm[P_GATE] + hw[l]
+    sc.gates[l] = prm[Param.GATE] + hw[l]
     if fhealth[l, F_EXTENT] > 0.0:
-        fhealth[l, F_EXTENT] += prm[P_EXTGAIN] * (cand[l, 6] - fhealth[l, F_EXTENT])
+        fhealth[l, F_EXTENT] += prm[Param.EXTGAIN] * (cand[l, 6] - fhealth[l, F_EXTENT])
     else:
         fhealth[l, F_EXTENT] = cand[l, 6]
     if ln.lost[l]:
@@ -946,16 +934,16 @@ def _observe(l, ti, prm, ln, a1, fr, sc, counters):
         counters[C_REACQ] += 1
     else:
         # a lone edge shifted by the width observes the centre less precisely
-        extra = prm[P_EDGEVAR] if cand[l, 5] != CAND_DIRECT else 0.0
+        extra = prm[Param.EDGEVAR] if cand[l, 5] != CAND_DIRECT else 0.0
         ekf_update(
             x[l],
             ln.P[l],
             ln.Qacc[l],
             cand[l, 0],
             cand[l, 1],
-            prm[P_REL],
-            prm[P_RMINTH],
-            prm[P_RMINRH] + extra,
+            prm[Param.REL],
+            prm[Param.RMINTH],
+            prm[Param.RMINRH] + extra,
         )
     fhealth[l, F_GOOD_TH] = x[l, 0]
     fhealth[l, F_GOOD_RH] = x[l, 1]
@@ -973,10 +961,10 @@ def _reacquire(l, ti, prm, ln, a1, cand):
     x, P = ln.x, ln.P
     x[l, 0] = cand[l, 0]
     x[l, 1] = cand[l, 1]
-    P[l, 0, 0] = 4.0 * prm[P_RMINTH]
+    P[l, 0, 0] = 4.0 * prm[Param.RMINTH]
     P[l, 0, 1] = 0.0
     P[l, 1, 0] = 0.0
-    P[l, 1, 1] = 4.0 * prm[P_RMINRH]
+    P[l, 1, 1] = 4.0 * prm[Param.RMINRH]
     ln.Qacc[l, 0] = 0.0
     ln.Qacc[l, 1] = 0.0
     for k in range(a1.proto_t.shape[1]):
@@ -1016,7 +1004,7 @@ def _check_losses(dt_s, prm, x, P, lost, health, fhealth, theta_t, cos_t, sin_t,
     for l in range(n_lines):
         if not lost[l] and health[l, H_PACKET_ACCEPTED] > 0:
             active += 1
-    rigid_tol = prm[P_RIGID]
+    rigid_tol = prm[Param.RIGID]
     for l in range(n_lines):
         if health[l, H_PACKET_ACCEPTED] > 0:
             fhealth[l, F_SILENT_US] = 0.0
@@ -1025,17 +1013,17 @@ def _check_losses(dt_s, prm, x, P, lost, health, fhealth, theta_t, cos_t, sin_t,
         if lost[l]:
             continue
         why = LOST_NONE
-        if fhealth[l, F_SILENT_US] > prm[P_LOSTAGE]:
+        if fhealth[l, F_SILENT_US] > prm[Param.LOSTAGE]:
             why = LOST_SILENT
         elif rigid_tol > 0.0 and rigid_disagreement(l, x[l, 0], x, lost, fhealth) > 2.0 * rigid_tol:
             # the line turned away from the rest of its pattern: it follows clutter (twice the
             # re-acquisition tolerance: the turns of lines fed by few events jitter by a few
             # degrees each)
             why = LOST_RIGID
-        elif P[l, 1, 1] > prm[P_LOSTVAR]:
+        elif P[l, 1, 1] > prm[Param.LOSTVAR]:
             why = LOST_COVARIANCE
         if why != LOST_NONE:
-            _declare_lost(l, why, x, P, lost, health, fhealth, prm[P_RMINTH], prm[P_RMINRH])
+            _declare_lost(l, why, x, P, lost, health, fhealth, prm[Param.RMINTH], prm[Param.RMINRH])
             if why == LOST_RIGID:
                 _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
 

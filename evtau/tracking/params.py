@@ -18,7 +18,9 @@ class TrackerConfig(Section):
     """Event-by-event (Algorithm 1) and event-frame line trackers."""
 
     n_prototypes: int = param(6, "Prototype events per line, N_P", ge=2, le=64)
-    buffer_size: int = param(20, "Buffer B_l of events per line, |B_l|", ge=2, le=1024)
+    buffer_size: int = param(
+        20, "Buffer B_l of events per line, |B_l|", ge=2, le=1024, kernel="BUFSIZE"
+    )
     gamma_e: float = param(
         0.6, "Share of events sent to the event-by-event tracker, γe", ge=0.0, le=1.0
     )
@@ -34,18 +36,21 @@ class TrackerConfig(Section):
         "belongToLine: |ρe − ρl| at θl below this assigns the event to line l",
         unit="px",
         gt=0.0,
+        kernel="GATE",
     )
     prototype_near_px: float = param(
         8.0,
         "nearToAnyPrototype: Manhattan distance to the nearest prototype below this replaces it",
         unit="px",
         gt=0.0,
+        kernel="NEAR",
     )
     prototype_spacing_px: float = param(
         16.0,
         "fitsIn: a new prototype must be farther than this (Manhattan) from every prototype",
         unit="px",
         gt=0.0,
+        kernel="SPACING",
     )
     prototype_reach_px: float = param(
         40.0,
@@ -53,6 +58,7 @@ class TrackerConfig(Section):
         "(the support grows along the segment, not onto its infinite extension)",
         unit="px",
         gt=0.0,
+        kernel="REACH",
     )
     crossing_margin_px: float = param(
         2.0,
@@ -60,6 +66,7 @@ class TrackerConfig(Section):
         "discarded (where strokes cross)",
         unit="px",
         ge=0.0,
+        kernel="MARGIN",
     )
     max_per_prototype: int = param(
         4, "Bound on the entries of B_l coming from the same prototype", ge=1, le=1024
@@ -69,12 +76,15 @@ class TrackerConfig(Section):
         "Prototypes and buffer entries older than this (stream time) are deleted",
         unit="ms",
         gt=0.0,
+        kernel="AGING",
     )
     min_fit_spread_px: float = param(
         4.0,
         "θ of B_l is estimated only when its events spread at least this (std along the line)",
         unit="px",
         gt=0.0,
+        kernel="SPREAD2",
+        squared=True,
     )
     max_fit_residual_px: float = param(
         1.0,
@@ -83,15 +93,21 @@ class TrackerConfig(Section):
         "not) at most this; clutter crossing the gate at an angle fills the gate's width",
         unit="px",
         gt=0.0,
+        kernel="MAXRESID",
     )
     min_fit_events: int = param(
-        8, "B_l moves the EKF only once it holds at least this many events", ge=2, le=1024
+        8,
+        "B_l moves the EKF only once it holds at least this many events",
+        ge=2,
+        le=1024,
+        kernel="MINFIT",
     )
     max_step_deg: float = param(
         10.0,
         "A centroid θ jump larger than this is a re-anchoring, not a motion",
         unit="deg",
         gt=0.0,
+        kernel="MAXSTEP",
     )
     max_rate_deg_s: float = param(
         90.0,
@@ -99,29 +115,41 @@ class TrackerConfig(Section):
         "rate is bounded; a line B_l slides along a curved contour turns faster)",
         unit="deg/s",
         gt=0.0,
+        kernel="RATETH",
     )
-    max_rate_px_s: float = param(250.0, "… and shifts at most this fast (ρ)", unit="px/s", gt=0.0)
+    max_rate_px_s: float = param(
+        250.0, "… and shifts at most this fast (ρ)", unit="px/s", gt=0.0, kernel="RATERH"
+    )
     rate_slack_deg: float = param(
-        2.0, "How far the fused line may lead its rate-limited reference, θ", unit="deg", gt=0.0
+        2.0,
+        "How far the fused line may lead its rate-limited reference, θ",
+        unit="deg",
+        gt=0.0,
+        kernel="SLACKTH",
     )
-    rate_slack_px: float = param(2.0, "… and ρ", unit="px", gt=0.0)
+    rate_slack_px: float = param(2.0, "… and ρ", unit="px", gt=0.0, kernel="SLACKRH")
     max_excess_px: float = param(
         10.0,
         "Motion requested beyond the budget (Hough distance |Δθ|·theta_scale_px + |Δρ|, decaying "
         "over aging_ms) past which the line is lost",
         unit="px",
         gt=0.0,
+        kernel="EXCESS",
     )
     max_step_px: float = param(
         1.0,
         "A centroid ρ jump larger than this is a re-anchoring, not a motion",
         unit="px",
         gt=0.0,
+        kernel="MAXSTEPRH",
     )
 
     # --- event-frame tracker (Section III-B) ---------------------------------------------------
     frame_stride: int = param(
-        0, "New events between two event frames (0: frame_events, i.e. disjoint frames)", ge=0
+        0,
+        "New events between two event frames (0: frame_events, i.e. disjoint frames)",
+        ge=0,
+        kernel="STRIDE",
     )
     frame_interval_ms: float = param(
         5.0,
@@ -129,32 +157,46 @@ class TrackerConfig(Section):
         "(the ring not yet full or the stride not yet reached)",
         unit="ms",
         gt=0.0,
+        kernel="FINTERVAL",
     )
     frame_max_age_ms: float = param(
         20.0,
         "A timed frame holds the ring's events of this last stream time only (no motion smear)",
         unit="ms",
         gt=0.0,
+        kernel="FMAXAGE",
     )
     frame_min_new_events: int = param(
-        50, "New frame-stream events a timed frame needs since the previous frame", ge=1
+        50,
+        "New frame-stream events a timed frame needs since the previous frame",
+        ge=1,
+        kernel="FMINNEW",
     )
-    hough_theta_deg: float = param(0.5, "Hough θ resolution", unit="deg", gt=0.0, le=10.0)
-    hough_rho_px: float = param(1.0, "Hough ρ resolution", unit="px", gt=0.0, le=20.0)
+    hough_theta_deg: float = param(
+        0.5, "Hough θ resolution", unit="deg", gt=0.0, le=10.0, kernel="DTH"
+    )
+    hough_rho_px: float = param(1.0, "Hough ρ resolution", unit="px", gt=0.0, le=20.0, kernel="DRH")
     assoc_gate_theta_deg: float = param(
         4.0,
         "Association gate in θ between a tracked line and a frame candidate",
         unit="deg",
         gt=0.0,
+        kernel="GTH",
     )
     assoc_gate_rho_px: float = param(
-        6.0, "Association gate in ρ between a tracked line and a frame candidate", unit="px", gt=0.0
+        6.0,
+        "Association gate in ρ between a tracked line and a frame candidate",
+        unit="px",
+        gt=0.0,
+        kernel="GRH",
     )
     innovation_gate: float = param(
         3.0,
         "A tracked line is updated by an event-frame candidate only within this many standard "
         "deviations of the innovation (Mahalanobis distance, S = P + R + floor²)",
         gt=0.0,
+        kernel="INNOV2",
+        squared=True,
     )
     innovation_floor_px: float = param(
         1.0,
@@ -162,6 +204,7 @@ class TrackerConfig(Section):
         "line the frames just pinned down can still follow its motion",
         unit="px",
         ge=0.0,
+        kernel="INNOVFLOOR",
     )
     rigid_tolerance_deg: float = param(
         2.0,
@@ -172,6 +215,7 @@ class TrackerConfig(Section):
         "objects)",
         unit="deg",
         ge=0.0,
+        kernel="RIGID",
     )
     pattern_gate_px: float = param(
         2.5,
@@ -182,6 +226,7 @@ class TrackerConfig(Section):
         "(lost_missed_frames; 0 here or there: it does not)",
         unit="px",
         ge=0.0,
+        kernel="RIDERH",
     )
     pattern_hold_ms: float = param(
         200.0,
@@ -189,6 +234,7 @@ class TrackerConfig(Section):
         "the time since",
         unit="ms",
         ge=0.0,
+        kernel="RIDEHOLD",
     )
     segment_margin_px: float = param(
         5.0,
@@ -199,12 +245,14 @@ class TrackerConfig(Section):
         "rigid_tolerance_deg = 0, the segments moving with the rigid pattern)",
         unit="px",
         ge=0.0,
+        kernel="SEGMARGIN",
     )
     segment_min_votes: int = param(
         8,
         "Votes a Hough cluster needs to be a candidate when only a segment votes (it gets a "
         "fraction of the whole line's votes, its clutter that fraction too)",
         ge=2,
+        kernel="SEGMINVOTES",
     )
     segment_line_tolerance_px: float = param(
         3.0,
@@ -213,10 +261,17 @@ class TrackerConfig(Section):
         gt=0.0,
     )
     theta_scale_px: float = param(
-        100.0, "Weight of θ in the Manhattan Hough distance |Δθ|·s + |Δρ|", unit="px/rad", gt=0.0
+        100.0,
+        "Weight of θ in the Manhattan Hough distance |Δθ|·s + |Δρ|",
+        unit="px/rad",
+        gt=0.0,
+        kernel="SCALE",
     )
     frame_min_votes: int = param(
-        12, "Votes a Hough cluster needs to be a candidate (the whole line votes)", ge=2
+        12,
+        "Votes a Hough cluster needs to be a candidate (the whole line votes)",
+        ge=2,
+        kernel="MINVOTES",
     )
     stroke_max_width_px: float = param(
         12.0,
@@ -224,6 +279,7 @@ class TrackerConfig(Section):
         "(observed at their midpoint)",
         unit="px",
         ge=0.0,
+        kernel="PAIRMAX",
     )
     stroke_pair_polarity: float = param(
         0.5,
@@ -231,12 +287,14 @@ class TrackerConfig(Section):
         "pixels| ≥ this, ON = +1, OFF = −1) of opposite polarities, or both mixed: a moving "
         "stroke's edges have opposite polarities (> 1 disables)",
         ge=0.0,
+        kernel="PAIRPOL",
     )
     stroke_width_gain: float = param(
         0.3,
         "Gain of the running estimate of a stroke's half width (it widens the consistency gate)",
         gt=0.0,
         le=1.0,
+        kernel="HWGAIN",
     )
 
     # --- health, loss and re-acquisition -------------------------------------------------------
@@ -253,15 +311,22 @@ class TrackerConfig(Section):
         "does not show) is lost",
         unit="ms",
         gt=0.0,
+        kernel="LOSTAGE",
     )
     lost_std_px: float = param(
-        5.0, "A line whose ρ standard deviation exceeds this is lost", unit="px", gt=0.0
+        5.0,
+        "A line whose ρ standard deviation exceeds this is lost",
+        unit="px",
+        gt=0.0,
+        kernel="LOSTVAR",
+        squared=True,
     )
     lost_missed_frames: int = param(
         5,
         "A line no event frame confirmed this many frames in a row is lost, unless its events "
         "still fill B_l and its rigid pattern puts it where it is (within pattern_gate_px)",
         ge=1,
+        kernel="LOSTMISS",
     )
     thin_max_separation_px: float = param(
         1.0,
@@ -270,15 +335,17 @@ class TrackerConfig(Section):
         "apart): its lone Hough peaks observe it",
         unit="px",
         gt=0.0,
+        kernel="THINSEP",
     )
     thin_evidence_frames: int = param(
-        3, "… at this many event frames in a row (B_l read at each frame)", ge=1
+        3, "… at this many event frames in a row (B_l read at each frame)", ge=1, kernel="THINEVID"
     )
     thin_line_frames: int = param(
         40,
         "Fallback for a line whose B_l never holds both polarities: after this many event frames "
         "of lone edges and never a pair it is a thin line or a step edge",
         ge=1,
+        kernel="THINFRAMES",
     )
     unknown_half_width_px: float = param(
         4.0,
@@ -286,12 +353,15 @@ class TrackerConfig(Section):
         "farther, it observes the nearest centre a stroke of this half width allows",
         unit="px",
         ge=0.0,
+        kernel="UNKHW",
     )
     edge_observation_std_px: float = param(
         0.5,
         "Extra ρ noise of a stroke's centre observed from one edge shifted by the half width",
         unit="px",
         ge=0.0,
+        kernel="EDGEVAR",
+        squared=True,
     )
     min_extent_ratio: float = param(
         0.4,
@@ -299,12 +369,21 @@ class TrackerConfig(Section):
         "running extent is not the line (a curved contour's tangent, a blob)",
         ge=0.0,
         le=1.0,
+        kernel="MINEXTENT",
     )
     extent_gain: float = param(
-        0.1, "Gain of the running extent of a line's frame candidates", gt=0.0, le=1.0
+        0.1,
+        "Gain of the running extent of a line's frame candidates",
+        gt=0.0,
+        le=1.0,
+        kernel="EXTGAIN",
     )
     reacquire_gate_factor: float = param(
-        2.0, "Association gates of a lost line are widened by this factor", ge=1.0, le=10.0
+        2.0,
+        "Association gates of a lost line are widened by this factor",
+        ge=1.0,
+        le=10.0,
+        kernel="WIDEN",
     )
     support_window_ms: float = param(
         50.0, "Time constant of the support-rate average", unit="ms", gt=0.0
@@ -352,19 +431,42 @@ class EkfConfig(Section):
     """One EKF per line over (θ, ρ)."""
 
     observation_reliability: float = param(
-        2.0, "How much more reliable observations are than predictions (variance ratio)", gt=0.0
+        2.0,
+        "How much more reliable observations are than predictions (variance ratio)",
+        gt=0.0,
+        kernel="REL",
     )
     prediction_std_theta_deg: float = param(
-        0.02, "Process noise of one event-by-event prediction, θ", unit="deg", gt=0.0
+        0.02,
+        "Process noise of one event-by-event prediction, θ",
+        unit="deg",
+        gt=0.0,
+        kernel="QTH",
+        squared=True,
     )
     prediction_std_rho_px: float = param(
-        0.05, "Process noise of one event-by-event prediction, ρ", unit="px", gt=0.0
+        0.05,
+        "Process noise of one event-by-event prediction, ρ",
+        unit="px",
+        gt=0.0,
+        kernel="QRH",
+        squared=True,
     )
     min_observation_std_theta_deg: float = param(
-        0.05, "Floor of the event-frame observation noise, θ", unit="deg", gt=0.0
+        0.05,
+        "Floor of the event-frame observation noise, θ",
+        unit="deg",
+        gt=0.0,
+        kernel="RMINTH",
+        squared=True,
     )
     min_observation_std_rho_px: float = param(
-        0.1, "Floor of the event-frame observation noise, ρ", unit="px", gt=0.0
+        0.1,
+        "Floor of the event-frame observation noise, ρ",
+        unit="px",
+        gt=0.0,
+        kernel="RMINRH",
+        squared=True,
     )
     initial_std_theta_deg: float = param(
         1.0, "Standard deviation of an initial (given) line, θ", unit="deg", gt=0.0

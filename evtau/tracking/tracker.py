@@ -28,6 +28,7 @@ from evtau.tracking.ekf import canonical_state
 from evtau.tracking.event_tracker import EventTrackerState
 from evtau.tracking.frame_tracker import FrameTrackerState
 from evtau.tracking.health import LineHealth
+from evtau.tracking.layout import kernel_params
 from evtau.tracking.packet import (
     C_FRAMES,
     C_MULTI,
@@ -61,66 +62,8 @@ from evtau.tracking.packet import (
     N_COUNTERS,
     N_FHEALTH,
     N_HEALTH,
-    N_PARAMS,
-    P_AGING,
-    P_BUFSIZE,
-    P_CX,
-    P_CY,
-    P_DRH,
-    P_DTH,
-    P_EDGEVAR,
-    P_EXCESS,
-    P_EXTGAIN,
-    P_FINTERVAL,
-    P_FMAXAGE,
-    P_FMINNEW,
-    P_GATE,
-    P_GRH,
-    P_GTH,
-    P_HWGAIN,
-    P_INNOV2,
-    P_INNOVFLOOR,
-    P_LOSTAGE,
-    P_LOSTMISS,
-    P_LOSTVAR,
-    P_MARGIN,
-    P_MAXRESID,
-    P_MAXSTEP,
-    P_MAXSTEPRH,
-    P_MINEXTENT,
-    P_MINFIT,
-    P_MINVOTES,
-    P_NEAR,
-    P_PAIRMAX,
-    P_PAIRPOL,
-    P_QRH,
-    P_QTH,
-    P_RATERH,
-    P_RATETH,
-    P_REACH,
-    P_REL,
-    P_RIDEHOLD,
-    P_RIDERH,
-    P_RIGID,
-    P_RMINRH,
-    P_RMINTH,
-    P_SCALE,
-    P_SEGMARGIN,
-    P_SEGMINVOTES,
-    P_SLACKRH,
-    P_SLACKTH,
-    P_SPACING,
-    P_SPREAD2,
-    P_STALEAGE,
-    P_STRIDE,
-    P_THINEVID,
-    P_THINFRAMES,
-    P_THINSEP,
-    P_UNKHW,
-    P_WIDEN,
     carried_segment,
     check_packet,
-    param_names,
     process_packet,
 )
 from evtau.tracking.params import EkfConfig, TrackerConfig
@@ -320,66 +263,8 @@ class LineTracker:
         return out
 
     def _params(self) -> np.ndarray:
-        c, e, cam = self.config, self.ekf_config, self.camera
-        p = np.full(N_PARAMS, np.nan)  # a slot left unfilled is found below, not read as 0
-        p[P_CX], p[P_CY] = cam.cx, cam.cy
-        p[P_GATE] = c.consistency_px
-        p[P_NEAR] = c.prototype_near_px
-        p[P_SPACING] = c.prototype_spacing_px
-        p[P_BUFSIZE] = c.buffer_size
-        p[P_AGING] = round(c.aging_ms * 1000.0)
-        p[P_SPREAD2] = c.min_fit_spread_px**2
-        p[P_MINFIT] = c.min_fit_events
-        p[P_MAXSTEP] = math.radians(c.max_step_deg)
-        p[P_MAXSTEPRH] = c.max_step_px
-        p[P_STRIDE] = c.frame_stride or c.frame_events
-        p[P_DTH] = math.radians(c.hough_theta_deg)
-        p[P_DRH] = c.hough_rho_px
-        p[P_GTH] = math.radians(c.assoc_gate_theta_deg)
-        p[P_GRH] = c.assoc_gate_rho_px
-        p[P_SCALE] = c.theta_scale_px
-        p[P_MINVOTES] = c.frame_min_votes
-        p[P_WIDEN] = c.reacquire_gate_factor
-        p[P_QTH] = math.radians(e.prediction_std_theta_deg) ** 2
-        p[P_QRH] = e.prediction_std_rho_px**2
-        p[P_REL] = e.observation_reliability
-        p[P_RMINTH] = math.radians(e.min_observation_std_theta_deg) ** 2
-        p[P_RMINRH] = e.min_observation_std_rho_px**2
-        p[P_LOSTAGE] = c.lost_age_ms * 1000.0
-        p[P_LOSTVAR] = c.lost_std_px**2
-        p[P_MARGIN] = c.crossing_margin_px
-        p[P_REACH] = c.prototype_reach_px
-        p[P_PAIRMAX] = c.stroke_max_width_px
-        p[P_LOSTMISS] = c.lost_missed_frames
-        p[P_HWGAIN] = c.stroke_width_gain
-        p[P_FINTERVAL] = c.frame_interval_ms * 1000.0
-        p[P_FMAXAGE] = c.frame_max_age_ms * 1000.0
-        p[P_FMINNEW] = c.frame_min_new_events
-        p[P_STALEAGE] = c.stale_age_ms * 1000.0
-        p[P_THINFRAMES] = c.thin_line_frames
-        p[P_THINSEP] = c.thin_max_separation_px
-        p[P_THINEVID] = c.thin_evidence_frames
-        p[P_MAXRESID] = c.max_fit_residual_px
-        p[P_INNOV2] = c.innovation_gate**2
-        p[P_INNOVFLOOR] = c.innovation_floor_px
-        p[P_RIGID] = math.radians(c.rigid_tolerance_deg)
-        p[P_PAIRPOL] = c.stroke_pair_polarity
-        p[P_RIDERH] = c.pattern_gate_px
-        p[P_RIDEHOLD] = c.pattern_hold_ms * 1000.0
-        p[P_SEGMARGIN] = c.segment_margin_px
-        p[P_SEGMINVOTES] = c.segment_min_votes
-        p[P_EDGEVAR] = c.edge_observation_std_px**2
-        p[P_MINEXTENT] = c.min_extent_ratio
-        p[P_EXTGAIN] = c.extent_gain
-        p[P_UNKHW] = c.unknown_half_width_px
-        p[P_RATETH] = math.radians(c.max_rate_deg_s)
-        p[P_RATERH] = c.max_rate_px_s
-        p[P_SLACKTH] = math.radians(c.rate_slack_deg)
-        p[P_SLACKRH] = c.rate_slack_px
-        p[P_EXCESS] = c.max_excess_px
-        if missing := param_names(np.flatnonzero(np.isnan(p))):
-            raise ValueError(f"tracker parameters not set (or NaN): {', '.join(missing)}")
-        return p
+        """The kernel's parameter vector (its layout: evtau/tracking/layout.py)."""
+        return kernel_params(self.config, self.ekf_config, self.camera.cx, self.camera.cy)
 
     def _init_state(self, lines: np.ndarray, segments: np.ndarray) -> None:
         c, cam = self.config, self.camera

@@ -40,25 +40,48 @@ def test_no_tracking_function_is_long_or_takes_many_arguments_but_the_event_step
     assert lines <= 210, lines
 
 
-def test_every_parameter_slot_has_one_name_and_the_tracker_fills_each(monkeypatch):
-    """The kernel's parameter vector: 0 … N_PARAMS − 1, each slot one P_* name, and every slot
-    set by the tracker (a slot it forgot would have been read as 0 by the kernel)."""
+def test_the_kernels_parameter_slots_are_the_configs_fields_the_kernel_reads():
+    """Issue 21: the layout is generated from params.py (layout.py), not numbered by hand: every
+    slot the kernel reads is a field declared with kernel=, and every such field is read."""
+    import re
+
+    from evtau.tracking import layout
+
+    root = Path(evtau.tracking.__file__).parent
+    read = set(re.findall(r"prm\[Param\.([A-Z0-9]+)\]", (root / "packet.py").read_text()))
+    slots = {p.name for p in layout.Param}
+    assert read <= slots, read - slots
+    assert slots - read <= {"CX", "CY"}, slots - read  # the principal point: given to helpers
+    assert [p.value for p in layout.Param] == list(range(layout.N_PARAMS))
+    names = [name for name, _, _ in layout.kernel_fields()]
+    assert len(names) == len(set(names)) == layout.N_PARAMS - 2
+
+
+def test_the_parameter_vector_is_in_the_kernels_units():
+    import math
+
     import numpy as np
 
     from evtau.config import load_config
-    from evtau.tracking import packet, tracker
+    from evtau.tracking.layout import Param, kernel_params, param_names
     from evtau.tracking.tracker import LineTracker
 
-    slots = {k: v for k, v in vars(packet).items() if k.startswith("P_")}
-    assert sorted(slots.values()) == list(range(packet.N_PARAMS))
-    cfg = load_config()
-    lines = np.array([[0.0, 10.0], [1.5, -20.0]])
-    tr = LineTracker.from_config(cfg, lines)
-    assert not np.isnan(tr._prm).any() and len(tr._prm) == packet.N_PARAMS
-    monkeypatch.setattr(tracker, "N_PARAMS", packet.N_PARAMS + 1)  # one slot nobody fills
-    try:
-        LineTracker.from_config(cfg, lines)
-    except ValueError as exc:
-        assert f"slot {packet.N_PARAMS}" in str(exc)
-    else:
-        raise AssertionError("an unfilled parameter slot was not reported")
+    cfg = load_config(
+        overrides=[
+            "tracker.aging_ms=33.3",
+            "tracker.max_step_deg=4.5",
+            "ekf.prediction_std_theta_deg=0.07",
+            "tracker.lost_std_px=3.0",
+            "tracker.frame_stride=0",
+        ]
+    )
+    tr = LineTracker.from_config(cfg, np.array([[0.0, 10.0], [1.5, -20.0]]))
+    prm = tr._prm
+    assert np.array_equal(prm, kernel_params(cfg.tracker, cfg.ekf, tr.camera.cx, tr.camera.cy))
+    assert (prm[Param.CX], prm[Param.CY]) == (tr.camera.cx, tr.camera.cy)
+    assert prm[Param.AGING] == 33_300.0  # ms → the events' µs
+    assert prm[Param.MAXSTEP] == math.radians(4.5)  # deg → rad
+    assert prm[Param.QTH] == math.radians(0.07) ** 2  # a standard deviation read as a variance
+    assert prm[Param.LOSTVAR] == 9.0
+    assert prm[Param.STRIDE] == cfg.tracker.frame_events  # 0: a frame every frame_events events
+    assert param_names([int(Param.GATE), 99]) == ["Param.GATE", "slot 99"]
