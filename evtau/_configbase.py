@@ -204,6 +204,15 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     raise ConfigError(f"{where}: unsupported type {_type_name(tp)}")
 
 
+def _nested_home(cls: type, hints: Mapping[str, Any], key: str) -> str:
+    """Where ``key`` lives in one of ``cls``'s nested sections ("frames.innovation_gate"), or ""."""
+    for f in dataclasses.fields(cls):
+        sub = hints[f.name]
+        if dataclasses.is_dataclass(sub) and key in {g.name for g in dataclasses.fields(sub)}:
+            return f"{f.name}.{key}"
+    return ""
+
+
 def build(cls: type, data: Mapping[str, Any], sources: Mapping[str, str], prefix: str = "") -> Any:
     """Build the dataclass ``cls`` from ``data``, validating keys, types and ranges.
 
@@ -226,7 +235,11 @@ def build(cls: type, data: Mapping[str, Any], sources: Mapping[str, str], prefix
         if key not in fields:
             dotted = prefix + key
             known = ", ".join(sorted(fields))
-            raise ConfigError(f"{source_of(dotted)}: unknown key {dotted!r}; known keys: {known}")
+            moved = _nested_home(cls, hints, key)
+            hint = f" (it is {prefix}{moved} now: the keys are nested by concern)" if moved else ""
+            raise ConfigError(
+                f"{source_of(dotted)}: unknown key {dotted!r}{hint}; known keys: {known}"
+            )
     kwargs: dict[str, Any] = {}
     for name in fields:
         if name not in data:

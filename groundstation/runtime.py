@@ -1247,7 +1247,10 @@ class Runtime:
         ev = snap.recent_events[-n:] if snap is not None else self.recent_events()[-n:]
         if len(ev) < 50:
             return np.zeros((0, 2))
-        lines, _votes = detect_lines(ev, self.camera, max_lines=16)
+        d = self.config.tracker.detector
+        lines, _votes = detect_lines(
+            ev, self.camera, max_lines=d.detect_max_lines, min_votes=d.detect_min_votes
+        )
         lines = merge_stroke_edges(lines)
         self.candidates_px = lines
         return lines

@@ -7,7 +7,7 @@ Both keep the same line set current as the tracker does: each frame's Hough peak
 with the tracked lines by the tracker's own rule (:mod:`evtau.tracking.frame_tracker`): the peak
 at minimum Manhattan Hough distance |Δθ|·s + |Δρ| within the association gates, one peak per
 line (the nearer line keeps a peak two lines claim). A line with no peak keeps its estimate. The
-Hough resolution is the tracker's (``hough_theta_deg``, ``hough_rho_px``). Lines are canonical
+Hough resolution is the tracker's (``tracker.frames.hough_theta_deg``, ``hough_rho_px``). Lines are canonical
 [θ, ρ] in centred pixels, as everywhere in evtau; OpenCV's ρ is taken from the image corner.
 """
 
@@ -69,13 +69,13 @@ class HoughBaseline:
     ) -> None:
         self.lines = np.array(lines, dtype=float, copy=True)
         self._camera = camera
-        self._theta_res = math.radians(config.hough_theta_deg)
-        self._rho_res = float(config.hough_rho_px)
+        self._theta_res = math.radians(config.frames.hough_theta_deg)
+        self._rho_res = float(config.frames.hough_rho_px)
         self._min_votes = int(min_votes)
         self._gates = (
-            math.radians(config.assoc_gate_theta_deg),
-            float(config.assoc_gate_rho_px),
-            float(config.theta_scale_px),
+            math.radians(config.frames.assoc_gate_theta_deg),
+            float(config.frames.assoc_gate_rho_px),
+            float(config.frames.theta_scale_px),
         )
         self._image = np.zeros((camera.height, camera.width), dtype=np.uint8)
 

@@ -349,7 +349,7 @@ def run_file(
             Camera.from_config(cfg.camera),
             detect,
             window=window,
-            max_width_px=cfg.tracker.stroke_max_width_px,
+            max_width_px=cfg.tracker.frames.stroke_max_width_px,
         )
     if segments_text:
         segments = _parse_segments(segments_text, len(lines0))

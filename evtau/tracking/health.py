@@ -12,13 +12,13 @@ class LineHealth:
     """One line's health at the end of the latest packet.
 
     A line is *lost* on evidence that it is not where it is estimated: event frames showing
-    structure near it but not the line (``tracker.lost_missed_frames`` in a row: another
+    structure near it but not the line (``tracker.loss.lost_missed_frames`` in a row: another
     structure, a short contour where a long line was, a lone edge of the wrong width), silence
-    for ``tracker.lost_age_ms`` while other lines accept events (the camera moves but this line
+    for ``tracker.loss.lost_age_ms`` while other lines accept events (the camera moves but this line
     does not show: occluded or out of view), or a ρ standard deviation above
-    ``tracker.lost_std_px``. Silence alone is not loss: an event camera that barely moves makes
+    ``tracker.loss.lost_std_px``. Silence alone is not loss: an event camera that barely moves makes
     few events or none, and the last estimate stands; such a line is *stale* after
-    ``tracker.stale_age_ms``. A lost line returns to its last confirmed estimate and is
+    ``tracker.loss.stale_age_ms``. A lost line returns to its last confirmed estimate and is
     re-acquired when an event frame shows the line within the widened association gate (a stroke
     only by a pair of its edges of its width), which restarts its EKF and its prototypes there.
     """
@@ -27,7 +27,7 @@ class LineHealth:
     tracked: bool
     """False while the line is lost."""
     stale: bool
-    """No accepted event for ``tracker.stale_age_ms`` (the estimate stands but is old)."""
+    """No accepted event for ``tracker.loss.stale_age_ms`` (the estimate stands but is old)."""
     lost_reason: str
     """Why the line is lost ('' while tracked)."""
     half_width_px: float

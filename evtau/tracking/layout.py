@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import typing
 from collections.abc import Iterable
 
 import numpy as np
@@ -35,18 +36,26 @@ _TO_KERNEL_UNITS = {
 }
 
 
-def kernel_fields() -> list[tuple[str, type, dataclasses.Field]]:
-    """(slot name, section class, field) of every configuration field the kernel reads."""
+def kernel_fields() -> list[tuple[str, tuple[str, ...], dataclasses.Field]]:
+    """(slot name, path, field) of every configuration field the kernel reads; the path from
+    the (tracker, ekf) pair: ("tracker", "algorithm1") for ``tracker.algorithm1.aging_ms``."""
     out = []
-    for section in (TrackerConfig, EkfConfig):
+
+    def walk(section: type, path: tuple[str, ...]) -> None:
+        hints = typing.get_type_hints(section)
         for f in dataclasses.fields(section):
-            if f.metadata.get("kernel"):
+            if dataclasses.is_dataclass(hints[f.name]):
+                walk(hints[f.name], (*path, f.name))
+            elif f.metadata.get("kernel"):
                 if f.metadata.get("unit", "") not in _TO_KERNEL_UNITS:
                     raise TypeError(
-                        f"{section.__name__}.{f.name}: no kernel conversion for its unit "
+                        f"{'.'.join(path)}.{f.name}: no kernel conversion for its unit "
                         f"{f.metadata['unit']!r} (evtau/tracking/layout.py)"
                     )
-                out.append((f.metadata["kernel"], section, f))
+                out.append((f.metadata["kernel"], path, f))
+
+    walk(TrackerConfig, ("tracker",))
+    walk(EkfConfig, ("ekf",))
     return out
 
 
@@ -56,10 +65,10 @@ configuration field declared with ``kernel=`` (params.py), in that order."""
 N_PARAMS = len(Param)
 
 
-def _kernel_value(config, f: dataclasses.Field) -> float:
-    value = getattr(config, f.name)
+def _kernel_value(tracker: TrackerConfig, section, f: dataclasses.Field) -> float:
+    value = getattr(section, f.name)
     if f.name == "frame_stride" and value == 0:  # 0: a new frame every frame_events events
-        value = config.frame_events
+        value = tracker.frame_events
     v = _TO_KERNEL_UNITS[f.metadata.get("unit", "")](value)
     return v * v if f.metadata.get("squared") else v
 
@@ -68,12 +77,15 @@ def kernel_params(tracker: TrackerConfig, ekf: EkfConfig, cx: float, cy: float) 
     """The kernel's parameter vector (N_PARAMS,) for these configurations and principal point."""
     p = np.empty(N_PARAMS)
     p[Param.CX], p[Param.CY] = cx, cy
-    for name, section, f in kernel_fields():
-        p[Param[name]] = _kernel_value(tracker if section is TrackerConfig else ekf, f)
+    roots = {"tracker": tracker, "ekf": ekf}
+    for name, path, f in kernel_fields():
+        section = roots[path[0]]
+        for key in path[1:]:
+            section = getattr(section, key)
+        p[Param[name]] = _kernel_value(tracker, section, f)
     if not np.all(np.isfinite(p)):
-        raise ValueError(
-            f"tracker parameters not finite: {', '.join(param_names(np.flatnonzero(~np.isfinite(p))))}"
-        )
+        bad = ", ".join(param_names(np.flatnonzero(~np.isfinite(p))))
+        raise ValueError(f"tracker parameters not finite: {bad}")
     return p
 
 

@@ -6,31 +6,30 @@ the event stream in milliseconds of stream time (event timestamps, not wall time
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from evtau._configbase import ConfigError, Section, param
 
-__all__ = ["EkfConfig", "TrackerConfig"]
+__all__ = [
+    "Algorithm1Config",
+    "DetectorConfig",
+    "EkfConfig",
+    "FramesConfig",
+    "LossConfig",
+    "PatternConfig",
+    "TrackerConfig",
+]
 
 
 @dataclass(frozen=True)
-class TrackerConfig(Section):
-    """Event-by-event (Algorithm 1) and event-frame line trackers."""
+class Algorithm1Config(Section):
+    """Algorithm 1: the event-by-event tracker (paper Section III-A): prototypes, the buffer B_l,
+    its Hough-centroid fit and the rate limits of its increments (``tracker.algorithm1``)."""
 
     n_prototypes: int = param(6, "Prototype events per line, N_P", ge=2, le=64)
     buffer_size: int = param(
         20, "Buffer B_l of events per line, |B_l|", ge=2, le=1024, kernel="BUFSIZE"
     )
-    gamma_e: float = param(
-        0.6, "Share of events sent to the event-by-event tracker, γe", ge=0.0, le=1.0
-    )
-    gamma_i: float = param(
-        0.4, "Share of events sent to the event-frame tracker, γi", ge=0.0, le=1.0
-    )
-    frame_events: int = param(2000, "Event frame = the last N events (a count window)", ge=10)
-    seed: int = param(0, "Seed of the random event split", ge=0)
-
-    # --- Algorithm 1 (event by event) ---------------------------------------------------------
     consistency_px: float = param(
         2.5,
         "belongToLine: |ρe − ρl| at θl below this assigns the event to line l",
@@ -144,7 +143,34 @@ class TrackerConfig(Section):
         kernel="MAXSTEPRH",
     )
 
-    # --- event-frame tracker (Section III-B) ---------------------------------------------------
+    def check(self) -> None:
+        if self.buffer_size < self.n_prototypes:
+            raise ConfigError(
+                f"buffer_size = {self.buffer_size} is out of range; allowed ≥ n_prototypes "
+                f"({self.n_prototypes})"
+            )
+        if self.max_per_prototype > self.buffer_size:
+            raise ConfigError(
+                f"max_per_prototype = {self.max_per_prototype} is out of range; allowed ≤ "
+                f"buffer_size ({self.buffer_size})"
+            )
+        if self.min_fit_events > self.buffer_size:
+            raise ConfigError(
+                f"min_fit_events = {self.min_fit_events} is out of range; allowed ≤ buffer_size "
+                f"({self.buffer_size})"
+            )
+        if self.prototype_reach_px <= self.prototype_spacing_px:
+            raise ConfigError(
+                f"prototype_reach_px = {self.prototype_reach_px:g} is out of range; allowed > "
+                f"prototype_spacing_px ({self.prototype_spacing_px:g})"
+            )
+
+
+@dataclass(frozen=True)
+class FramesConfig(Section):
+    """The event-frame tracker (paper Section III-B): frames, their Hough, the association of
+    candidates to lines and the EKF update's gate (``tracker.frames``)."""
+
     frame_stride: int = param(
         0,
         "New events between two event frames (0: frame_events, i.e. disjoint frames)",
@@ -205,36 +231,6 @@ class TrackerConfig(Section):
         unit="px",
         ge=0.0,
         kernel="INNOVFLOOR",
-    )
-    rigid_tolerance_deg: float = param(
-        2.0,
-        "The tracked lines are one rigid pattern: a lost line is not re-acquired on a candidate "
-        "whose θ turned from the line's start by more than this beyond the median turn of the "
-        "other tracked lines, a tracked line turned by more than twice this is lost, and a lost "
-        "line is held where the other lines put it (0 disables: lines picked from unrelated "
-        "objects)",
-        unit="deg",
-        ge=0.0,
-        kernel="RIGID",
-    )
-    pattern_gate_px: float = param(
-        2.5,
-        "A lost line held where its rigid pattern puts it is re-acquired only on a candidate "
-        "within this of there (in ρ; θ: rigid_tolerance_deg); 0: within the innovation gate "
-        "from the start. A tracked line whose B_l holds min_fit_events and that is within this "
-        "(and rigid_tolerance_deg) of where its pattern puts it survives missed event frames "
-        "(lost_missed_frames; 0 here or there: it does not)",
-        unit="px",
-        ge=0.0,
-        kernel="RIDERH",
-    )
-    pattern_hold_ms: float = param(
-        200.0,
-        "… for this long after its last update; then within the innovation gate grown with "
-        "the time since",
-        unit="ms",
-        ge=0.0,
-        kernel="RIDEHOLD",
     )
     segment_margin_px: float = param(
         5.0,
@@ -297,7 +293,11 @@ class TrackerConfig(Section):
         kernel="HWGAIN",
     )
 
-    # --- health, loss and re-acquisition -------------------------------------------------------
+
+@dataclass(frozen=True)
+class LossConfig(Section):
+    """Health, loss and re-acquisition of a line (``tracker.loss``)."""
+
     stale_age_ms: float = param(
         100.0,
         "A line whose newest accepted event is older than this is stale (still tracked: a still "
@@ -389,9 +389,69 @@ class TrackerConfig(Section):
         50.0, "Time constant of the support-rate average", unit="ms", gt=0.0
     )
 
-    # --- detector (candidate lines for the operator) -------------------------------------------
+
+@dataclass(frozen=True)
+class PatternConfig(Section):
+    """The tracked lines as one rigid pattern (``tracker.pattern``)."""
+
+    rigid_tolerance_deg: float = param(
+        2.0,
+        "The tracked lines are one rigid pattern: a lost line is not re-acquired on a candidate "
+        "whose θ turned from the line's start by more than this beyond the median turn of the "
+        "other tracked lines, a tracked line turned by more than twice this is lost, and a lost "
+        "line is held where the other lines put it (0 disables: lines picked from unrelated "
+        "objects)",
+        unit="deg",
+        ge=0.0,
+        kernel="RIGID",
+    )
+    pattern_gate_px: float = param(
+        2.5,
+        "A lost line held where its rigid pattern puts it is re-acquired only on a candidate "
+        "within this of there (in ρ; θ: rigid_tolerance_deg); 0: within the innovation gate "
+        "from the start. A tracked line whose B_l holds min_fit_events and that is within this "
+        "(and rigid_tolerance_deg) of where its pattern puts it survives missed event frames "
+        "(lost_missed_frames; 0 here or there: it does not)",
+        unit="px",
+        ge=0.0,
+        kernel="RIDERH",
+    )
+    pattern_hold_ms: float = param(
+        200.0,
+        "… for this long after its last update; then within the innovation gate grown with "
+        "the time since",
+        unit="ms",
+        ge=0.0,
+        kernel="RIDEHOLD",
+    )
+
+
+@dataclass(frozen=True)
+class DetectorConfig(Section):
+    """The detector that proposes candidate lines to the operator (``tracker.detector``)."""
+
     detect_min_votes: int = param(30, "Votes a line needs to be proposed by the detector", ge=2)
     detect_max_lines: int = param(16, "Most lines the detector proposes", ge=1, le=256)
+
+
+@dataclass(frozen=True)
+class TrackerConfig(Section):
+    """Event-by-event (Algorithm 1) and event-frame line trackers, their keys nested by concern:
+    ``tracker.algorithm1``, ``.frames``, ``.loss``, ``.pattern``, ``.detector``."""
+
+    gamma_e: float = param(
+        0.6, "Share of events sent to the event-by-event tracker, γe", ge=0.0, le=1.0
+    )
+    gamma_i: float = param(
+        0.4, "Share of events sent to the event-frame tracker, γi", ge=0.0, le=1.0
+    )
+    frame_events: int = param(2000, "Event frame = the last N events (a count window)", ge=10)
+    seed: int = param(0, "Seed of the random event split", ge=0)
+    algorithm1: Algorithm1Config = field(default_factory=Algorithm1Config)
+    frames: FramesConfig = field(default_factory=FramesConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    pattern: PatternConfig = field(default_factory=PatternConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
 
     def check(self) -> None:
         if self.gamma_e + self.gamma_i > 1.0 + 1e-12:
@@ -399,30 +459,10 @@ class TrackerConfig(Section):
                 f"gamma_e + gamma_i = {self.gamma_e + self.gamma_i:g} is out of range; "
                 "allowed at most 1 (the two streams are disjoint)"
             )
-        if self.buffer_size < self.n_prototypes:
+        if self.frames.frame_stride > self.frame_events:
             raise ConfigError(
-                f"buffer_size = {self.buffer_size} is out of range; allowed ≥ n_prototypes "
-                f"({self.n_prototypes})"
-            )
-        if self.max_per_prototype > self.buffer_size:
-            raise ConfigError(
-                f"max_per_prototype = {self.max_per_prototype} is out of range; allowed ≤ "
-                f"buffer_size ({self.buffer_size})"
-            )
-        if self.min_fit_events > self.buffer_size:
-            raise ConfigError(
-                f"min_fit_events = {self.min_fit_events} is out of range; allowed ≤ buffer_size "
-                f"({self.buffer_size})"
-            )
-        if self.prototype_reach_px <= self.prototype_spacing_px:
-            raise ConfigError(
-                f"prototype_reach_px = {self.prototype_reach_px:g} is out of range; allowed > "
-                f"prototype_spacing_px ({self.prototype_spacing_px:g})"
-            )
-        if self.frame_stride > self.frame_events:
-            raise ConfigError(
-                f"frame_stride = {self.frame_stride} is out of range; allowed ≤ frame_events "
-                f"({self.frame_events}) (0: frame_events)"
+                f"frames.frame_stride = {self.frames.frame_stride} is out of range; allowed ≤ "
+                f"frame_events ({self.frame_events}) (0: frame_events)"
             )
 
 

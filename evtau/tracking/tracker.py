@@ -93,7 +93,7 @@ class TrackerOutput:
     tracked: np.ndarray
     """Boolean mask (N,) of lines currently tracked (not lost); details: LineTracker.health()."""
     stale: np.ndarray
-    """Boolean mask (N,): no accepted event for ``tracker.stale_age_ms``. A still camera makes
+    """Boolean mask (N,): no accepted event for ``tracker.loss.stale_age_ms``. A still camera makes
     no events, so a stale line is not lost (its last estimate stands), but its estimate is old:
     a consumer that needs fresh lines (a launch check) should require ``tracked & ~stale``."""
     support_rate_hz: np.ndarray
@@ -161,7 +161,7 @@ class LineTracker:
     ``segments_px`` (optional, (N, 2, 2) image pixels (u, v), a row of NaN for a line without
     one): the segment of each line at the start, when the lines are the strokes of a known
     pattern (its projection). The rigid pattern carries the segments as it moves, and only the
-    pixels along a line's segment vote in its event-frame Hough (see ``segment_margin_px``).
+    pixels along a line's segment vote in its event-frame Hough (see ``tracker.frames.segment_margin_px``).
     """
 
     def __init__(
@@ -241,7 +241,7 @@ class LineTracker:
                 f"segments_px: expected shape ({n}, 2, 2) (one pair of (u, v) endpoints per "
                 f"line), got {a.shape}"
             )
-        cam, tol = self.camera, self.config.segment_line_tolerance_px
+        cam, tol = self.camera, self.config.frames.segment_line_tolerance_px
         for k in range(n):
             row = a[k]
             if np.isnan(row).all():
@@ -257,7 +257,7 @@ class LineTracker:
                 raise ValueError(
                     f"segments_px[{k}]: an endpoint is {d.max():.1f} px from line {k} "
                     f"(θ {math.degrees(th):.1f}°, ρ {rh:.1f} px); allowed ≤ {tol:g} px "
-                    "(tracker.segment_line_tolerance_px)"
+                    "(tracker.frames.segment_line_tolerance_px)"
                 )
             out[k] = xy.reshape(4)
         return out
@@ -281,11 +281,13 @@ class LineTracker:
         self._hl = np.zeros((n, N_HEALTH), dtype=np.int64)
         self._hl[:, H_LAST_T] = -1
         self._hl[:, H_LAST_UPDATE_T] = -1
-        self._ev = EventTrackerState(n, c.n_prototypes, c.buffer_size, c.max_per_prototype)
+        self._ev = EventTrackerState(
+            n, c.algorithm1.n_prototypes, c.algorithm1.buffer_size, c.algorithm1.max_per_prototype
+        )
         self._ev.line[:] = self._x
-        widen = c.reacquire_gate_factor
-        ht = math.ceil(widen * c.assoc_gate_theta_deg / c.hough_theta_deg)
-        hr = math.ceil((widen * c.assoc_gate_rho_px + c.stroke_max_width_px) / c.hough_rho_px)
+        fc, widen = c.frames, c.loss.reacquire_gate_factor
+        ht = math.ceil(widen * fc.assoc_gate_theta_deg / fc.hough_theta_deg)
+        hr = math.ceil((widen * fc.assoc_gate_rho_px + fc.stroke_max_width_px) / fc.hough_rho_px)
         self._fr = FrameTrackerState(
             n, c.frame_events, cam.width, cam.height, (2 * ht + 3, 2 * hr + 3)
         )
@@ -306,7 +308,7 @@ class LineTracker:
         self._fh[:, F_BUD_T] = -1.0  # no event yet
         self._fh[:, F_BUD_TH] = self._x[:, 0]  # the rate-limited reference starts on the line
         self._fh[:, F_BUD_RH] = self._x[:, 1]
-        self._tau_us = self.config.support_window_ms * 1000.0
+        self._tau_us = self.config.loss.support_window_ms * 1000.0
 
     def reset(self, lines_px: np.ndarray, *, segments_px: np.ndarray | None = None) -> None:
         """Restart tracking from the lines (N, 2) (the number of lines may change).
@@ -377,7 +379,7 @@ class LineTracker:
             lines_px=lines,
             covariances=cov,
             tracked=self._lost == 0,
-            stale=self._fh[:, F_AGE_US] > self.config.stale_age_ms * 1000.0,
+            stale=self._fh[:, F_AGE_US] > self.config.loss.stale_age_ms * 1000.0,
             support_rate_hz=self._fh[:, F_SUPPORT].copy(),
             age_us=self._fh[:, F_AGE_US].astype(np.int64),
             t_us=self._t_us,
@@ -442,7 +444,7 @@ class LineTracker:
                 LineHealth(
                     index=l,
                     tracked=not bool(self._lost[l]),
-                    stale=bool(self._fh[l, F_AGE_US] > self.config.stale_age_ms * 1000.0),
+                    stale=bool(self._fh[l, F_AGE_US] > self.config.loss.stale_age_ms * 1000.0),
                     lost_reason=_LOST_REASONS[int(self._hl[l, H_LOST_WHY])]
                     if self._lost[l]
                     else "",

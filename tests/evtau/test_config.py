@@ -12,7 +12,7 @@ from evtau.config import Config, ConfigError, config_dir, load_config
 
 def test_defaults_are_the_papers():
     c = load_config()
-    assert (c.tracker.n_prototypes, c.tracker.buffer_size) == (6, 20)
+    assert (c.tracker.algorithm1.n_prototypes, c.tracker.algorithm1.buffer_size) == (6, 20)
     assert (c.tracker.gamma_e, c.tracker.gamma_i, c.tracker.frame_events) == (0.6, 0.4, 2000)
     assert c.ekf.observation_reliability == 2.0
     assert (c.guidance.K, c.guidance.kappa, c.guidance.k) == (0.2, 1.0, 0.5)
@@ -32,7 +32,7 @@ def test_defaults_are_the_papers():
         ("guidance.K=-0.2", "guidance.K = -0.2", "(0.0"),
         ("tracker.gamma_e=0.8", "tracker.gamma_e + gamma_i = 1.2", "at most 1"),
         ("limits.max_speed_m_s=0", "limits.max_speed_m_s = 0", "(0.0"),
-        ("tracker.n_prototypes=1", "tracker.n_prototypes = 1", "[2"),
+        ("tracker.algorithm1.n_prototypes=1", "tracker.algorithm1.n_prototypes = 1", "[2"),
         ("ekf.observation_reliability=-1", "ekf.observation_reliability = -1", "(0.0"),
         ("camera.fx=-220", "camera.fx = -220", "(0"),
     ],
@@ -66,7 +66,10 @@ def test_unknown_section_is_rejected(tmp_path):
     "text, match",
     [
         ('[guidance]\nTg_s = "fast"\n', r"guidance\.Tg_s = 'fast': expected a number"),
-        ("[tracker]\nn_prototypes = 6.5\n", r"tracker\.n_prototypes = 6\.5: expected an integer"),
+        (
+            "[tracker.algorithm1]\nn_prototypes = 6.5\n",
+            r"tracker\.algorithm1\.n_prototypes = 6\.5: expected an integer",
+        ),
         ("[guidance]\nK = true\n", r"guidance\.K = True: expected a number"),
         ("[guidance]\nlaw = 'pid'\n", r"guidance\.law = 'pid' is not allowed; allowed one of"),
         (
@@ -166,3 +169,18 @@ def test_default_toml_and_the_dataclasses_agree_key_by_key():
 
     walk(raw, Config(), "")
     assert problems == []
+
+
+def test_a_tracker_key_from_before_the_nesting_says_where_it_lives_now(tmp_path):
+    """The tracker's keys are nested by concern (tracker.algorithm1, .frames, .loss, .pattern,
+    .detector; issue 21): a file or flag with an old flat key is refused, naming its new home."""
+    with pytest.raises(ConfigError, match=r"it is tracker\.frames\.innovation_gate now"):
+        load_config(overrides=["tracker.innovation_gate=2.5"])
+    f = tmp_path / "old.toml"
+    f.write_text("[tracker]\naging_ms = 40.0\n")
+    with pytest.raises(ConfigError, match=r"old\.toml.*tracker\.algorithm1\.aging_ms now"):
+        load_config(f)
+    assert (
+        load_config(overrides=["tracker.frames.innovation_gate=2.5"]).tracker.frames.innovation_gate
+        == 2.5
+    )

@@ -7,6 +7,7 @@ from conftest import events_on_line
 
 from evtau.events.dtype import make_events
 from evtau.tracking.event_tracker import fit_buffer
+from evtau.tracking.params import Algorithm1Config as A1
 from evtau.tracking.params import TrackerConfig
 from evtau.tracking.tracker import LineTracker
 
@@ -31,7 +32,9 @@ def test_events_far_from_every_line_are_discarded(rng, camera):
 
 
 def test_spurious_event_far_from_prototypes_is_rejected(rng, camera):
-    cfg = TrackerConfig(gamma_e=1.0, gamma_i=0.0, n_prototypes=3, prototype_reach_px=100.0)
+    cfg = TrackerConfig(
+        gamma_e=1.0, gamma_i=0.0, algorithm1=A1(n_prototypes=3, prototype_reach_px=100.0)
+    )
     tr = LineTracker(cfg, camera, [[math.pi / 2, 0.0]])  # the horizontal line y = 0
     # three prototypes at x = −60, 0, 60 on the line
     cx, cy = int(camera.cx), int(camera.cy)
@@ -50,7 +53,9 @@ def test_spurious_event_far_from_prototypes_is_rejected(rng, camera):
 
 
 def test_buffer_bound_per_prototype_and_total(rng, camera):
-    cfg = TrackerConfig(gamma_e=1.0, gamma_i=0.0, buffer_size=20, max_per_prototype=4)
+    cfg = TrackerConfig(
+        gamma_e=1.0, gamma_i=0.0, algorithm1=A1(buffer_size=20, max_per_prototype=4)
+    )
     tr = LineTracker(cfg, camera, [[math.pi / 2, 0.0]])
     # 200 events at one spot: one prototype, its FIFO holds the newest 4
     ev = make_events(np.arange(200), camera.cx + rng.integers(-2, 3, 200), camera.cy, 1)
@@ -70,7 +75,7 @@ def test_buffer_bound_per_prototype_and_total(rng, camera):
 
 
 def test_aging_deletes_old_prototypes_and_buffer(rng, camera):
-    cfg = TrackerConfig(gamma_e=1.0, gamma_i=0.0, aging_ms=10.0)
+    cfg = TrackerConfig(gamma_e=1.0, gamma_i=0.0, algorithm1=A1(aging_ms=10.0))
     tr = LineTracker(cfg, camera, [[math.pi / 2, 0.0], [math.pi / 2, 60.0]])
     tr.process(events_on_line(rng, camera, math.pi / 2, 0.0, 200, t0=0, dt=10))
     assert tr.event_state.buffer_len()[0] > 0

@@ -7,6 +7,7 @@ import pytest
 from conftest import events_on_line
 
 from evtau.events.dtype import make_events
+from evtau.tracking.params import LossConfig as Loss
 from evtau.tracking.params import TrackerConfig
 from evtau.tracking.synthetic import line_error_px
 from evtau.tracking.tracker import LineTracker
@@ -25,7 +26,7 @@ def _feed(tr, rng, camera, lines, t, n_ms, per_ms=200):
 
 
 def test_a_still_camera_makes_a_line_stale_not_lost(rng, camera):
-    cfg = TrackerConfig(frame_events=400, stale_age_ms=50.0, lost_age_ms=100.0)
+    cfg = TrackerConfig(frame_events=400, loss=Loss(stale_age_ms=50.0, lost_age_ms=100.0))
     tr = LineTracker(cfg, camera, [[math.pi / 2, 0.0], [0.0, 30.0]])
     out, t = _feed(tr, rng, camera, [[math.pi / 2, 0.0], [0.0, 30.0]], 0, 30)
     assert out.tracked.all() and not out.stale.any()
@@ -41,7 +42,7 @@ def test_a_still_camera_makes_a_line_stale_not_lost(rng, camera):
 
 
 def test_silence_while_the_other_lines_move_is_loss(rng, camera):
-    cfg = TrackerConfig(frame_events=400, lost_age_ms=40.0)
+    cfg = TrackerConfig(frame_events=400, loss=Loss(lost_age_ms=40.0))
     tr = LineTracker(cfg, camera, [[math.pi / 2, 0.0], [0.0, 30.0]])
     out, t = _feed(tr, rng, camera, [[math.pi / 2, 0.0], [0.0, 30.0]], 0, 20)
     out, t = _feed(tr, rng, camera, [[0.0, 30.0]], t, 60)  # line 0 occluded
@@ -89,7 +90,7 @@ def test_a_thin_line_is_told_from_a_stroke_by_its_buffer_and_observed_at_once(rn
     # a thin line (ON and OFF events on the same edge) 1.5 px from where the tracker starts:
     # within unknown_half_width_px a lone Hough peak is ambiguous until the width is known; the
     # buffer's coinciding polarities tell it within a few frames (not thin_line_frames)
-    cfg = TrackerConfig(frame_events=400, thin_line_frames=1000)
+    cfg = TrackerConfig(frame_events=400, loss=Loss(thin_line_frames=1000))
     tr = LineTracker(cfg, camera, [[math.pi / 2, 1.5]])
     t = 0
     for _ in range(40):
@@ -106,7 +107,7 @@ def test_a_stroke_started_near_one_edge_goes_to_its_centre(seed, camera):
     # edge, and learns the width (several seeds: a frame's tilted lone-edge candidate accepted
     # early can hold the line off the paired candidates for tens of frames)
     rng = np.random.default_rng(seed)
-    cfg = TrackerConfig(frame_events=400, thin_line_frames=1000)
+    cfg = TrackerConfig(frame_events=400, loss=Loss(thin_line_frames=1000))
     tr = LineTracker(cfg, camera, [[math.pi / 2, 1.5]])
     t = 0
     for _ in range(40):

@@ -68,11 +68,11 @@ def test_the_parameter_vector_is_in_the_kernels_units():
 
     cfg = load_config(
         overrides=[
-            "tracker.aging_ms=33.3",
-            "tracker.max_step_deg=4.5",
+            "tracker.algorithm1.aging_ms=33.3",
+            "tracker.algorithm1.max_step_deg=4.5",
             "ekf.prediction_std_theta_deg=0.07",
-            "tracker.lost_std_px=3.0",
-            "tracker.frame_stride=0",
+            "tracker.loss.lost_std_px=3.0",
+            "tracker.frames.frame_stride=0",
         ]
     )
     tr = LineTracker.from_config(cfg, np.array([[0.0, 10.0], [1.5, -20.0]]))

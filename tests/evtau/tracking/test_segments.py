@@ -146,5 +146,5 @@ def test_under_a_net_the_segments_keep_the_pad_tracked():
 
     life, false = fly()
     assert life >= 0.95 and false <= 0.03, (life, false)
-    life, false = fly("tracker.segment_margin_px=0")  # 0.86 and 7 % (2026-12-18)
+    life, false = fly("tracker.frames.segment_margin_px=0")  # 0.86 and 7 % (2026-12-18)
     assert life < 0.9 and false > 0.05, (life, false)

@@ -12,6 +12,8 @@ import pytest
 
 from evtau.events.dtype import make_events
 from evtau.tracking.event_tracker import fit_buffer
+from evtau.tracking.params import Algorithm1Config as A1
+from evtau.tracking.params import LossConfig as Loss
 from evtau.tracking.params import TrackerConfig
 from evtau.tracking.tracker import LineTracker
 
@@ -93,7 +95,7 @@ def test_event_tracker_sits_on_the_stroke_centre_not_on_an_edge(rng, camera):
 
 
 def test_events_on_the_extension_beyond_the_segment_do_not_become_prototypes(camera):
-    cfg = TrackerConfig(gamma_e=1.0, gamma_i=0.0, n_prototypes=6)
+    cfg = TrackerConfig(gamma_e=1.0, gamma_i=0.0, algorithm1=A1(n_prototypes=6))
     tr = LineTracker(cfg, camera, [[math.pi / 2, 0.0]])
     cx, cy = int(camera.cx), int(camera.cy)
     # a segment from x = −40 to 0: prototypes at −40, −20, 0
@@ -108,7 +110,9 @@ def test_events_on_the_extension_beyond_the_segment_do_not_become_prototypes(cam
 
 
 def test_events_at_a_corner_just_outside_the_crossing_lines_gate_are_discarded(camera):
-    cfg = TrackerConfig(gamma_e=1.0, gamma_i=0.0, consistency_px=2.5, crossing_margin_px=2.0)
+    cfg = TrackerConfig(
+        gamma_e=1.0, gamma_i=0.0, algorithm1=A1(consistency_px=2.5, crossing_margin_px=2.0)
+    )
     # a horizontal line y = 0 and a vertical line x = 40 meeting at a corner
     tr = LineTracker(cfg, camera, [[math.pi / 2, 0.0], [0.0, 40.0]])
     cx, cy = int(camera.cx), int(camera.cy)
@@ -163,7 +167,7 @@ def test_event_frames_observe_the_stroke_centre_and_its_width(rng, camera):
     strict=True,
 )
 def test_line_pulled_off_its_stroke_is_reported_lost(rng, camera):
-    cfg = TrackerConfig(frame_events=400, lost_missed_frames=3)
+    cfg = TrackerConfig(frame_events=400, loss=Loss(lost_missed_frames=3))
     tr = LineTracker(cfg, camera, [[math.pi / 2, 10.5]])
 
     def stroke(t):

@@ -10,6 +10,8 @@ from evtau.config import load_config
 from evtau.events.dtype import make_events
 from evtau.geometry.lines import closest_representation
 from evtau.tracking.detector import detect_lines
+from evtau.tracking.params import LossConfig as Loss
+from evtau.tracking.params import PatternConfig as Pattern
 from evtau.tracking.params import TrackerConfig
 from evtau.tracking.synthetic import MovingSegments, line_error_px, square_pattern
 from evtau.tracking.tracker import LineTracker
@@ -60,7 +62,7 @@ def test_line_rotating_through_theta_zero_is_tracked_without_jump():
 
 
 def test_lost_line_is_reported_and_reacquired(rng, camera):
-    cfg = TrackerConfig(lost_age_ms=20.0, frame_events=400)
+    cfg = TrackerConfig(loss=Loss(lost_age_ms=20.0), frame_events=400)
     lines = [[math.pi / 2, -40.0], [0.0, 30.0]]
     tr = LineTracker(cfg, camera, lines)
     t = 0
@@ -203,7 +205,10 @@ def test_lost_line_is_not_reacquired_on_clutter_beside_where_its_pattern_puts_it
     assert bad <= 150, bad
     assert out.tracked.all() and err.max() < 1.0, err
     # re-acquired within the innovation gate alone, it follows the decoy twice as long
-    assert _false_tracked_ms_with_a_decoy(TrackerConfig(pattern_gate_px=0.0))[0] >= 2 * bad
+    assert (
+        _false_tracked_ms_with_a_decoy(TrackerConfig(pattern=Pattern(pattern_gate_px=0.0)))[0]
+        >= 2 * bad
+    )
 
 
 def _decoy_while_side_is_sparse(cfg):
@@ -236,5 +241,7 @@ def test_a_line_the_frames_miss_stays_tracked_while_its_pattern_holds_it():
     assert lost_ms == 0 and worst < 2.0, (lost_ms, worst)
     assert out.tracked.all() and err.max() < 1.5, err
     # without the pattern's word the missed frames make it lost, and it is re-acquired on the decoy
-    lost_ms, worst, *_ = _decoy_while_side_is_sparse(TrackerConfig(pattern_gate_px=0.0))
+    lost_ms, worst, *_ = _decoy_while_side_is_sparse(
+        TrackerConfig(pattern=Pattern(pattern_gate_px=0.0))
+    )
     assert lost_ms > 0 and worst > 5.0, (lost_ms, worst)
