@@ -17,7 +17,9 @@ Layout (every time in seconds on the runtime clock unless said otherwise)::
                               (index into attrs maneuver_states), t_maneuver, and the truth
                               where the vehicle has one (the simulator, PX4 SITL's SIH; NaN on
                               hardware): true_position_ned[3], true_velocity_ned[3],
-                              true_attitude[3]
+                              true_attitude[3]; the estimate's biases the station measured in
+                              the lines and took out: velocity_bias[3] (level frame: forward,
+                              right, down, m/s), tilt_bias[2] (roll, pitch, rad)
     /flight/lines             one row per line per step with a tracker output: t, line, theta,
                               rho (pixel-centred Hough), tracked
     /flight/gaps              one row per gap component per command: t_maneuver, index
@@ -76,6 +78,8 @@ STEP_DTYPE = np.dtype(
         ("true_position_ned", "<f4", (3,)),
         ("true_velocity_ned", "<f4", (3,)),
         ("true_attitude", "<f4", (3,)),
+        ("velocity_bias", "<f4", (3,)),
+        ("tilt_bias", "<f4", (2,)),
     ]
 )
 LINE_DTYPE = np.dtype(
@@ -330,7 +334,8 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
 
 
 def _steps_with_truth(steps: np.ndarray) -> np.ndarray:
-    """Steps of a recording made before the truth was recorded, as STEP_DTYPE (truth NaN)."""
+    """Steps of a recording made before the truth and the biases were recorded, as STEP_DTYPE
+    (those columns NaN)."""
     if steps.dtype == STEP_DTYPE:
         return steps
     out = np.zeros(len(steps), dtype=STEP_DTYPE)
@@ -343,11 +348,22 @@ def _steps_with_truth(steps: np.ndarray) -> np.ndarray:
 
 
 def step_row(
-    t: float, state, command: np.ndarray, maneuver_state: str, t_maneuver: float, truth=None
+    t: float,
+    state,
+    command: np.ndarray,
+    maneuver_state: str,
+    t_maneuver: float,
+    truth=None,
+    biases=None,
 ):
     """One STEP_DTYPE row from a VehicleState, the command and the maneuver state; ``truth``
-    the vehicle's true state (a VehicleState) where it has one, else the truth columns are NaN."""
+    the vehicle's true state (a VehicleState) where it has one, else the truth columns are NaN;
+    ``biases`` (velocity (3,), tilt (2,)) the estimate's biases measured, else NaN."""
     row = np.zeros(1, dtype=STEP_DTYPE)
+    if biases is None:
+        row["velocity_bias"] = row["tilt_bias"] = np.nan
+    else:
+        row["velocity_bias"], row["tilt_bias"] = biases
     if truth is None:
         row["true_position_ned"] = row["true_velocity_ned"] = row["true_attitude"] = np.nan
     else:

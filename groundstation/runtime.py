@@ -551,6 +551,7 @@ class Runtime:
                     self.maneuver.state.value,
                     self.maneuver.elapsed(t),
                     true_state() if true_state is not None else None,
+                    (self.velocity_bias.value, self.tilt_bias.value),
                 ),
                 line_rows(t, out.lines_px, out.tracked) if out is not None else None,
             )

@@ -194,13 +194,22 @@ def test_a_recording_holds_the_truth_beside_the_estimate_the_station_flew(tmp_pa
     path = tmp_path / "hover.h5"
     rt.start_recording(str(path)).result(10)
     t = 0.0
-    for _ in range(250):
+    for i in range(750):
         t += rt.packet_s
         rt.step(t)
+        if i == 100:  # track the pad: the biases are measured in its lines from then on
+            seg = world.pattern.tracked_segments_m
+            planes = np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1))
+            rt.set_reference(seg, planes, stroke_width_m=world.pattern.tracked_width_m).result()
     truth = world.true_state()
+    biases = rt.velocity_bias.value.copy(), rt.tilt_bias.value.copy()
     rt.stop_recording(wait=True).result(10)
     steps = read_recording(path).steps
     last = steps[-1]
+    # and the biases the station measured in the lines and flew out, as they were then
+    np.testing.assert_allclose(last["velocity_bias"], biases[0], atol=1e-6)
+    np.testing.assert_allclose(last["tilt_bias"], biases[1], atol=1e-6)
+    assert np.abs(biases[0]).max() > 1e-3, biases  # measured, not the zero of no lines
     np.testing.assert_allclose(last["true_position_ned"], truth.position_ned_m, atol=1e-5)
     np.testing.assert_allclose(
         last["true_attitude"], (truth.roll, truth.pitch, truth.yaw), atol=1e-5
@@ -229,3 +238,4 @@ def test_a_recording_made_before_the_truth_was_kept_reads_with_the_truth_unknown
     steps = read_recording(path).steps
     assert steps.dtype == STEP_DTYPE and len(steps) == 3
     assert np.isnan(steps["true_position_ned"]).all() and not np.isnan(steps["position_ned"]).any()
+    assert np.isnan(steps["velocity_bias"]).all()
