@@ -324,7 +324,7 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
         ]
         return Recording(
             events=ev,
-            steps=_steps_with_truth(g["steps"][:]),
+            steps=_steps_as_current(g["steps"][:]),
             lines=g["lines"][:],
             gaps=g["gaps"][:],
             segments=g["segments"][:] if "segments" in g else np.zeros(0, SEGMENT_DTYPE),
@@ -333,7 +333,7 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
         )
 
 
-def _steps_with_truth(steps: np.ndarray) -> np.ndarray:
+def _steps_as_current(steps: np.ndarray) -> np.ndarray:
     """Steps of a recording made before the truth and the biases were recorded, as STEP_DTYPE
     (those columns NaN)."""
     if steps.dtype == STEP_DTYPE:

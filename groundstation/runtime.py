@@ -35,7 +35,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 from evtau.config import Config, ConfigError, GuidanceConfig
-from evtau.events.dtype import EVENT_DTYPE, copy_events, copy_events_into
+from evtau.events.dtype import EVENT_DTYPE, copy_events, copy_events_into, time_packets
 from evtau.geometry.camera import Camera
 from evtau.geometry.frames import rot_z, transform_from, virtual_from_camera_rotation
 from evtau.geometry.lines import (
@@ -1145,15 +1145,8 @@ class Runtime:
     def _catch_up(self, events: np.ndarray) -> None:
         """Run the new tracker over ``events`` (stream order) in packets of the loop's length,
         as the loop would have given them to it."""
-        if not len(events):
-            return
-        t = events["t"]
-        step = max(1, int(round(self.packet_s * 1e6)))
-        edges = np.arange(int(t[0]), int(t[-1]) + step + 1, step)
-        idx = np.searchsorted(t, edges)
-        for a, b in zip(idx[:-1], idx[1:], strict=True):
-            if b > a:
-                self.output = self.tracker.process(events[a:b])
+        for packet in time_packets(events, max(1, int(round(self.packet_s * 1e6)))):
+            self.output = self.tracker.process(packet)
 
     def _locate_pattern(self, segments_world: np.ndarray, stroke_width_m: float, snap):
         """The pattern's fit to the newest events of ``snap`` (a snapshot), from the state it

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["EVENT_DTYPE", "copy_events", "copy_events_into", "empty_events", "make_events"]
+__all__ = [
+    "EVENT_DTYPE",
+    "copy_events",
+    "copy_events_into",
+    "empty_events",
+    "make_events",
+    "time_packets",
+]
 
 #: Fields: ``t`` µs (int64), ``x``/``y`` pixel column/row (uint16), ``p`` polarity (int8: 1 brighter,
 #: 0 darker, as in the paper).
@@ -53,3 +60,14 @@ def copy_events(events: np.ndarray) -> np.ndarray:
     out = np.empty(len(events), EVENT_DTYPE)
     copy_events_into(out, events)
     return out
+
+
+def time_packets(events: np.ndarray, packet_us: int, *, keep_empty: bool = False) -> list:
+    """``events`` (time-ordered) cut into consecutive packets of ``packet_us`` µs of stream time
+    from the first event's, as views; the empty ones too with ``keep_empty``."""
+    if not len(events):
+        return []
+    t = events["t"]
+    edges = np.arange(int(t[0]), int(t[-1]) + packet_us + 1, packet_us)
+    idx = np.searchsorted(t, edges)
+    return [events[a:b] for a, b in zip(idx[:-1], idx[1:], strict=True) if keep_empty or b > a]

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from evtau.events.dtype import time_packets
 from evtau.tracking.baselines import HoughBaseline
 from evtau.tracking.synthetic import MovingSegments, grid_pattern, line_error_px
 from evtau.tracking.tracker import LineTracker
@@ -56,10 +57,7 @@ LENS = "cameras/davis346_example.toml"  # a 4 mm lens, k1 = −0.345 (config/cam
 
 
 def _packets(events: np.ndarray, packet_us: int) -> list[np.ndarray]:
-    t = events["t"]
-    edges = np.arange(int(t[0]), int(t[-1]) + packet_us + 1, packet_us)
-    idx = np.searchsorted(t, edges)
-    return [events[a:b] for a, b in zip(idx[:-1], idx[1:], strict=True) if b > a]
+    return time_packets(events, packet_us)
 
 
 def _truth(scene: MovingSegments, estimates: list[tuple[float, np.ndarray]]) -> dict[str, float]:

@@ -42,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from evtau.events.dtype import time_packets
+
 __all__ = ["main", "run_file", "run_sim"]
 
 CLUTTER_SCENES = ("flying_object", "office", "safety_net")
@@ -363,14 +365,11 @@ def run_file(
         note = f"the recording's segments are not used: {exc}"
         tracker = LineTracker.from_config(cfg, lines0)
     t = ev["t"]
-    step = int(round(packet_ms * 1000))
-    edges = np.arange(int(t[0]), int(t[-1]) + step + 1, step)
-    idx = np.searchsorted(t, edges)
     T, L, TR = [], [], []
     wall = 0.0
-    for a, b in zip(idx[:-1], idx[1:], strict=True):
+    for packet in time_packets(ev, int(round(packet_ms * 1000)), keep_empty=True):
         w0 = time.perf_counter()
-        out = tracker.process(ev[a:b])
+        out = tracker.process(packet)
         wall += time.perf_counter() - w0
         if out.t_us >= 0:
             T.append(out.t_us * 1e-6)
