@@ -1174,6 +1174,21 @@ class Runtime:
         # a fit is taken when most events lie on the fitted strokes (62–77 % seen on PX4 SITL at
         # 2.5 m) and clearly more than where the estimate puts them; otherwise the estimate is kept
         if fit is None or fit.support < max(_FIT_MIN_SUPPORT, 1.5 * fit.support_nominal):
+            # said, not silent: the operator then sees lines beside the strokes (PX4 SITL: an
+            # estimate 0.75 m too high was beyond the fit's range, and no message said why)
+            why = (
+                f"{len(ev)} events, too few met the ground"
+                if fit is None
+                else f"at best {fit.support:.0%} of the newest events on its strokes, "
+                f"{fit.support_nominal:.0%} where the estimate puts it (need "
+                f"{_FIT_MIN_SUPPORT:.0%} and 1.5 times that)"
+            )
+            self.log.add(
+                "warning",
+                f"the pattern was not found in the events ({why}): its lines start where the "
+                "vehicle's estimate puts it and may miss the strokes; check them in the event "
+                "view before launch",
+            )
             return None
         self.log.add(
             "info",

@@ -119,6 +119,10 @@ class _Density:
         return float(window[i, j]), np.array([i - r, j - r], float) * self.cell
 
 
+_SCALE_STEP = 1.06
+"""The coarse search's ratio between neighbouring scales."""
+
+
 def locate_ground_pattern(
     events: np.ndarray,
     camera: Camera,
@@ -128,12 +132,17 @@ def locate_ground_pattern(
     stroke_width_m: float,
     *,
     max_yaw_deg: float = 25.0,
-    scale_range: tuple[float, float] = (0.8, 1.25),
+    scale_range: tuple[float, float] = (0.6, 1.6),
     max_shift_m: float = 0.6,
 ) -> GroundFit | None:
     """Fit a ground pattern (nominal segments (N, 2, 3) on z = 0) to the events seen from an
     estimated camera pose (``R_world_cam`` (3, 3), centre ``c_world`` (3,), NED, above the
-    ground); None when too few events meet the ground (fewer than 200)."""
+    ground); None when too few events meet the ground (fewer than 200).
+
+    ``scale_range`` bounds the estimate's height over the true one: PX4 SITL's EKF2 put the
+    camera 2.44 m up where SIH's truth had 1.69 m (k = 1.44) after a climb from the last
+    maneuver's goal, where (0.8, 1.25) found only 20 % of the events on the strokes and the
+    station tracked lines beside the pad."""
     c = np.asarray(c_world, dtype=float)
     if c.shape != (3,) or not c[2] < 0:
         raise ValueError(f"c_world: expected a camera centre above the ground (z < 0), got {c}")
@@ -160,25 +169,29 @@ def locate_ground_pattern(
                     best = (score, psi, k, np.asarray(offset) + shift)
         return best[1:]
 
-    # coarse: 4 cm cells over the whole view, 2° and 5 % steps
+    # coarse: 4 cm cells over the whole view, 3° steps (1.3 cm at the pad's 0.5 m radius, a
+    # third of a cell) and 6 % steps of scale (geometric: a height error is a ratio)
     coarse = _Density(ground, nadir, 2 * extent, 0.04, max(half_w, 0.04))
+    n_k = int(np.ceil(np.log(scale_range[1] / scale_range[0]) / np.log(_SCALE_STEP))) + 1
     psi, k, shift = search(
         coarse,
-        np.radians(np.arange(-max_yaw_deg, max_yaw_deg + 1e-9, 2.0)),
-        np.arange(scale_range[0], scale_range[1] + 1e-9, 0.05),
+        np.radians(np.arange(-max_yaw_deg, max_yaw_deg + 1e-9, 3.0)),
+        scale_range[0] * _SCALE_STEP ** np.arange(n_k),
         max_shift_m,
     )
-    # fine: 1 cm cells over the pattern's neighbourhood, 0.25° and 0.5 % steps
+    # fine: 1 cm cells over the pattern's neighbourhood, 0.25° and 0.5 % steps about the coarse
+    # grid's point (half its steps either side)
     pts = template(psi, k) + shift
     center = (pts.min(axis=0) + pts.max(axis=0)) / 2
     size = float(np.max(pts.max(axis=0) - pts.min(axis=0))) + 0.4
     fine = _Density(ground, center, size, 0.01, max(half_w, 0.01))
     psis = psi + np.radians(np.arange(-1.5, 1.5 + 1e-9, 0.25))
-    ks = k + np.arange(-0.03, 0.03 + 1e-9, 0.005)
+    ks = k * (1.0 + np.arange(-0.035, 0.035 + 1e-9, 0.005))
     psi, k, shift = search(fine, psis, ks, 0.1, shift)
 
-    def support(pts: np.ndarray) -> float:
-        near = _near_strokes(ground, pts, 1.5 * max(half_w, 0.01))
+    def support(pts: np.ndarray, k: float) -> float:
+        # the strokes' width scales with the pattern (a height error widens them on the ground)
+        near = _near_strokes(ground, pts, 1.5 * k * max(half_w, 0.01))
         return float(np.count_nonzero(near)) / len(ground)
 
     return GroundFit(
@@ -186,8 +199,8 @@ def locate_ground_pattern(
         shift_m=shift / k,
         scale=float(k),
         plane_down_m=float(c[2] + h / k),
-        support=support(template(psi, k) + shift),
-        support_nominal=support(q),
+        support=support(template(psi, k) + shift, k),
+        support_nominal=support(q, 1.0),
     )
 
 

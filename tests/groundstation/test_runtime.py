@@ -679,6 +679,24 @@ def test_a_lockstep_station_finds_the_same_pattern_whatever_the_wall_clock_does(
     np.testing.assert_array_equal(found(2), found(1))
 
 
+def test_a_pattern_not_found_in_the_events_is_said_and_tracked_where_the_estimate_puts_it():
+    """A pattern the events do not show (here twice the size of the pad seen): the fit is
+    refused and the operator is told so, with the support it had (it was silent)."""
+    cfg = load_config(overrides=["sim.seed=0"])
+    world = SimWorld(cfg)
+    rt = Runtime(cfg, world, world, paced=False)
+    t = run(rt, 0.3, 0.0)
+    seg = world.pattern.tracked_segments_m * [2.0, 2.0, 1.0]
+    rt.set_reference(seg, np.tile([0.0, 0.0, 1.0, 0.0], (len(seg), 1)), stroke_width_m=0.045)
+    run(rt, 0.01, t)
+    warned = [m.text for m in rt.log.drain() if m.severity == "warning"]
+    assert rt.reference_fit is None and rt.tracker is not None
+    assert any(
+        "the pattern was not found in the events (at best" in m and "on its strokes" in m
+        for m in warned
+    ), warned
+
+
 def test_the_vertical_bias_is_held_while_the_camera_moves_vertically():
     """The same hover with velocity_bias_vertical_max_m_s = 0: the vertical bias stays 0 (the
     horizontal-only measurement of before)."""

@@ -39,6 +39,26 @@ def test_a_wrong_estimate_is_corrected_by_the_events(hover):
     assert np.linalg.norm(p - T[:3, 3]) < 0.06
 
 
+def test_an_estimate_far_too_high_is_found_at_the_right_height(hover):
+    """PX4 SITL's EKF2 put the camera 2.44 m up where the truth had 1.69 m (issue 17): here 2.5 m
+    seen as 3.6 m (k = 1.44), 5° off in yaw and 15 cm aside."""
+    events, T, sim = hover
+    c_est = T[:3, 3] + np.array([-0.15, 0.05, -1.1])
+    R_est = rot_z(np.radians(-5.0)) @ T[:3, :3]
+    seg = sim.pattern.tracked_segments_m
+    fit = locate_ground_pattern(events, sim.camera, R_est, c_est, seg, 0.045)
+    assert fit.scale == pytest.approx(3.6 / 2.5, rel=0.02)
+    assert fit.plane_down_m == pytest.approx(c_est[2] - T[2, 3], abs=0.08)
+    assert np.degrees(fit.yaw_rad) == pytest.approx(-5.0, abs=1.0)
+    # as many events on the fitted strokes as on the true ones (this scene's texture makes the
+    # rest), where the estimate puts almost none
+    truth = locate_ground_pattern(events, sim.camera, T[:3, :3], T[:3, 3], seg, 0.045)
+    assert fit.support == pytest.approx(truth.support, abs=0.03)
+    assert fit.support > 5 * fit.support_nominal
+    p, _ = fit.pattern_from_world(c_est, 0.0)
+    assert np.linalg.norm(p - T[:3, 3]) < 0.08
+
+
 def test_a_right_estimate_is_not_improved_on(hover):
     """From the true pose the fit finds nothing better than the pattern where it is: the runtime
     keeps the estimate's projection (it wants 1.5× the support)."""
