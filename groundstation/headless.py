@@ -201,6 +201,10 @@ def _trace_finish(trace: FlightTrace, rt, goal) -> None:
         trace.initial_lines = canonical(goal_lines + rt.servo.references.gaps0.reshape(-1, 2))
 
 
+_READY_WAIT_S = 5.0
+"""Simulated seconds a lockstep flight waits for the checks to pass after its goal is set."""
+
+
 def _fly_lockstep(
     rt, world, spec: ManeuverSpec, wall_timeout_s: float, trace: FlightTrace | None = None
 ) -> dict[str, Any]:
@@ -221,6 +225,12 @@ def _fly_lockstep(
     goal_yaw = world.state().yaw + np.radians(spec.yaw_offset_deg)  # as the operator sees it
     rt.set_goal(goal_pos, goal_yaw, "headless").result()
     rt._evaluate(world.state())
+    # as an operator waits for Launch to turn ready (the biases measured, the lines healthy)
+    t_ready = t + _READY_WAIT_S
+    while rt.maneuver.state != ManeuverState.READY and t < t_ready:
+        t += dt
+        rt.step(t)
+        rt._evaluate(world.state())
     try:
         rt.launch().result()
     except ValueError as exc:

@@ -92,6 +92,12 @@ class Facts:
     step_late_s: float = 0.0
     """Loop: the latest a step finished after its schedule over the last second, s; on a live
     source, the age of the newest events a step acted on at its end."""
+    velocity_bias_s: float = float("inf")
+    """How long the velocity estimate's bias has been measured in the lines, s (inf: it is not
+    measured, ``guidance.velocity_bias_tau_s`` = 0)."""
+    tilt_bias_s: float = float("inf")
+    """How long the attitude estimate's tilt has been read from the lines, s (inf: it is not
+    read: ``guidance.tilt_bias_tau_s`` = 0, or the lines are not a level pattern)."""
 
 
 def stale_state(age_s: float, limit_s: float) -> str:
@@ -128,6 +134,7 @@ def preflight_checks(facts: Facts, guidance: GuidanceConfig, limits: LimitsConfi
         ),
     ]
     checks.append(_lines_check(facts))
+    checks.append(_bias_check(facts, guidance))
     n = len(facts.healthy_lines)
     if facts.goal_lines is None:
         checks.append(Check("goal", False, "no goal set: pick a pattern or goal lines"))
@@ -200,6 +207,41 @@ def _lines_check(facts: Facts) -> Check:
         "lines",
         False,
         f"{n} healthy lines (need ≥ 3): {tracked} tracked, {tracked - n} without recent events",
+    )
+
+
+BIAS_SETTLE_TAUS = 1.0
+"""A bias the station flies out must have been measured this many of its low-pass time
+constants before launch (both start as the mean of their first samples, then low-pass: from one
+time constant on they are as settled as the filter keeps them)."""
+
+
+def _bias_check(facts: Facts, guidance: GuidanceConfig) -> Check:
+    """The estimate's biases the station measures in the lines and flies out (the velocity's,
+    evtau/guidance/visual_velocity.py; the tilt's, tilt.py) are measured before launch. Launched
+    at once, the simulator's vehicle drifted 11 cm in the first second on a 0.3 m/s velocity
+    bias the filter had seen for 0.2 s."""
+    parts, short = [], False
+    for what, got, tau in (
+        ("velocity", facts.velocity_bias_s, guidance.velocity_bias_tau_s),
+        ("tilt", facts.tilt_bias_s, guidance.tilt_bias_tau_s),
+    ):
+        if tau <= 0.0 or not np.isfinite(got):
+            continue
+        need = BIAS_SETTLE_TAUS * tau
+        short |= got < need
+        parts.append(f"{what} {min(got, need):.2f} of {need:.2f} s")
+    if not parts:
+        return Check("biases", True, "no estimate bias is measured in the lines")
+    if short:
+        return Check(
+            "biases",
+            False,
+            f"measuring the estimate's biases in the lines: {', '.join(parts)} (keep the lines in "
+            "view)",
+        )
+    return Check(
+        "biases", True, f"the estimate's biases measured in the lines ({', '.join(parts)})"
     )
 
 

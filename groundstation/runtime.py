@@ -771,6 +771,8 @@ class Runtime:
                 else math.nan
             ),
             step_late_s=self._recent_lateness(),
+            velocity_bias_s=self.velocity_bias.measured_s,
+            tilt_bias_s=self.tilt_bias.measured_s if self._level_xy is not None else math.inf,
         )
 
     def _recent_lateness(self) -> float:

@@ -32,6 +32,7 @@ import numpy as np
 
 from evtau.geometry.frames import matrix_from_axis_angle, skew, virtual_from_camera_rotation
 from evtau.geometry.lines import homogeneous_from_line, line_from_points
+from evtau.guidance.visual_velocity import MEASURE_GAP_S
 
 __all__ = [
     "TiltBias",
@@ -137,12 +138,15 @@ class TiltBias:
         self.min_conditioning = float(min_conditioning)
         self.value = np.zeros(2)
         self.samples = 0
+        self.measured_s = 0.0
+        """Seconds spanned by the accepted samples since the last reset."""
         self._t_try = math.nan  # the last update's time
         self._t = math.nan  # the last accepted sample's
 
     def reset(self) -> None:
         self.value = np.zeros(2)
         self.samples = 0
+        self.measured_s = 0.0
         self._t_try = self._t = math.nan
 
     def due(self, t: float) -> bool:
@@ -180,6 +184,7 @@ class TiltBias:
         dt = t - self._t if np.isfinite(self._t) and t > self._t else 0.0
         self._t = t
         self.samples += 1
+        self.measured_s += min(dt, MEASURE_GAP_S)
         # the mean of the first samples, then a low-pass: no slow climb from zero
         a = max(1.0 / self.samples, 1.0 - math.exp(-dt / self.tau_s))
         value = self.value + a * (sample - self.value)

@@ -104,6 +104,11 @@ class VisualVelocity:
         self._n = 0
 
 
+MEASURE_GAP_S = 0.1
+"""The most one measurement adds to a bias's ``measured_s``: a sample after a gap (lines lost,
+turns skipped) is one sample, not the gap's worth of them."""
+
+
 class VelocityBias:
     """b̂ (3,): the low-passed difference between the estimate's and the visual velocity,
     clamped to ``limit_m_s``; the vertical axis only from measurements whose visual vertical
@@ -116,10 +121,16 @@ class VelocityBias:
         self.limit_m_s = float(limit_m_s)
         self.vertical_max_m_s = float(vertical_max_m_s)
         self.value = np.zeros(3)
+        self.samples = 0
+        self.measured_s = 0.0
+        """Seconds of measurements since the last reset (from one time constant on, b̂ is as
+        settled as the low-pass keeps it)."""
         self._t = math.nan
 
     def reset(self) -> None:
         self.value[:] = 0.0
+        self.samples = 0
+        self.measured_s = 0.0
         self._t = math.nan
 
     def update(self, t: float, v_estimate: np.ndarray, v_visual: np.ndarray) -> np.ndarray:
@@ -131,7 +142,11 @@ class VelocityBias:
         self._t = t
         if dt <= 0.0:
             return self.value
-        a = 1.0 - math.exp(-dt / self.tau_s)
+        self.measured_s += min(dt, MEASURE_GAP_S)
+        self.samples += 1
+        # the mean of the first samples, then a low-pass: no slow climb from zero (a maneuver
+        # launched one time constant after the lines were found flies a measured bias)
+        a = max(1.0 / self.samples, 1.0 - math.exp(-dt / self.tau_s))
         if not abs(float(v_visual[2])) < self.vertical_max_m_s:
             diff[2] = self.value[2]  # moving vertically: the vertical bias is held (docstring)
         self.value = np.clip(self.value + a * (diff - self.value), -self.limit_m_s, self.limit_m_s)

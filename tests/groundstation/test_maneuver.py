@@ -50,6 +50,7 @@ def test_all_checks_pass_for_a_good_setup():
         "arrival",
         "rotation",
         "real_time",
+        "biases",
     } <= set(by_name(checks))
     assert by_name(checks)["real_time"].detail == "simulated time: the world waits for the loop"
 
@@ -94,6 +95,13 @@ def test_a_paced_loop_that_keeps_the_wall_clock_may_launch():
             "events up to 300 ms old (need ≤ 100)",
         ),
         ({"loop_pace": 0.0}, "real_time", "measuring the loop's pace"),
+        (
+            {"velocity_bias_s": 0.2, "tilt_bias_s": 2.0},
+            "biases",
+            "measuring the estimate's biases in the lines: velocity 0.20 of 0.25 s, tilt 0.50 "
+            "of 0.50 s",
+        ),
+        ({"velocity_bias_s": 1.0, "tilt_bias_s": 0.0}, "biases", "tilt 0.00 of 0.50 s"),
     ],
 )
 def test_each_failing_check_is_named_with_its_reason(kw, name, words):
@@ -102,6 +110,25 @@ def test_each_failing_check_is_named_with_its_reason(kw, name, words):
     assert words in checks[name].detail
     others = [c for n, c in checks.items() if n != name and not c.ok and n != "geometry"]
     assert not others or name in ("lines",), others
+
+
+def test_the_biases_flown_out_are_measured_before_launch_unless_they_are_off():
+    """A maneuver launched before the velocity bias is measured flies it as drift (the
+    simulator's vehicle: 11 cm in the first second on 0.3 m/s seen for 0.2 s)."""
+    measured = facts(velocity_bias_s=0.8, tilt_bias_s=1.6)
+    check = by_name(preflight_checks(measured, CFG.guidance, CFG.limits))["biases"]
+    assert check.ok and check.detail == (
+        "the estimate's biases measured in the lines (velocity 0.25 of 0.25 s, tilt 0.50 of 0.50 s)"
+    )
+    off = load_config(
+        overrides=["guidance.velocity_bias_tau_s=0", "guidance.tilt_bias_tau_s=0"]
+    ).guidance
+    unmeasured = facts(velocity_bias_s=0.0, tilt_bias_s=0.0)
+    check = by_name(preflight_checks(unmeasured, off, CFG.limits))["biases"]
+    assert check.ok and check.detail == "no estimate bias is measured in the lines"
+    # a pattern that is not level has no tilt to read (inf): the velocity's alone counts
+    check = by_name(preflight_checks(facts(velocity_bias_s=0.1), CFG.guidance, CFG.limits))
+    assert not check["biases"].ok and "tilt" not in check["biases"].detail
 
 
 def test_an_unpredicted_arrival_names_the_check_to_fix_first():

@@ -14,6 +14,7 @@ from waiting import wait_for
 
 from evtau.config import load_config
 from evtau.events.dtype import EVENT_DTYPE
+from evtau.geometry.frames import rot_z
 from evtau.geometry.lines import closest_representation
 from groundstation.headless import ManeuverSpec, _sweep_notes, fly
 from groundstation.maneuver import preflight_checks
@@ -68,6 +69,10 @@ def ready(rt, world, t):
     t = run(rt, 0.2, t)
     rt.set_goal(np.array([0.0, 0.0, -1.0]), world.state().yaw + np.radians(15)).result()
     rt._evaluate(world.state())
+    t_end = t + 2.0  # as an operator waits for Launch to turn ready (the biases measured)
+    while rt.maneuver.state.value != "ready" and t < t_end:
+        t = run(rt, 0.02, t)
+        rt._evaluate(world.state())
     assert rt.maneuver.state.value == "ready", rt.maneuver.reason
     rt.launch().result()
     return run(rt, 0.01, t)
@@ -695,6 +700,30 @@ def test_a_pattern_not_found_in_the_events_is_said_and_tracked_where_the_estimat
         "the pattern was not found in the events (at best" in m and "on its strokes" in m
         for m in warned
     ), warned
+
+
+def test_launch_waits_for_the_biases_to_be_measured_in_the_lines():
+    """Right after the pattern is found the velocity bias has hardly been measured: the launch
+    is refused by name until it has been for one time constant (the simulator's vehicle drifted
+    11 cm in the first second of a maneuver launched 0.2 s after the lines were found)."""
+    _, world, rt, t = found_pattern("sim.seed=0", first_events_s=0.3)
+    t = run(rt, 0.05, t)
+    rt.set_goal(np.array([0.0, 0.0, -1.0]), world.state().yaw).result()
+    with pytest.raises(ValueError, match=r"biases \(measuring the estimate's biases in the lines"):
+        rt.launch().result()
+    need = rt.guidance.velocity_bias_tau_s
+    while (
+        rt.velocity_bias.measured_s < need or rt.tilt_bias.measured_s < rt.guidance.tilt_bias_tau_s
+    ):
+        t = run(rt, 0.05, t)
+        assert t < 3.0, (rt.velocity_bias.measured_s, rt.tilt_bias.measured_s)
+    rt._evaluate(world.state())
+    assert rt.maneuver.state.value == "ready", rt.maneuver.reason
+    # what it measured is the estimate's error, within 0.1 m/s of it (truth: the simulator's)
+    err = world.state().velocity_ned_m_s - world.true_state().velocity_ned_m_s
+    b_ned = rot_z(world.state().yaw) @ rt.velocity_bias.value
+    assert np.all(np.abs(b_ned[:2] - err[:2]) < 0.1), (b_ned, err)
+    rt.launch().result()
 
 
 def test_the_vertical_bias_is_held_while_the_camera_moves_vertically():

@@ -95,7 +95,8 @@ def test_the_bias_converges_and_skips_what_it_cannot_trust(rng):
         t += 0.02
     # the correction is minus the estimate's error
     assert np.all(np.abs(np.degrees(tb.value + bias)) < 0.15), np.degrees(tb.value)
-    value, n = tb.value.copy(), tb.samples
+    assert tb.measured_s == pytest.approx(199 * 0.02)  # what the launch check reads
+    value, n, span = tb.value.copy(), tb.samples, tb.measured_s
     # turning fast: skipped
     lines_v, est = _seen(rng, 1.0, 0.0, 0.0, 0.3, np.radians([5.0, 0.0]))
     tb.update(t, lines_v, xy, *est, math.radians(30.0), R_BODY_CAM)
@@ -104,9 +105,9 @@ def test_the_bias_converges_and_skips_what_it_cannot_trust(rng):
     tb.update(t + 0.02, lines_v, xy, *est, 0.0, R_BODY_CAM)
     # three lines do not fix the plane: skipped
     tb.update(t + 0.04, lines_v[:3], xy[:3], *est, 0.0, R_BODY_CAM)
-    assert tb.samples == n and np.array_equal(tb.value, value)
+    assert tb.samples == n and np.array_equal(tb.value, value) and tb.measured_s == span
     tb.reset()
-    assert tb.samples == 0 and not np.any(tb.value)
+    assert tb.samples == 0 and not np.any(tb.value) and tb.measured_s == 0.0
 
 
 def test_a_pattern_that_is_not_level_gives_no_plane_coordinates_and_bad_shapes_are_named():

@@ -86,3 +86,15 @@ def test_a_missing_measurement_never_reaches_the_bias():
     b = bias.update(0.05, np.array([0.2, 0.0, 0.0]), np.zeros(3)).copy()
     assert np.all(np.isfinite(bias.update(0.1, np.array([np.nan, 0.0, 0.0]), np.zeros(3))))
     np.testing.assert_array_equal(bias.value, b)
+
+
+def test_how_long_the_bias_was_measured_counts_measurements_not_gaps():
+    bias = VelocityBias(tau_s=0.25)
+    for k in range(10):  # 0.45 s of 50 ms windows
+        bias.update(0.05 * k, np.array([0.3, 0.0, 0.0]), np.zeros(3))
+    assert bias.measured_s == pytest.approx(0.45)
+    assert bias.value[0] == pytest.approx(0.3)  # the mean of the first samples: no slow climb
+    bias.update(3.0, np.array([0.3, 0.0, 0.0]), np.zeros(3))  # after 2.5 s without lines
+    assert bias.measured_s == pytest.approx(0.55)  # one sample, not the gap's worth
+    bias.reset()
+    assert bias.measured_s == 0.0 and not bias.value.any()
