@@ -163,6 +163,13 @@ class GuidanceConfig(Section):
         ge=0.0,
         le=5.0,
     )
+    visual_ki_settling_only: bool = param(
+        True,
+        "Integrate the gap error only after Tg, while settling (false: from launch). Through the "
+        "approach the integral of the error while the vehicle lags the reference pushes it past "
+        "the goal at Tg: on PX4 SITL (8 + 8 alternating flights) the gaps' integral from launch "
+        "left 7.2 cm at Tg (median), none 4.0 cm but 4.8 settled against 3.1",
+    )
     velocity_lead_s: float = param(
         0.3,
         "Eq. 3's feedforward takes the reference closure velocity this far ahead, ṡ*(t + lead): "

@@ -163,6 +163,8 @@ class TauServo:
         else:  # the paper's printed form: ν = −K J⁺ e + J⁺ ė
             rate_term = np.asarray(gap_rates, dtype=float) - rate
         ki = self.guidance.visual_ki
+        if self.guidance.visual_ki_settling_only and t <= self.guidance.Tg_s:
+            ki = 0.0  # the approach is the tau reference's; the integral holds the goal after
         if ki > 0.0:  # the PI form of Eq. 3: −Ki ∫e joins the rate term (clamped: anti-windup)
             rate_term = rate_term - np.clip(ki * self._integral, -_I_CLAMP, _I_CLAMP)
         s, gaps, nu, sv_lines, sv_J = servo_solve(

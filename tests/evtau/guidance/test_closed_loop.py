@@ -149,3 +149,43 @@ def test_the_feedforward_leads_the_reference_rates_and_the_derivative_law_does_n
     d_led = servo(0.1, "derivative").command(1.0, lines0, planes, gap_rates=rates)
     d_plain = servo(0.0, "derivative").command(1.0, lines0, planes, gap_rates=rates)
     np.testing.assert_allclose(d_led.v_body, d_plain.v_body, atol=1e-12)
+
+
+def _fly_with_drift(guidance, drift_body, t_end, dt=2e-3):
+    """The ideal camera flying each command plus a constant ``drift_body`` (a velocity
+    estimate's bias the servo is left to remove): (final position, the commands)."""
+    seg = square_pad()
+    goal_p, goal_yaw = np.array([0.0, 0.0, -1.0]), 0.1
+    p, yaw = np.array([0.2, -0.1, -2.5]), goal_yaw + np.radians(20.0)
+    goal = lines_from_segments(seg, T_world_cam(goal_p, goal_yaw))
+    servo = TauServo(
+        goal, lines_from_segments(seg, T_world_cam(p, yaw)), guidance, CFG.limits, R_BODY_CAM
+    )
+    commands = []
+    for i in range(int(round(t_end / dt))):
+        T = T_world_cam(p, yaw)
+        cmd = servo.command(i * dt, lines_from_segments(seg, T), planes_in_camera(GROUND, T)[0])
+        commands.append(np.array([*cmd.v_body, cmd.yaw_rate]))
+        p, yaw = integrate(p, yaw, cmd.v_body + drift_body, cmd.yaw_rate, dt)
+    return p - goal_p, np.array(commands)
+
+
+def test_the_gap_integral_acts_after_tg_only_and_then_removes_a_steady_drift():
+    """visual_ki_settling_only: through the approach the command is the proportional servo's
+    exactly (integrated from launch, the error of a vehicle lagging the reference pushed PX4
+    SITL past the goal at Tg, θ 1.1° against 0.6°); after Tg the integral removes what a
+    constant drift leaves the proportional hold (drift / K of position)."""
+    base = dict(Tg_s=3.0, velocity_lead_s=0.0, settle_K=2.0)
+    after = CFG.guidance.__class__(**base, visual_ki=0.5, visual_ki_settling_only=True)
+    p_only = CFG.guidance.__class__(**base, visual_ki=0.0)
+    always = CFG.guidance.__class__(**base, visual_ki=0.5, visual_ki_settling_only=False)
+    drift = np.array([0.05, 0.0, 0.0])
+    off_after, cmd_after = _fly_with_drift(after, drift, 9.0)
+    off_p, cmd_p = _fly_with_drift(p_only, drift, 9.0)
+    _, cmd_always = _fly_with_drift(always, drift, 9.0)
+    n_tg = int(round(3.0 / 2e-3))
+    np.testing.assert_array_equal(cmd_after[:n_tg], cmd_p[:n_tg])
+    assert np.abs(cmd_always[:n_tg] - cmd_p[:n_tg]).max() > 1e-3  # the old form differs there
+    # 6 s after Tg: the proportional hold sits drift/K = 2.5 cm aside, the integral removes it
+    assert np.linalg.norm(off_p[:2]) > 0.015, off_p
+    assert np.linalg.norm(off_after[:2]) < 0.3 * np.linalg.norm(off_p[:2]), (off_after, off_p)
