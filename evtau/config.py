@@ -167,8 +167,8 @@ class GuidanceConfig(Section):
         True,
         "Integrate the gap error only after Tg, while settling (false: from launch). Through the "
         "approach the integral of the error while the vehicle lags the reference pushes it past "
-        "the goal at Tg: on PX4 SITL (8 + 8 alternating flights) the gaps' integral from launch "
-        "left 7.2 cm at Tg (median), none 4.0 cm but 4.8 settled against 3.1",
+        "the goal at Tg: on PX4 SITL the yaw error at Tg was 1.05-1.17° (medians of 6 and 8 "
+        "alternating flights) integrated from launch, 0.59-0.62° after Tg or without it",
     )
     velocity_lead_s: float = param(
         0.3,

@@ -210,10 +210,12 @@ def _lines_check(facts: Facts) -> Check:
     )
 
 
-BIAS_SETTLE_TAUS = 1.0
-"""A bias the station flies out must have been measured this many of its low-pass time
-constants before launch (both start as the mean of their first samples, then low-pass: from one
-time constant on they are as settled as the filter keeps them)."""
+BIAS_SETTLE_TAUS = {"velocity": 3.0, "tilt": 1.0}
+"""How many of its low-pass time constants each bias the station flies out must have been
+measured before launch. Both start as the mean of their first samples; the velocity's samples
+(one per 50 ms window) are noisy: after one time constant the simulator's b̂ was 0.18 m/s off
+the estimate's true error at launch (rms, 12 seeds), after three 0.07, as while flying. The
+tilt's (one per 20 ms) average 25 samples in one."""
 
 
 def _bias_check(facts: Facts, guidance: GuidanceConfig) -> Check:
@@ -228,7 +230,7 @@ def _bias_check(facts: Facts, guidance: GuidanceConfig) -> Check:
     ):
         if tau <= 0.0 or not np.isfinite(got):
             continue
-        need = BIAS_SETTLE_TAUS * tau
+        need = BIAS_SETTLE_TAUS[what] * tau
         short |= got < need
         parts.append(f"{what} {min(got, need):.2f} of {need:.2f} s")
     if not parts:

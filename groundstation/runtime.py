@@ -194,6 +194,7 @@ class Runtime:
         self.reference_segments: np.ndarray | None = None
         self.reference_planes: np.ndarray | None = None
         self.visual_velocity = VisualVelocity(self.R_body_cam)
+        self._vv_tilt: np.ndarray | None = None  # the tilt correction the window started with
         self.velocity_bias = VelocityBias(
             self.guidance.velocity_bias_tau_s,
             vertical_max_m_s=self.guidance.velocity_bias_vertical_max_m_s,
@@ -519,7 +520,7 @@ class Runtime:
             self._observe_tilt(t, raw)
         state = self._corrected(raw)
         if self.guidance.velocity_bias_tau_s > 0 and self.output is not None:
-            self._observe_velocity_bias(t, state)
+            self._observe_velocity_bias(t, raw)
         self._maybe_started(t)
         fault = self._fault(t, state)
         with self.commander.lock:  # an abort from another thread is not undone by this step
@@ -582,24 +583,37 @@ class Runtime:
             )
             self._publish(t, state)
 
-    def _observe_velocity_bias(self, t: float, state: VehicleState) -> None:
+    def _observe_velocity_bias(self, t: float, raw: VehicleState) -> None:
         """Measure the velocity estimate's bias against the lines' motion
-        (evtau/guidance/visual_velocity.py), on the tracked reference lines."""
+        (evtau/guidance/visual_velocity.py), on the tracked reference lines.
+
+        Both ends of a window are levelled with the tilt correction its start had: the
+        correction moving within a window (its first samples, at 2.5 m 0.5° each) turns the
+        virtual plane, which the lines' motion would read as the camera's (b̂ 0.1–0.4 m/s off
+        before launch on PX4 SITL)."""
         out, vv = self.output, self.visual_velocity
         n = 0 if self.reference_planes is None else len(self.reference_planes)
-        yaw_rate = float(state.angular_velocity_body[2])
+        yaw_rate = float(raw.angular_velocity_body[2])
         if (
             len(out.lines_px) != n
             or n < 3
-            or not np.all(np.isfinite(state.velocity_ned_m_s))
-            or not math.isfinite(yaw_rate + state.yaw + state.roll + state.pitch)
+            or not np.all(np.isfinite(raw.velocity_ned_m_s))
+            or not math.isfinite(yaw_rate + raw.yaw + raw.roll + raw.pitch)
         ):
             vv.reset()  # a missing stream (or no reference) measures nothing
+            self._vv_tilt = None
             return
-        v_level = rot_z(state.yaw).T @ state.velocity_ned_m_s
+        v_level = rot_z(raw.yaw).T @ raw.velocity_ned_m_s
         if not vv.due(t):
             vv.add(v_level)
             return
+        now = self.tilt_bias.value.copy()
+        held = self._vv_tilt if self._vv_tilt is not None else now
+        state = self._corrected(raw, held)
+        nxt = None
+        if not np.array_equal(held, now):
+            nxt = self.virtual_lines(out.lines_px, self._corrected(raw, now))
+        self._vv_tilt = now
         seen = vv.update(
             t,
             self.virtual_lines(out.lines_px, state),
@@ -607,6 +621,7 @@ class Runtime:
             self.planes(state),
             yaw_rate,
             v_level,
+            next_lines=nxt,
         )
         if seen is not None:
             v_visual, v_estimate = seen
@@ -640,8 +655,9 @@ class Runtime:
         one attitude that the virtual plane, the pattern's fit, the goal and the servo use."""
         return self._corrected(self.vehicle.state())
 
-    def _corrected(self, state: VehicleState) -> VehicleState:
-        b = self.tilt_bias.value
+    def _corrected(self, state: VehicleState, b: np.ndarray | None = None) -> VehicleState:
+        """``state`` with the tilt bias (or ``b``, rad) taken out of its roll and pitch."""
+        b = self.tilt_bias.value if b is None else b
         if self.guidance.tilt_bias_tau_s <= 0 or not np.any(b):
             return state
         return replace(state, roll=state.roll + b[0], pitch=state.pitch + b[1])
@@ -1213,6 +1229,7 @@ class Runtime:
         if self._level_xy is None:
             self.tilt_bias.reset()  # nothing reads it any more: not kept stale
         self.visual_velocity.reset()
+        self._vv_tilt = None
         self.velocity_bias.reset()
         self.tracker = LineTracker.from_config(
             self.config, lines_px, segments_px=segments_px, half_width_px=half_width_px

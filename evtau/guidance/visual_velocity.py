@@ -71,12 +71,15 @@ class VisualVelocity:
         planes: np.ndarray,
         yaw_rate: float,
         v_estimate_level: np.ndarray,
+        next_lines: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """The step that ends a window: virtual-plane ``lines`` (N, 2) with their ``tracked``
         mask, their ``planes`` (N, 4) (or one for all) in the virtual camera frame, the gyro's yaw rate (rad/s)
         and the estimate's level-frame velocity. Returns (v_visual, the estimate's mean velocity
         over the window), both level frame (3,), or None (the first window, a clock going back,
-        fewer than 3 lines tracked throughout); a new window starts."""
+        fewer than 3 lines tracked throughout); a new window starts, from ``next_lines`` when
+        given: the same lines levelled as the next window's end will be (the window's two ends
+        must be levelled alike, or a change of levelling between them reads as motion)."""
         tracked = np.asarray(tracked, dtype=bool)
         out = None
         dt = t - self._t0
@@ -93,7 +96,7 @@ class VisualVelocity:
                 s_dot = ((s1 - s0) / dt).reshape(-1)
                 v_cam, *_ = np.linalg.lstsq(J4[:, :3], s_dot - J4[:, 3] * yaw_rate, rcond=None)
                 out = (self.R_body_cam @ v_cam, self._v_sum / self._n)
-        self._start(t, lines, tracked)
+        self._start(t, lines if next_lines is None else next_lines, tracked)
         return out
 
     def _start(self, t: float, lines: np.ndarray, tracked: np.ndarray) -> None:
@@ -111,17 +114,32 @@ turns skipped) is one sample, not the gap's worth of them."""
 
 class VelocityBias:
     """b̂ (3,): the low-passed difference between the estimate's and the visual velocity,
-    clamped to ``limit_m_s``; the vertical axis only from measurements whose visual vertical
-    speed is within ``vertical_max_m_s`` (0: horizontal only)."""
+    clamped to ``limit_m_s``; the vertical axis only from measurements whose visual and
+    estimated vertical speeds are both within ``vertical_max_m_s`` (0: horizontal only).
+
+    A measurement further than ``gate_m_s`` from b̂ on any axis is refused: lines leaving their
+    strokes give a visual velocity far from any bias (PX4 SITL: the pad half out of view in a
+    descent at 1.1 m/s, a visual vertical speed near 0, and b̂ at its 0.5 m/s clamp within
+    0.15 s; the command then descended 0.5 m/s faster and the tracker lost the pad). A bias
+    that truly moved is taken again after ``restart_after`` refusals in a row."""
 
     def __init__(
-        self, tau_s: float = 0.5, limit_m_s: float = 0.5, vertical_max_m_s: float = 0.0
+        self,
+        tau_s: float = 0.5,
+        limit_m_s: float = 0.5,
+        vertical_max_m_s: float = 0.0,
+        gate_m_s: float = 0.3,
+        restart_after: int = 20,
     ) -> None:
         self.tau_s = float(tau_s)
         self.limit_m_s = float(limit_m_s)
         self.vertical_max_m_s = float(vertical_max_m_s)
+        self.gate_m_s = float(gate_m_s)
+        self.restart_after = int(restart_after)
         self.value = np.zeros(3)
         self.samples = 0
+        self.refused = 0
+        """Measurements refused by the gate in a row."""
         self.measured_s = 0.0
         """Seconds of measurements since the last reset (from one time constant on, b̂ is as
         settled as the low-pass keeps it)."""
@@ -129,25 +147,33 @@ class VelocityBias:
 
     def reset(self) -> None:
         self.value[:] = 0.0
-        self.samples = 0
+        self.samples = self.refused = 0
         self.measured_s = 0.0
         self._t = math.nan
 
     def update(self, t: float, v_estimate: np.ndarray, v_visual: np.ndarray) -> np.ndarray:
         """One measurement (level frame, m/s); a non-finite one is ignored. Returns b̂."""
-        diff = np.asarray(v_estimate, dtype=float) - np.asarray(v_visual, dtype=float)
+        v_estimate = np.asarray(v_estimate, dtype=float)
+        diff = v_estimate - np.asarray(v_visual, dtype=float)
         if not np.all(np.isfinite(diff)):  # a missing stream never reaches the command
             return self.value
         dt = t - self._t if np.isfinite(self._t) and t > self._t else 0.0
         self._t = t
         if dt <= 0.0:
             return self.value
+        vmax = self.vertical_max_m_s
+        if not (abs(float(v_visual[2])) < vmax and abs(float(v_estimate[2])) < vmax):
+            diff[2] = self.value[2]  # moving vertically: the vertical bias is held (docstring)
+        if self.samples and np.max(np.abs(diff - self.value)) > self.gate_m_s:
+            self.refused += 1
+            if self.refused < self.restart_after:
+                return self.value
+            self.samples = 0  # refused for long: the bias moved; measured afresh
+        self.refused = 0
         self.measured_s += min(dt, MEASURE_GAP_S)
         self.samples += 1
         # the mean of the first samples, then a low-pass: no slow climb from zero (a maneuver
         # launched one time constant after the lines were found flies a measured bias)
         a = max(1.0 / self.samples, 1.0 - math.exp(-dt / self.tau_s))
-        if not abs(float(v_visual[2])) < self.vertical_max_m_s:
-            diff[2] = self.value[2]  # moving vertically: the vertical bias is held (docstring)
         self.value = np.clip(self.value + a * (diff - self.value), -self.limit_m_s, self.limit_m_s)
         return self.value

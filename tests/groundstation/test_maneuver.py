@@ -98,7 +98,7 @@ def test_a_paced_loop_that_keeps_the_wall_clock_may_launch():
         (
             {"velocity_bias_s": 0.2, "tilt_bias_s": 2.0},
             "biases",
-            "measuring the estimate's biases in the lines: velocity 0.20 of 0.25 s, tilt 0.50 "
+            "measuring the estimate's biases in the lines: velocity 0.20 of 0.75 s, tilt 0.50 "
             "of 0.50 s",
         ),
         ({"velocity_bias_s": 1.0, "tilt_bias_s": 0.0}, "biases", "tilt 0.00 of 0.50 s"),
@@ -118,7 +118,7 @@ def test_the_biases_flown_out_are_measured_before_launch_unless_they_are_off():
     measured = facts(velocity_bias_s=0.8, tilt_bias_s=1.6)
     check = by_name(preflight_checks(measured, CFG.guidance, CFG.limits))["biases"]
     assert check.ok and check.detail == (
-        "the estimate's biases measured in the lines (velocity 0.25 of 0.25 s, tilt 0.50 of 0.50 s)"
+        "the estimate's biases measured in the lines (velocity 0.75 of 0.75 s, tilt 0.50 of 0.50 s)"
     )
     off = load_config(
         overrides=["guidance.velocity_bias_tau_s=0", "guidance.tilt_bias_tau_s=0"]
@@ -127,7 +127,7 @@ def test_the_biases_flown_out_are_measured_before_launch_unless_they_are_off():
     check = by_name(preflight_checks(unmeasured, off, CFG.limits))["biases"]
     assert check.ok and check.detail == "no estimate bias is measured in the lines"
     # a pattern that is not level has no tilt to read (inf): the velocity's alone counts
-    check = by_name(preflight_checks(facts(velocity_bias_s=0.1), CFG.guidance, CFG.limits))
+    check = by_name(preflight_checks(facts(velocity_bias_s=0.5), CFG.guidance, CFG.limits))
     assert not check["biases"].ok and "tilt" not in check["biases"].detail
 
 

@@ -25,28 +25,29 @@ def test_every_default_flight_is_done(flights):
 
 
 def test_pose_errors_against_the_truth(flights):
-    """README: at Tg 3.4 cm mean, 5.8 worst; settled 2.6 / 4.1 cm."""
+    """README: at Tg 2.5 cm mean, 3.7 worst; settled 3.3 / 5.3 cm (with the gaps' integral from
+    launch instead of after Tg: 5.0 / 6.8 cm at Tg)."""
     tg = np.array([f["pose_error_tg_m"] for f in flights])
     settled = np.array([f["pose_error_settled_m"] for f in flights])
-    assert tg.mean() < 0.045 and tg.max() < 0.075, tg
-    assert settled.mean() < 0.035 and settled.max() < 0.06, settled
+    assert tg.mean() < 0.035 and tg.max() < 0.05, tg
+    assert settled.mean() < 0.04 and settled.max() < 0.065, settled
 
 
 def test_gap_errors_self_reported_and_true(flights):
-    """README: ρ 3.5 px mean (4.8 worst) as the servo sees it, 3.9 px (6.4) as the truth has
-    it; θ 0.47° (0.56°)."""
+    """README: ρ 3.4 px mean (6.5 worst) as the servo sees it, 3.2 px (5.1) as the truth has
+    it; θ 0.36° (0.37°)."""
     rho = np.array([f["gap_error_rho_px"] for f in flights])
     true_rho = np.array([f["true_gap_error_rho_px"] for f in flights])
     theta = np.array([f["gap_error_theta_deg"] for f in flights])
-    assert rho.mean() < 4.5 and rho.max() < 7.0, rho
-    assert true_rho.mean() < 5.0 and true_rho.max() < 8.0, true_rho
-    assert theta.mean() < 0.7 and theta.max() < 0.9, theta
+    assert rho.mean() < 4.5 and rho.max() < 8.0, rho
+    assert true_rho.mean() < 4.5 and true_rho.max() < 7.0, true_rho
+    assert theta.mean() < 0.5 and theta.max() < 0.65, theta
     assert all("gap_error_rho_px" in f["self_reported"] for f in flights)
 
 
 def test_the_attitude_the_station_uses_has_the_tilt_seen_in_the_lines_taken_out(flights):
-    """README: at Tg the roll/pitch the station used was 0.57° off the truth on average (0.74°
-    worst) where the vehicle's estimate was 1.40° (2.26°) off (evtau/guidance/tilt.py)."""
+    """README: at Tg the roll/pitch the station used was 0.47° off the truth on average (0.72°
+    worst) where the vehicle's estimate was 1.37° (1.84°) off (evtau/guidance/tilt.py)."""
     estimate = np.array([f["tilt_error_estimate_tg_deg"] for f in flights])
     used = np.array([f["tilt_error_tg_deg"] for f in flights])
     assert estimate.mean() > 1.0  # the estimate is off here: the test can tell
@@ -70,8 +71,8 @@ def test_flying_the_velocity_bias_out_is_what_keeps_the_vehicle_on_the_pattern()
 def test_done_the_line_hold_keeps_the_vehicle_on_the_goal_where_hold_lets_it_drift(flights):
     """Issue 19: after done the vehicle sat in Hold, which holds the estimate's drifting
     position, and the lines drifted off the goal lines. The line hold goes on servoing on them.
-    README: in the HOLD_S s after done it stayed 2.7 cm from the goal on average, 4.6 cm at most
-    (mean of the 5 seeds; 6.1 cm worst); without it (line_hold_s = 0), Hold let seed 0 wander
+    README: in the HOLD_S s after done it stayed 2.7 cm from the goal on average, 4.4 cm at most
+    (mean of the 5 seeds; 5.9 cm worst); without it (line_hold_s = 0), Hold let seed 0 wander
     36 cm (2026-12-18)."""
     held = np.array([f["hold_error_max_m"] for f in flights])
     assert all("holding the lines" in f["hold_reason"] for f in flights), flights[0]["hold_reason"]

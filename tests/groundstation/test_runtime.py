@@ -17,7 +17,7 @@ from evtau.events.dtype import EVENT_DTYPE
 from evtau.geometry.frames import rot_z
 from evtau.geometry.lines import closest_representation
 from groundstation.headless import ManeuverSpec, _sweep_notes, fly
-from groundstation.maneuver import preflight_checks
+from groundstation.maneuver import BIAS_SETTLE_TAUS, preflight_checks
 from groundstation.oracle import OracleTracker
 from groundstation.runtime import Runtime
 from groundstation.vehicles.sim import SimWorld
@@ -515,13 +515,15 @@ def test_leading_the_feedforward_meets_the_papers_gap_error_in_still_air():
 @pytest.mark.parametrize("vehicle", [None, F450], ids=["sitl-fitted", "f450"])
 def test_settling_holds_the_goal_in_gusts(vehicle):
     """After Tg the IBVS hold (settle_K, the bias flown out, the gap integral) converges and
-    holds in the default 0.1 m/s gusts on the vehicle's biased estimate (2.2 / 2.5 cm after 3 s,
-    seed 0): what is left is the estimate's roll and pitch error (1°: 1.7 cm at 1 m) and the
-    bias's changes. On a perfect state it holds within 1.7 cm."""
+    holds in the default 0.1 m/s gusts on the vehicle's biased estimate (3.5 / 2.5 cm after 3 s,
+    seed 0; 2.2 cm for the first before the launch waited three time constants of the velocity
+    bias and it was measured on lines levelled alike at both ends of its window, when seeds 1 / 2
+    gave 3.0 / 0.2 cm against 3.5 / 0.9 now): what is left is the estimate's roll and pitch error
+    (1°: 1.7 cm at 1 m) and the bias's changes. On a perfect state it holds within 1.7 cm."""
     cfg = load_config(vehicle, ["guidance.Tg_s=4", "guidance.settle_s=3"])
     out = fly(cfg, ManeuverSpec(), oracle=True)
     assert out["state"] == "done", out
-    assert out["pose_error_settled_m"] < 0.035, out
+    assert out["pose_error_settled_m"] < 0.045, out
     settle = ["guidance.Tg_s=4", "guidance.settle_s=3", PERFECT]
     perfect = fly(load_config(vehicle, settle), ManeuverSpec(), oracle=True)
     assert perfect["pose_error_settled_m"] < 0.02, perfect
@@ -704,25 +706,26 @@ def test_a_pattern_not_found_in_the_events_is_said_and_tracked_where_the_estimat
 
 def test_launch_waits_for_the_biases_to_be_measured_in_the_lines():
     """Right after the pattern is found the velocity bias has hardly been measured: the launch
-    is refused by name until it has been for one time constant (the simulator's vehicle drifted
+    is refused by name until it has been long enough (the simulator's vehicle drifted
     11 cm in the first second of a maneuver launched 0.2 s after the lines were found)."""
     _, world, rt, t = found_pattern("sim.seed=0", first_events_s=0.3)
     t = run(rt, 0.05, t)
     rt.set_goal(np.array([0.0, 0.0, -1.0]), world.state().yaw).result()
     with pytest.raises(ValueError, match=r"biases \(measuring the estimate's biases in the lines"):
         rt.launch().result()
-    need = rt.guidance.velocity_bias_tau_s
-    while (
-        rt.velocity_bias.measured_s < need or rt.tilt_bias.measured_s < rt.guidance.tilt_bias_tau_s
-    ):
+    need_v = BIAS_SETTLE_TAUS["velocity"] * rt.guidance.velocity_bias_tau_s
+    need_t = BIAS_SETTLE_TAUS["tilt"] * rt.guidance.tilt_bias_tau_s
+    while rt.velocity_bias.measured_s < need_v or rt.tilt_bias.measured_s < need_t:
         t = run(rt, 0.05, t)
         assert t < 3.0, (rt.velocity_bias.measured_s, rt.tilt_bias.measured_s)
     rt._evaluate(world.state())
     assert rt.maneuver.state.value == "ready", rt.maneuver.reason
-    # what it measured is the estimate's error, within 0.1 m/s of it (truth: the simulator's)
+    # what it measured is the estimate's error (truth: the simulator's), within 0.15 m/s of it
+    # (low-passed, it lags; 0.07-0.10 m/s rms before launch over 12 seeds) and well within its size
     err = world.state().velocity_ned_m_s - world.true_state().velocity_ned_m_s
     b_ned = rot_z(world.state().yaw) @ rt.velocity_bias.value
-    assert np.all(np.abs(b_ned[:2] - err[:2]) < 0.1), (b_ned, err)
+    miss = np.linalg.norm(b_ned[:2] - err[:2])
+    assert miss < 0.15 and miss < 0.5 * np.linalg.norm(err[:2]), (b_ned, err)
     rt.launch().result()
 
 

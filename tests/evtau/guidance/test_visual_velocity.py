@@ -98,3 +98,30 @@ def test_how_long_the_bias_was_measured_counts_measurements_not_gaps():
     assert bias.measured_s == pytest.approx(0.55)  # one sample, not the gap's worth
     bias.reset()
     assert bias.measured_s == 0.0 and not bias.value.any()
+
+
+def test_a_visual_velocity_far_from_the_bias_is_refused_until_it_persists():
+    """PX4 SITL, a descent at 1.1 m/s with the pad half out of view: the lines gave a visual
+    vertical speed near 0, and b̂ reached its 0.5 m/s clamp in 0.15 s. The vertical axis is
+    measured only when the estimate also says the camera holds its height; a horizontal
+    measurement 0.3 m/s or more from b̂ is refused, until 20 in a row say the bias moved."""
+    bias = VelocityBias(tau_s=0.25, vertical_max_m_s=0.2)
+    t = 0.0
+    for _ in range(20):  # hovering: a bias of (0.1, -0.05, 0.02) measured
+        bias.update(t, np.array([0.1, -0.05, 0.02]), np.zeros(3))
+        t += 0.05
+    settled = bias.value.copy()
+    np.testing.assert_allclose(settled, [0.1, -0.05, 0.02], atol=1e-9)
+    # descending: the estimate at 1.1 m/s, the lines (wrongly) near 0 and 0.6 m/s aside
+    for _ in range(5):
+        bias.update(t, np.array([0.1, -0.05, 1.1]), np.array([0.0, 0.0, 0.05]))
+        t += 0.05
+    np.testing.assert_array_equal(bias.value, settled)  # vertical held, nothing else changed
+    for _ in range(5):
+        bias.update(t, np.array([0.1, -0.05, 0.0]), np.array([-0.6, 0.0, 0.0]))
+        t += 0.05
+    np.testing.assert_array_equal(bias.value, settled)  # refused
+    for _ in range(30):  # 1.5 s of it: the bias truly is 0.7 m/s (the clamp: 0.5)
+        bias.update(t, np.array([0.1, -0.05, 0.0]), np.array([-0.6, 0.0, 0.0]))
+        t += 0.05
+    assert bias.value[0] == pytest.approx(0.5) and bias.refused == 0
