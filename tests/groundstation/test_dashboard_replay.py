@@ -7,6 +7,7 @@ import pytest
 
 from evtau.config import load_config
 from evtau.events.writers import write_events
+from evtau.geometry.lines import closest_representation
 from groundstation.app import make_dashboard
 from groundstation.headless import ManeuverSpec, fly
 from groundstation.recorder import read_recording
@@ -47,9 +48,13 @@ def test_a_recording_replays_live_with_its_lines_tracked_and_its_vehicle_state(r
     # moves a pixel in 20 ms, and the nearest row may be 20 ms away); 0.76 px on an idle
     # machine, 2.05 px in a fresh-clone CI run (the replay paced at ×2 on a loaded machine)
     t_out = out.t_us * 1e-6
-    rho = [
-        np.interp(t_out, L["t"][L["line"] == k], L["rho"][L["line"] == k]) for k in range(len(near))
-    ]
+    rho = []
+    for k, line in enumerate(out.lines_px):
+        rows = L[L["line"] == k]
+        seen = np.column_stack([rows["theta"], rows["rho"]]).astype(float)
+        # each row in the (θ, ρ) / (θ + π, −ρ) form closest to the tracker's line
+        seen = closest_representation(seen, np.broadcast_to(line, seen.shape))
+        rho.append(np.interp(t_out, rows["t"], seen[:, 1]))
     assert np.abs(out.lines_px[:, 1] - np.array(rho)).max() < 3.0
     # the vehicle state is the recorded one at the replay clock, and nothing can be commanded
     s = rec.steps[np.argmin(np.abs(rec.steps["t"] - t))]
