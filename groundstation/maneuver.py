@@ -214,8 +214,9 @@ BIAS_SETTLE_TAUS = {"velocity": 3.0, "tilt": 1.0}
 """How many of its low-pass time constants each bias the station flies out must have been
 measured before launch. Both start as the mean of their first samples; the velocity's samples
 (one per 50 ms window) are noisy: after one time constant the simulator's b̂ was 0.18 m/s off
-the estimate's true error at launch (rms, 12 seeds), after three 0.07, as while flying. The
-tilt's (one per 20 ms) average 25 samples in one."""
+the estimate's true error at launch (rms, 12 seeds), after three 0.07–0.10, as while flying
+(PX4 SITL: 0.32 and 0.067 m/s, 12 flights each). The tilt's (one per 20 ms) average 25 samples
+in one."""
 
 
 def _bias_check(facts: Facts, guidance: GuidanceConfig) -> Check:
