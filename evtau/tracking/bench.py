@@ -56,10 +56,6 @@ LINES = (4, 8, 16, 32)
 LENS = "cameras/davis346_example.toml"  # a 4 mm lens, k1 = −0.345 (config/cameras)
 
 
-def _packets(events: np.ndarray, packet_us: int) -> list[np.ndarray]:
-    return time_packets(events, packet_us)
-
-
 def _truth(scene: MovingSegments, estimates: list[tuple[float, np.ndarray]]) -> dict[str, float]:
     """Error and lifetime against the analytic lines, skipping the first refreshes (10, or a
     fifth of a short run)."""
@@ -90,7 +86,7 @@ def _figures(
 
 
 def _ours(scene, events, cfg, packet_us, command) -> dict[str, Any]:
-    packets = _packets(events, packet_us)
+    packets = time_packets(events, packet_us)
     warm = LineTracker(cfg, scene.camera, scene.lines_at(0))
     warm.process(packets[0])  # compile / load the cache outside the timing
     tracker = LineTracker(cfg, scene.camera, scene.lines_at(0))
