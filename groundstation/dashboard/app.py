@@ -235,6 +235,8 @@ class Dashboard:
                 return
             self._selection += 1
             rt = self.runtime
+            if self.fleet_md is not None and self.vehicle_dd.value != name:
+                self.vehicle_dd.value = name  # not from the draw loop: it would race a pick
             self._messages_seen = 0  # the new vehicle's last messages are shown
             self._log = [f"[info] now showing and commanding {name}"]
             self.log_md.content = ""
@@ -866,8 +868,6 @@ class Dashboard:
             table = fleet_markdown(self.fleet)
             if table != self.fleet_md.content:
                 self.fleet_md.content = table
-            if self.vehicle_dd.value != selected:
-                self.vehicle_dd.value = selected
         for c in list(self._clients.values()):
             if not c.ready:
                 continue

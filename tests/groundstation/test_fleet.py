@@ -67,6 +67,23 @@ def test_a_viewer_cannot_change_the_selection_and_unknown_names_are_refused(dash
         d.select_vehicle("quad3")
 
 
+def test_an_operators_pick_is_not_undone_by_a_frame_drawn_before_its_callback(dash):
+    """viser sets the dropdown's value, then calls back: a frame drawn in between must not put
+    the old vehicle back (a CI run lost the pick of quad1 that way, under load)."""
+    d, runtimes = dash
+    d._clients[3] = _Client(FakeClient(), operator=True, vehicle="quad1")
+    d.vehicle_dd._impl.value = "quad2"  # the browser's change, applied
+    rt = runtimes["quad1"]
+    t = 0.0
+    while rt.latest.get()[1] is None:  # its first snapshot (the runtime's own schedule)
+        t += rt.packet_s
+        rt.step(t)
+    d._update(rt.latest.get()[1])  # a frame of quad1 drawn before the callback
+    for cb in d.vehicle_dd._impl.update_cb:
+        cb(SimpleNamespace(client_id=3, client=None, target=d.vehicle_dd))
+    assert d.fleet.selected == "quad2" and d.vehicle_dd.value == "quad2"
+
+
 def test_vehicles_with_different_sensors_are_refused():
     a = SimpleNamespace(camera=SimpleNamespace(width=346, height=260))
     b = SimpleNamespace(camera=SimpleNamespace(width=640, height=480))
