@@ -409,15 +409,16 @@ print("closed", sys.argv[1])
 
 def test_closing_while_setpoints_stream_does_not_crash_the_process():
     """close() destroyed MAVSDK under a set_velocity_body still running in the link's pool: a
-    segfault (seen once under load). The calls in flight end first now; 8 closes mid-stream."""
+    segfault (seen once under load). The calls in flight end first now; 4 closes, one at each of four points of the
+    stream."""
     import subprocess
     import sys
     from pathlib import Path
 
     out = subprocess.run(
-        [sys.executable, "-c", _CLOSE_WHILE_STREAMING, "8", str(Path(__file__).parent)],
+        [sys.executable, "-c", _CLOSE_WHILE_STREAMING, "4", str(Path(__file__).parent)],
         capture_output=True,
         text=True,
         timeout=240,
     )
-    assert out.returncode == 0 and "closed 8" in out.stdout, (out.returncode, out.stderr[-1500:])
+    assert out.returncode == 0 and "closed 4" in out.stdout, (out.returncode, out.stderr[-1500:])

@@ -83,3 +83,34 @@ def test_done_the_line_hold_keeps_the_vehicle_on_the_goal_where_hold_lets_it_dri
         ManeuverSpec(hold_s=HOLD_S),
     )
     assert hold["hold_error_max_m"] > 2 * held[0] and hold["hold_error_max_m"] > 0.15, hold
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="open (issue 19 item 7): hovering at 2.5 m in Hold, seed 0, a line reported healthy "
+    "(tracked, not stale) is 2–5° off its stroke for 10–430 ms at a time: 29 such episodes in "
+    "30 s, 1.8 % of the healthy samples over 1.5°. θ moves 1.5–1.8° within 20 ms while the "
+    "line's support rises (new events as the vehicle sways), and back as suddenly: a frame "
+    "update taking a wrong candidate is the suspect, not yet confirmed. Measured 2026-12-24",
+)
+def test_hovering_no_healthy_line_stays_off_its_stroke():
+    from test_runtime import found_pattern, run
+
+    _, world, rt, t = found_pattern("sim.seed=0", first_events_s=0.3)
+    since: dict[int, float] = {}
+    longest = 0.0  # s a healthy line stayed more than 2° off the truth
+    t_end = t + 8.0
+    while t < t_end:
+        t = run(rt, 0.01, t)
+        out = rt.output
+        if out is None:
+            continue
+        truth = world.ground_truth()
+        true = truth.hough_px[truth.tracked]
+        off = np.degrees(np.abs((out.lines_px[:, 0] - true[:, 0] + np.pi / 2) % np.pi - np.pi / 2))
+        for i in range(len(off)):
+            if out.tracked[i] and not out.stale[i] and off[i] > 2.0:
+                longest = max(longest, t - since.setdefault(i, t))
+            else:
+                since.pop(i, None)
+    assert longest < 0.05, f"a healthy line stayed over 2° off its stroke for {longest:.2f} s"
