@@ -95,9 +95,10 @@ def test_done_the_line_hold_keeps_the_vehicle_on_the_goal_where_hold_lets_it_dri
     "floor 0.5 px) made it worse (61 episodes): Algorithm 1 turns the line, the frames pull it "
     "back; the EKF's own θ std meanwhile reads 0.05–0.1°. Tried 2026-12-24 on 30 s: the rate "
     "limit's slack 2° → 0.5°, 14 episodes; B_l line-like within 0.5 px (was 1), 10; both, 4 "
-    "(and clutter lifetimes up on 4 scenes × seeds 0–3), but both break test_tracker's line "
-    "rotating through θ = 0 (5.4–8.8 px, bound 2) and test_segments' net: 0.5 px is below the "
-    "events' own spread across a line, so it mostly switches Algorithm 1 off",
+    "(and clutter lifetimes up on 4 scenes × seeds 0–3), but each alone breaks test_tracker's "
+    "line rotating through θ = 0 at 57°/s (5.4 / 7.9 px, bound 2) and test_segments' net: "
+    "0.5 px is below the events' own spread across a line (it mostly switches Algorithm 1 "
+    "off), and 0.5° of slack cannot follow the turn",
 )
 def test_hovering_no_healthy_line_stays_off_its_stroke():
     from test_runtime import found_pattern, run
