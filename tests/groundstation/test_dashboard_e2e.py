@@ -518,14 +518,11 @@ def test_after_a_flight_track_pattern_lines_tracks_again_and_a_second_flight_is_
     wait_for(lambda: rt.tracker is not old or None, what="the new tracker")
     t0 = rt.source.now()
 
-    def in_view():
-        return lines_in_view(rt)
-
     def all_tracked():
         out = rt.output
         if out is None or rt.tracker is old:
             return None
-        return bool(np.all(out.tracked | (in_view() < 0.5))) or None  # every line in view
+        return bool(np.all(out.tracked | (lines_in_view(rt) < 0.5))) or None  # every line in view
 
     wait_for(
         all_tracked,
@@ -533,7 +530,7 @@ def test_after_a_flight_track_pattern_lines_tracks_again_and_a_second_flight_is_
         what="the lines in view tracked again",
         explain=lambda: (
             f"tracked {rt.output.tracked if rt.output else None}, in view "
-            f"{np.round(in_view(), 2)}; {why(station)}"
+            f"{np.round(lines_in_view(rt), 2)}; {why(station)}"
         ),
     )
     assert rt.source.now() - t0 <= 1.0, f"tracked after {rt.source.now() - t0:.2f} s"

@@ -25,6 +25,15 @@ class FakeClient:
         self.notes.append(f"{title}: {body}")
 
 
+def browser_pick(d, name, client_id, between=lambda: None):
+    """A browser picking ``name`` in the vehicle dropdown, as viser handles it: the value is
+    applied, then the callbacks run (``between`` runs in between)."""
+    d.vehicle_dd._impl.value = name
+    between()
+    for cb in d.vehicle_dd._impl.update_cb:
+        cb(SimpleNamespace(client_id=client_id, client=None, target=d.vehicle_dd))
+
+
 @pytest.fixture
 def dash():
     runtimes = {n: build_station(load_config())[0] for n in ("quad1", "quad2")}
@@ -58,9 +67,7 @@ def test_a_viewer_cannot_change_the_selection_and_unknown_names_are_refused(dash
     d, _ = dash
     viewer = _Client(FakeClient(), operator=False, vehicle="quad1")
     d._clients[7] = viewer
-    d.vehicle_dd._impl.value = "quad2"  # as viser applies a browser's change, then calls back
-    for cb in d.vehicle_dd._impl.update_cb:
-        cb(SimpleNamespace(client_id=7, client=None, target=d.vehicle_dd))
+    browser_pick(d, "quad2", client_id=7)
     assert d.fleet.selected == "quad1" and d.vehicle_dd.value == "quad1"
     assert "Read-only" in viewer.client.notes[-1]
     with pytest.raises(ValueError, match="vehicle 'quad3': not one of quad1, quad2"):
@@ -72,15 +79,13 @@ def test_an_operators_pick_is_not_undone_by_a_frame_drawn_before_its_callback(da
     the old vehicle back (a CI run lost the pick of quad1 that way, under load)."""
     d, runtimes = dash
     d._clients[3] = _Client(FakeClient(), operator=True, vehicle="quad1")
-    d.vehicle_dd._impl.value = "quad2"  # the browser's change, applied
     rt = runtimes["quad1"]
     t = 0.0
     while rt.latest.get()[1] is None:  # its first snapshot (the runtime's own schedule)
         t += rt.packet_s
         rt.step(t)
-    d._update(rt.latest.get()[1])  # a frame of quad1 drawn before the callback
-    for cb in d.vehicle_dd._impl.update_cb:
-        cb(SimpleNamespace(client_id=3, client=None, target=d.vehicle_dd))
+    # a frame of quad1 drawn between the value applied and the callback
+    browser_pick(d, "quad2", client_id=3, between=lambda: d._update(rt.latest.get()[1]))
     assert d.fleet.selected == "quad2" and d.vehicle_dd.value == "quad2"
 
 

@@ -409,8 +409,8 @@ print("closed", sys.argv[1])
 
 def test_closing_while_setpoints_stream_does_not_crash_the_process():
     """close() destroyed MAVSDK under a set_velocity_body still running in the link's pool: a
-    segfault (seen once under load). The calls in flight end first now; 4 closes, one at each of four points of the
-    stream."""
+    segfault (seen once under load). The calls in flight end first now; 4 closes, one at each
+    of four points of the 50 Hz stream."""
     import subprocess
     import sys
     from pathlib import Path
