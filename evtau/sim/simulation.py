@@ -269,10 +269,12 @@ class Simulation:
                 imu = np.concatenate([imu, np.empty(len(imu) + 1, IMU_DTYPE)])
             self._imu_sample(imu[n_imu])
             n_imu += 1
+            if not self.render_events:
+                continue  # no render to decide on: the motion measure would be wasted
             t_last, T_last = self._last
             D = self._motion_px(T_last, t_last, T_now, self.t_us)
             frame_due = self._next_frame_us is not None and self._next_frame_us <= self.t_us
-            if self.render_events and (
+            if (
                 D >= self._max_motion
                 or self.t_us - t_last >= self._max_interval_us
                 or (render_at_end and self.t_us == target)

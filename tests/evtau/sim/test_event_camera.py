@@ -135,3 +135,20 @@ def test_ground_truth_lines_in_both_forms_agree():
             assert (u - cam.cx) * np.cos(th) + (v - cam.cy) * np.sin(th) == pytest.approx(rho)
     # at an earlier time the pose (and the lines) were different
     assert not np.allclose(sim.ground_truth(sim.t_s - 0.2).hough_px, t.hough_px)
+
+
+def test_a_world_without_rendering_flies_the_same_and_renders_nothing():
+    # the light world of `groundstation bench link`: the vehicle and the truth move as they do
+    # with rendering, and no pixel is rendered (no events, no frames, no render's motion test)
+    seen, blind = Simulation(load_config()), Simulation(load_config())
+    blind.render_events = False
+    renders0 = blind.renders
+    for sim in (seen, blind):
+        sim.set_velocity_body(0.5, -0.2, 0.1, 20.0)
+    for _ in range(50):
+        p, q = seen.advance(0.01), blind.advance(0.01)
+        assert len(p.events) and len(q.events) == 0 and not q.frames
+    assert blind.renders == renders0
+    assert np.array_equal(seen.state().position_ned_m, blind.state().position_ned_m)
+    a, b = seen.ground_truth(), blind.ground_truth()
+    assert np.array_equal(a.hough_px, b.hough_px) and np.array_equal(a.visible, b.visible)
