@@ -3,9 +3,9 @@
 The onboard side publishes, per snapshot, only what a dashboard shows and only what is new:
 
 - ``image``: the event image's OFF/ON counts, saturated at 3 (all the view draws, overlay.py),
-  packed two bits each into one byte per pixel and PNG-compressed: lossless, and an event image is
-  mostly empty, so a 346 × 260 frame of 2000 events is a few kB (JPEG of the drawn view is lossy
-  on one-pixel events and larger);
+  as the pixels that fired and their counts, zlib-compressed: lossless, and an event image is
+  mostly empty, so a 346 × 260 frame of 2000 events is about 2 kB (JPEG of the drawn view is
+  lossy on one-pixel events and larger);
 - ``lines``: tracked lines, goal lines and candidates (pixel-centred Hough);
 - ``gaps``: the gap samples since the last message, at most 100 per second of maneuver (float32);
 - ``messages``: the operator messages since the last one;
@@ -19,9 +19,9 @@ message is refused, never half-applied.
 from __future__ import annotations
 
 import dataclasses
+import zlib
 from typing import Any
 
-import cv2
 import msgpack
 import numpy as np
 
@@ -32,11 +32,11 @@ from groundstation.vehicles.base import VehicleState
 __all__ = [
     "LinkError",
     "array_from_wire",
-    "counts_from_png",
+    "counts_from_image",
     "decode",
     "encode",
     "events_from_counts",
-    "png_from_keys",
+    "image_from_keys",
     "rates_from_wire",
     "state_from_wire",
     "wire_from_array",
@@ -83,47 +83,54 @@ def array_from_wire(w: Any, where: str) -> np.ndarray | None:
     return a.astype(np.float64) if a.dtype.kind == "f" else a.copy()
 
 
-# The event image is mostly zeros with runs of a few values along the strokes: no row filter
-# (libpng's adaptive choice tries all five per row, the bulk of the encoding's time) and zlib's
-# run-length strategy. Measured on a 346 × 260 image of 2570 event pixels: 0.31 ms and 3.3 kB,
-# where the defaults at level 1 took 0.88 ms and 5.5 kB (the link's CPU; the same PNG decoder)
-_PNG_PARAMS = [
-    cv2.IMWRITE_PNG_COMPRESSION,
-    1,
-    cv2.IMWRITE_PNG_FILTER,
-    cv2.IMWRITE_PNG_FILTER_NONE,
-    cv2.IMWRITE_PNG_STRATEGY,
-    cv2.IMWRITE_PNG_STRATEGY_RLE,
-]
+IMAGE_KEY_BYTES = 4
+"""Each fired (pixel, polarity) of the event image: one little-endian uint32 before zlib."""
 
 
-def png_from_keys(keys: np.ndarray, shape: tuple[int, int]) -> bytes:
-    """The event image as PNG, one byte per pixel (OFF + 4·ON, each saturated at 3), from the
-    events' flat (H, W, 2) indices (overlay.event_keys). The work is in the events (a few
-    thousand), not in a 180 k-entry count image, so the link's thread holds the GIL ~20 µs here
-    where the count image's passes held it ~0.3 ms a snapshot (the loop's steps wait for the
-    GIL); OpenCV encodes with the GIL released."""
-    packed = np.zeros(shape[0] * shape[1], np.uint8)
-    if len(keys):
-        key, n = np.unique(keys, return_counts=True)
-        sat = np.minimum(n, 3).astype(np.uint8)
-        on = (key & 1).astype(bool)
-        packed[key[~on] >> 1] = sat[~on]  # each pixel once per polarity: plain assignment
-        pix = key[on] >> 1
-        packed[pix] |= sat[on] << 2
-    ok, buf = cv2.imencode(".png", packed.reshape(shape), _PNG_PARAMS)
-    if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
-        raise RuntimeError("PNG encoding of the event image failed")
-    return buf.tobytes()
+def image_from_keys(keys: np.ndarray, shape: tuple[int, int]) -> bytes:
+    """The event image the view draws (overlay.py: OFF/ON counts saturated at 3), from the
+    events' flat (H, W, 2) indices (overlay.event_keys): each (pixel, polarity) that fired,
+    once, in index order, as a uint32 ``gap to the previous index << 2 | count``, zlib level 1.
+
+    Lossless, and the work and the bytes follow the events (a few thousand), not the sensor's
+    90 k pixels. Measured on 2000 events on four lines: 0.054 ms and 1.9 kB, where the PNG of
+    the packed counts image (the format before) took 0.14 ms and 1.4 kB, and in a busy onboard
+    process the PNG was ~60 % of the link's Python time per snapshot."""
+    if not len(keys):
+        return zlib.compress(b"", 1)
+    if int(keys.max()) >= 2 * shape[0] * shape[1] or int(keys.min()) < 0:
+        raise ValueError(f"image: an event index outside the {shape[0]}×{shape[1]} image")
+    key, n = np.unique(keys, return_counts=True)
+    gap = np.diff(key, prepend=-1).astype(np.uint32)
+    return zlib.compress(((gap << 2) | np.minimum(n, 3).astype(np.uint32)).astype("<u4"), 1)
 
 
-def counts_from_png(data: bytes, shape: tuple[int, int]) -> np.ndarray:
-    """Inverse of :func:`png_from_keys`: the (H, W, 2) counts, saturated at 3; LinkError unless it is a PNG of ``shape`` (H, W)."""
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
-    if img is None or img.shape != tuple(shape) or img.dtype != np.uint8:
-        got = "not a PNG" if img is None else f"{img.shape} {img.dtype}"
-        raise LinkError(f"image: expected a {shape[0]}×{shape[1]} uint8 PNG, got {got}")
-    return np.stack([img & 3, (img >> 2) & 3], axis=-1).astype(np.uint16)
+def counts_from_image(data: bytes, shape: tuple[int, int]) -> np.ndarray:
+    """Inverse of :func:`image_from_keys`: the (H, W, 2) counts, saturated at 3; LinkError
+    unless it is such an image of ``shape`` (H, W) (what is wrong, and never more memory than
+    the image's own size to find out)."""
+    size = 2 * shape[0] * shape[1]
+    limit = IMAGE_KEY_BYTES * size
+    z = zlib.decompressobj()
+    try:
+        raw = z.decompress(bytes(data), limit)
+    except (zlib.error, TypeError) as exc:
+        raise LinkError(f"image: not a zlib-compressed event image ({exc})") from None
+    if z.unconsumed_tail or not z.eof:
+        why = "more pixels than the image has" if z.unconsumed_tail else "cut short"
+        raise LinkError(f"image: {why} (a {shape[0]}×{shape[1]} image)")
+    if len(raw) % IMAGE_KEY_BYTES:
+        raise LinkError(f"image: {len(raw)} bytes is not a whole number of pixels")
+    v = np.frombuffer(raw, "<u4")
+    count, gap = (v & 3).astype(np.uint16), (v >> 2).astype(np.int64)
+    key = np.cumsum(gap) - 1
+    if len(v) and (gap.min() < 1 or count.min() < 1 or key[-1] >= size):
+        raise LinkError(
+            f"image: a pixel repeated, without a count or outside the {shape[0]}×{shape[1]} image"
+        )
+    counts = np.zeros(size, np.uint16)
+    counts[key] = count
+    return counts.reshape(shape[0], shape[1], 2)
 
 
 def events_from_counts(counts: np.ndarray, t_us: int, dtype: np.dtype) -> np.ndarray:

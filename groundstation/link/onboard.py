@@ -154,8 +154,8 @@ class OnboardLink:
         keys = event_keys(
             snap.recent_events, cam.width, cam.height, mode, value, self._display_table
         )
-        png = codec.png_from_keys(keys, (cam.height, cam.width))
-        self._put("image", {"seq": snap.seq, "png": png})
+        image = codec.image_from_keys(keys, (cam.height, cam.width))
+        self._put("image", {"seq": snap.seq, "counts": image})
         self._put(
             "lines",
             {

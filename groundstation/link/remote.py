@@ -166,7 +166,10 @@ class RemoteRuntime:
     # ------------------------------------------------------------------ receiving
     def _on_image(self, payload: bytes) -> None:
         msg = codec.decode(payload, "image")
-        counts = codec.counts_from_png(msg.get("png", b""), (self.camera.height, self.camera.width))
+        data = msg.get("counts")
+        if not isinstance(data, bytes):
+            raise codec.LinkError(f"image: expected the counts as bytes, got {type(data).__name__}")
+        counts = codec.counts_from_image(data, (self.camera.height, self.camera.width))
         with self._lock:
             self._counts = counts
 

@@ -8,6 +8,7 @@ clock. Everything the ground knows it learned over the link.
 from __future__ import annotations
 
 import time
+import zlib
 
 import numpy as np
 import pytest
@@ -112,26 +113,37 @@ def test_the_event_image_crosses_the_link_exactly_as_the_view_draws_it():
     counts = event_counts(ev, 346, 260, "count", 3000)
     # what the link sends, made from the events alone: the view's counts, saturated; also in
     # the "time" mode
-    png = codec.png_from_keys(event_keys(ev, 346, 260, "count", 3000), (260, 346))
-    back = codec.counts_from_png(png, (260, 346))
+    image = codec.image_from_keys(event_keys(ev, 346, 260, "count", 3000), (260, 346))
+    back = codec.counts_from_image(image, (260, 346))
     assert np.array_equal(back, np.minimum(counts, 3))
     for mode, value in (("count", 500), ("time", 1)):
         c = event_counts(ev, 346, 260, mode, value)
-        got = codec.png_from_keys(event_keys(ev, 346, 260, mode, value), (260, 346))
-        assert np.array_equal(codec.counts_from_png(got, (260, 346)), np.minimum(c, 3))
-    empty = codec.png_from_keys(np.zeros(0, np.int64), (260, 346))
-    assert not codec.counts_from_png(empty, (260, 346)).any()
+        got = codec.image_from_keys(event_keys(ev, 346, 260, mode, value), (260, 346))
+        assert np.array_equal(codec.counts_from_image(got, (260, 346)), np.minimum(c, 3))
+    empty = codec.image_from_keys(np.zeros(0, np.int64), (260, 346))
+    assert not codec.counts_from_image(empty, (260, 346)).any()
     # the ground's events give back the same image (it draws and picks on them)
     again = event_counts(codec.events_from_counts(back, 5, EVENT_DTYPE), 346, 260, "count", 30000)
     assert np.array_equal(again, back)
-    assert len(png) < 12_000  # 3000 events: a few kB, not the 180 kB of raw counts
+    assert len(image) < 12_000  # 3000 events: a few kB, not the 180 kB of raw counts
 
 
 def test_a_bad_message_is_refused_saying_which_and_where():
     with pytest.raises(codec.LinkError, match="state: not a msgpack message"):
         codec.decode(b"\xc1garbage", "state")
-    with pytest.raises(codec.LinkError, match=r"image: expected a 260×346 uint8 PNG"):
-        codec.counts_from_png(b"\x89PNG but not", (260, 346))
+    with pytest.raises(codec.LinkError, match=r"image: not a zlib-compressed event image"):
+        codec.counts_from_image(b"\x89PNG but not", (260, 346))
+    # an image that points outside the sensor, repeats a pixel, or would unpack without end
+    far = np.array([(2 * 260 * 346 + 1) << 2 | 1], "<u4")
+    with pytest.raises(codec.LinkError, match=r"outside the 260×346 image"):
+        codec.counts_from_image(zlib.compress(far.tobytes()), (260, 346))
+    with pytest.raises(codec.LinkError, match=r"a pixel repeated"):
+        codec.counts_from_image(zlib.compress(np.array([5, 1], "<u4").tobytes()), (260, 346))
+    bomb = zlib.compress(b"\x05\x00\x00\x00" * (2 * 260 * 346 + 1), 9)
+    with pytest.raises(codec.LinkError, match=r"more pixels than the image has"):
+        codec.counts_from_image(bomb, (260, 346))
+    with pytest.raises(codec.LinkError, match=r"cut short"):
+        codec.counts_from_image(zlib.compress(np.arange(1, 9, dtype="<u4"))[:-3], (260, 346))
     with pytest.raises(codec.LinkError, match=r"state.vehicle.armed"):
         codec.state_from_wire({"armed": "maybe", "position_ned_m": [0, 0]})
     v = VehicleState(position_ned_m=np.array([1.0, 2.0, -3.0]), yaw=0.5, armed=True)
