@@ -2,16 +2,17 @@
 
 N onboard processes (``groundstation bench link --vehicles N``, default 1 and 4) each run a
 *light* station on loopback: the simulated quadrotor hovering, its image lines from the truth
-(OracleTracker, the truth taken every 10 ms), and events drawn on those lines' visible segments at 30 k/s per line instead of
-the pixel renderer, so that four fit two cores. The loop, the snapshots and the link are the
-real ones. One ground process (this one) watches all N with a RemoteRuntime each (the receiving
-half of a dashboard; the several-vehicle dashboard itself is not built) and sends each vehicle an
+(OracleTracker, the truth taken every 10 ms), and events drawn on those lines' visible segments
+at 30 k/s per line instead of the pixel renderer, so that four fit two cores. The loop, the
+snapshots and the link are the real ones. One ground process (this one) watches all N with a
+RemoteRuntime each (what a dashboard receives and decodes, without its browsers) and sends each vehicle an
 intent every 100 ms (``set_guidance`` with its current Tg: token-checked, executed by the loop,
 answered).
 
 Each onboard process first publishes for ``--seconds`` while the ground measures latencies and
 bytes. Then it measures the mean wall time of its loop's steps in ``PAIRS`` pairs of ``BLOCK_S``
-blocks, the link publishing and paused, alternating which comes first: ``link_cost_fraction`` is
+blocks, the link publishing and paused, alternating which comes first, on slots of the wall
+clock that every onboard process shares (all links on, or all paused): ``link_cost_fraction`` is
 the median over the pairs of with / without − 1 (the mean over the vehicles), with the pairs'
 quartiles beside it — what the link's thread adds to a step (the GIL it takes, the caches it
 shares), and how much of that the machine's own noise could be. ``cpu_cost_fraction`` is the same
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import subprocess
 import sys
 import threading
@@ -36,8 +38,14 @@ from evtau._cli import add_common, emit, load_from_args
 __all__ = ["main"]
 
 EVENTS_PER_LINE_HZ = 30_000.0
-PAIRS = 20
+LIGHT_EVENTS_US = 10_000
+"""The light world makes its events this far ahead, from one truth."""
+PAIRS = 40
 BLOCK_S = 0.5
+SLOT_S = 0.6
+"""A block starts each ``SLOT_S`` of the wall clock (its link switched 50 ms before it)."""
+STARTUP_S = 120.0
+"""How long a light onboard station may take to start (its first packets, compiled)."""
 """The step cost is measured in ``PAIRS`` pairs of ``BLOCK_S`` blocks, link on and paused."""
 
 
@@ -51,7 +59,8 @@ def _light_world(config):
             super().__init__(cfg)
             self.sim.render_events = False
             self._rng = np.random.default_rng(0)
-            self._t_events = self.sim.t_s
+            self._made_us = int(round(self.sim.t_s * 1e6))
+            self._pending = np.zeros(0, EVENT_DTYPE)
             self._truth = None
 
         def ground_truth(self):
@@ -62,13 +71,21 @@ def _light_world(config):
 
         def read(self, t_until_s: float) -> np.ndarray:
             super().read(t_until_s)
-            t0, t1 = self._t_events, self.sim.t_s
-            self._t_events = t1
+            t_us = int(round(self.sim.t_s * 1e6))
+            # made 10 ms at a time from the truth of their start (as often as the truth is
+            # taken): a dozen numpy calls each 10 ms, not each 2 ms step
+            while self._made_us < t_us:
+                self._pending = np.concatenate([self._pending, self._make(self._made_us)])
+                self._made_us += LIGHT_EVENTS_US
+            n = int(np.searchsorted(self._pending["t"], t_us, side="right"))
+            out, self._pending = self._pending[:n], self._pending[n:]
+            return out
+
+        def _make(self, t0_us: int) -> np.ndarray:
+            """Events on the truth's visible segments over ``LIGHT_EVENTS_US`` from ``t0_us``."""
             truth = self.ground_truth()
             seg = truth.endpoints_px[truth.visible]
-            n = self._rng.poisson(EVENTS_PER_LINE_HZ * max(0.0, t1 - t0), len(seg))
-            if n.sum() == 0:
-                return np.zeros(0, EVENT_DTYPE)
+            n = self._rng.poisson(EVENTS_PER_LINE_HZ * LIGHT_EVENTS_US * 1e-6, len(seg))
             which = np.repeat(np.arange(len(seg)), n)
             lam = self._rng.random(len(which))[:, None]
             p = seg[which, 0] * (1 - lam) + seg[which, 1] * lam
@@ -76,7 +93,7 @@ def _light_world(config):
             w, h = self.camera.width, self.camera.height
             ok = (p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)
             ev = np.zeros(int(ok.sum()), EVENT_DTYPE)
-            ev["t"] = np.sort(self._rng.integers(int(t0 * 1e6), int(t1 * 1e6) + 1, len(ev)))
+            ev["t"] = np.sort(self._rng.integers(t0_us + 1, t0_us + LIGHT_EVENTS_US + 1, len(ev)))
             ev["x"], ev["y"] = p[ok, 0], p[ok, 1]
             ev["p"] = self._rng.choice(np.array([-1, 1], np.int8), len(ev))
             return ev
@@ -98,8 +115,9 @@ def run_light_onboard(config, endpoint: str, name: str, phase_s: float) -> dict:
     session = open_session(listen=[endpoint])
     link = OnboardLink(rt, session, name, info=station_info(rt, names, scene, "light simulated"))
     rt.start()
-    choose(names[0]).result(30)
-    rt.call(lambda: setattr(rt, "tracker", OracleTracker(world))).result(30)
+    # the first run of a fresh checkout compiles the numba kernels (~20 s on this machine)
+    choose(names[0]).result(STARTUP_S)
+    rt.call(lambda: setattr(rt, "tracker", OracleTracker(world))).result(STARTUP_S)
     link.start()
     print("ready", flush=True)
     # the ground connects and starts asking; then the two phases
@@ -111,18 +129,10 @@ def run_light_onboard(config, endpoint: str, name: str, phase_s: float) -> dict:
     # the ground's phase: the link publishing while the ground measures latencies and bytes
     out.update(_measure(rt, link, phase_s, paused=False, prefix="ground_"))
     time.sleep(1.0)  # the ground swaps its dashboards for sinks (bench_link)
-    # the step cost: with and without in alternating blocks (ABBA…), so that the machine's
-    # drifts (another process, the CPU's clock) fall on both alike; one long block of each
+    # the step cost: with and without in short alternating blocks; one long block of each
     # measured anything from 0 % to 17 % for the same code on this machine
-    blocks: list[dict] = []
-    for i in range(PAIRS):
-        order = (False, True) if i % 2 == 0 else (True, False)
-        pair = {}
-        for paused in order:
-            pair["without" if paused else "with"] = _measure(rt, link, BLOCK_S, paused=paused)
-        blocks.append(pair)
+    out["blocks"] = _blocks(rt, link)
     link.paused = False
-    out["blocks"] = blocks
     delays = np.array(link.intent_delay_ms)
     out["intent_delays_ms"] = delays.tolist()
     out["bytes_sent"] = dict(link.bytes_sent)
@@ -130,6 +140,29 @@ def run_light_onboard(config, endpoint: str, name: str, phase_s: float) -> dict:
     rt.stop()
     session.close()
     return out
+
+
+def _blocks(rt, link) -> list[dict]:
+    """``PAIRS`` pairs of blocks, the link publishing ("with") and paused ("without").
+
+    Each block starts on a slot of the wall clock (``SLOT_S``), and the slot's number says which
+    it is, so that every onboard process of one run has its link on, or paused, at the same
+    time: with four vehicles on one machine, "with" is all four links on and "without" all four
+    paused (each counting its own blocks, the processes' blocks were offset by their start-up,
+    and a "without" block overlapped other vehicles' "with"). Within a pair the order alternates
+    (ABBA…), so that the machine's drifts fall on both alike."""
+    pairs: dict[int, dict] = {}
+    while sum(len(p) == 2 for p in pairs.values()) < PAIRS:
+        slot = math.ceil(time.time() / SLOT_S)
+        time.sleep(max(0.0, slot * SLOT_S - time.time()))
+        pair, second = divmod(slot, 2)
+        paused = second == pair % 2  # pair by pair: without-with, then with-without
+        block = _measure(rt, link, BLOCK_S, paused=paused)
+        if second == 0:
+            pairs[pair] = {}
+        if pair in pairs:  # a pair's second block without its first (the start) is dropped
+            pairs[pair]["without" if paused else "with"] = block
+    return [p for _, p in sorted(pairs.items()) if len(p) == 2][:PAIRS]
 
 
 class _Sink:
@@ -204,26 +237,30 @@ def bench_link(config, vehicles: int, phase_s: float) -> dict:
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             ports.append(s.getsockname()[1])
-    procs = [
-        subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "groundstation.bench_link",
-                "_onboard",
-                f"tcp/127.0.0.1:{port}",
-                f"v{i}",
-                str(phase_s),
-            ],
-            stdout=subprocess.PIPE,
-            text=True,
-        )
-        for i, port in enumerate(ports)
-    ]
+    procs: list[subprocess.Popen] = []
     try:
-        for p in procs:
-            if p.stdout.readline().strip() != "ready":
-                raise RuntimeError("a light onboard station did not start")
+        # one after the other: the first compiles the numba kernels into the cache and the
+        # others load them (four compiling at once on two cores took over 30 s each)
+        for i, port in enumerate(ports):
+            procs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "groundstation.bench_link",
+                        "_onboard",
+                        f"tcp/127.0.0.1:{port}",
+                        f"v{i}",
+                        str(phase_s),
+                    ],
+                    stdout=subprocess.PIPE,
+                    text=True,
+                )
+            )
+            if procs[-1].stdout.readline().strip() != "ready":
+                raise RuntimeError(
+                    f"the light onboard station v{i} did not start (its error above)"
+                )
         session = open_session(connect=[f"tcp/127.0.0.1:{p}" for p in ports])
         remotes = [RemoteRuntime(session, f"v{i}") for i in range(vehicles)]
         for r in remotes:
