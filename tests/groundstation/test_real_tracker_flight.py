@@ -98,7 +98,14 @@ def test_done_the_line_hold_keeps_the_vehicle_on_the_goal_where_hold_lets_it_dri
     "(and clutter lifetimes up on 4 scenes × seeds 0–3), but each alone breaks test_tracker's "
     "line rotating through θ = 0 at 57°/s (5.4 / 7.9 px, bound 2) and test_segments' net: "
     "0.5 px is below the events' own spread across a line (it mostly switches Algorithm 1 "
-    "off), and 0.5° of slack cannot follow the turn",
+    "off), and 0.5° of slack cannot follow the turn. Sampled every 2 ms packet (2026-12-24, "
+    "30 s, 30 episodes): 26 began within 40 ms of B_l turning less line-like (across-line "
+    "residual > 0.5 px, against 28 % of random healthy 40 ms windows), 14 with B_l's own fit "
+    "> 2° off (10 %), 18 with B_l under 15 events (17 %). One suspect was that a B_l shrunk by "
+    "aging re-anchors its fit (no motion) and its regrowth is taken for motion; a reference "
+    "kept until B_l is as full again gave 27 episodes, so the cause is what enters B_l: events "
+    "off the line within the 1 px residual gate, in a hover where the line's own motion smears "
+    "it by far less than that",
 )
 def test_hovering_no_healthy_line_stays_off_its_stroke():
     from test_runtime import found_pattern, run
