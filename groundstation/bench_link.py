@@ -42,11 +42,11 @@ LIGHT_EVENTS_US = 10_000
 """The light world makes its events this far ahead, from one truth."""
 PAIRS = 40
 BLOCK_S = 0.5
+"""The step cost is measured in ``PAIRS`` pairs of ``BLOCK_S`` blocks, link on and paused."""
 SLOT_S = 0.6
 """A block starts each ``SLOT_S`` of the wall clock (its link switched 50 ms before it)."""
 STARTUP_S = 120.0
 """How long a light onboard station may take to start (its first packets, compiled)."""
-"""The step cost is measured in ``PAIRS`` pairs of ``BLOCK_S`` blocks, link on and paused."""
 
 
 def _light_world(config):
@@ -162,7 +162,7 @@ def _blocks(rt, link) -> list[dict]:
             pairs[pair] = {}
         if pair in pairs:  # a pair's second block without its first (the start) is dropped
             pairs[pair]["without" if paused else "with"] = block
-    return [p for _, p in sorted(pairs.items()) if len(p) == 2][:PAIRS]
+    return [p for _, p in sorted(pairs.items()) if len(p) == 2]
 
 
 class _Sink:

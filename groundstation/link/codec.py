@@ -98,23 +98,25 @@ def image_from_keys(keys: np.ndarray, shape: tuple[int, int]) -> bytes:
     process the PNG was ~60 % of the link's Python time per snapshot."""
     if not len(keys):
         return zlib.compress(b"", 1)
-    if int(keys.max()) >= 2 * shape[0] * shape[1] or int(keys.min()) < 0:
+    key, n = np.unique(keys, return_counts=True)  # sorted: its ends bound every index
+    if key[0] < 0 or key[-1] >= 2 * shape[0] * shape[1]:
         raise ValueError(f"image: an event index outside the {shape[0]}×{shape[1]} image")
-    key, n = np.unique(keys, return_counts=True)
     gap = np.diff(key, prepend=-1).astype(np.uint32)
     return zlib.compress(((gap << 2) | np.minimum(n, 3).astype(np.uint32)).astype("<u4"), 1)
 
 
-def counts_from_image(data: bytes, shape: tuple[int, int]) -> np.ndarray:
+def counts_from_image(data: Any, shape: tuple[int, int]) -> np.ndarray:
     """Inverse of :func:`image_from_keys`: the (H, W, 2) counts, saturated at 3; LinkError
-    unless it is such an image of ``shape`` (H, W) (what is wrong, and never more memory than
-    the image's own size to find out)."""
+    unless ``data`` is such an image of ``shape`` (H, W) (what is wrong, and never more memory
+    than the image's own size to find out)."""
+    if not isinstance(data, bytes):
+        raise LinkError(f"image: expected the counts as bytes, got {type(data).__name__}")
     size = 2 * shape[0] * shape[1]
     limit = IMAGE_KEY_BYTES * size
     z = zlib.decompressobj()
     try:
-        raw = z.decompress(bytes(data), limit)
-    except (zlib.error, TypeError) as exc:
+        raw = z.decompress(data, limit)
+    except zlib.error as exc:
         raise LinkError(f"image: not a zlib-compressed event image ({exc})") from None
     if z.unconsumed_tail or not z.eof:
         why = "more pixels than the image has" if z.unconsumed_tail else "cut short"

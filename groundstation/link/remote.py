@@ -166,10 +166,7 @@ class RemoteRuntime:
     # ------------------------------------------------------------------ receiving
     def _on_image(self, payload: bytes) -> None:
         msg = codec.decode(payload, "image")
-        data = msg.get("counts")
-        if not isinstance(data, bytes):
-            raise codec.LinkError(f"image: expected the counts as bytes, got {type(data).__name__}")
-        counts = codec.counts_from_image(data, (self.camera.height, self.camera.width))
+        counts = codec.counts_from_image(msg.get("counts"), (self.camera.height, self.camera.width))
         with self._lock:
             self._counts = counts
 

@@ -126,6 +126,16 @@ def test_the_event_image_crosses_the_link_exactly_as_the_view_draws_it():
     again = event_counts(codec.events_from_counts(back, 5, EVENT_DTYPE), 346, 260, "count", 30000)
     assert np.array_equal(again, back)
     assert len(image) < 12_000  # 3000 events: a few kB, not the 180 kB of raw counts
+    # README: ~1.2 kB a frame of 2000 events on the pattern's lines (36 kB/s at 30 fps in bench
+    # link); here 2000 events on four strokes, half a pixel of scatter
+    k = rng.integers(0, 4, 2000)
+    s = rng.random(2000)
+    lines = np.zeros(2000, EVENT_DTYPE)
+    lines["x"] = np.clip(40 + 260 * s + rng.normal(0, 0.5, 2000), 0, 345)
+    lines["y"] = np.clip(30 + 60 * k + 20 * s * (k % 2) + rng.normal(0, 0.5, 2000), 0, 259)
+    lines["p"] = rng.choice([-1, 1], 2000)
+    frame = codec.image_from_keys(event_keys(lines, 346, 260, "count", 2000), (260, 346))
+    assert len(frame) < 2_500, len(frame)
 
 
 def test_a_bad_message_is_refused_saying_which_and_where():
@@ -133,6 +143,8 @@ def test_a_bad_message_is_refused_saying_which_and_where():
         codec.decode(b"\xc1garbage", "state")
     with pytest.raises(codec.LinkError, match=r"image: not a zlib-compressed event image"):
         codec.counts_from_image(b"\x89PNG but not", (260, 346))
+    with pytest.raises(codec.LinkError, match=r"image: expected the counts as bytes, got NoneType"):
+        codec.counts_from_image(None, (260, 346))  # a message without its counts
     # an image that points outside the sensor, repeats a pixel, or would unpack without end
     far = np.array([(2 * 260 * 346 + 1) << 2 | 1], "<u4")
     with pytest.raises(codec.LinkError, match=r"outside the 260×346 image"):

@@ -139,7 +139,7 @@ def test_ground_truth_lines_in_both_forms_agree():
 
 def test_a_world_without_rendering_flies_the_same_and_renders_nothing():
     # the light world of `groundstation bench link`: the vehicle and the truth move as they do
-    # with rendering, and no pixel is rendered (no events, no frames, no render's motion test)
+    # with rendering, and no pixel is rendered (no events, no frames, no render counted)
     seen, blind = Simulation(load_config()), Simulation(load_config())
     blind.render_events = False
     renders0 = blind.renders
