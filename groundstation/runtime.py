@@ -970,13 +970,20 @@ class Runtime:
         self._recent_n = min(cap, self._recent_n + n)
 
     def recent_events(self) -> np.ndarray:
-        """The newest events (up to the ring size), oldest first (a copy)."""
-        if self._recent_n < len(self._recent):
-            return copy_events(self._recent[: self._recent_n])
-        out = np.empty_like(self._recent)
-        k = len(self._recent) - self._recent_head
-        copy_events_into(out[:k], self._recent[self._recent_head :])
-        copy_events_into(out[k:], self._recent[: self._recent_head])
+        """The newest events (up to the ring size), oldest first (a copy).
+
+        The loop's own (its snapshots); another thread reads a snapshot's. Called from one
+        anyway (before the first snapshot), it reads the ring's head once, so the copy is whole,
+        though events the loop writes meanwhile may replace its oldest: reading it twice, a
+        step in between made the two halves' sizes disagree and the copy raise (a CI run)."""
+        head, n = self._recent_head, self._recent_n
+        ring = self._recent
+        if n < len(ring):
+            return copy_events(ring[:n])
+        out = np.empty_like(ring)
+        k = len(ring) - head
+        copy_events_into(out[:k], ring[head:])
+        copy_events_into(out[k:], ring[:head])
         return out
 
     def _publish(self, t: float, state: VehicleState) -> None:

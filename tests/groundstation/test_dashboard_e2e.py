@@ -265,7 +265,7 @@ def test_clicking_a_line_picks_the_line_under_the_click(page, station):
         events show best: a hovering camera's gusts move some lines only along themselves, and a
         line that fires no events is not on the operator's screen either."""
         truth = rt.source.sim.ground_truth()
-        ev = rt.recent_events()[-3000:]
+        ev = rt.latest.get()[1].recent_events[-3000:]  # what the operator's screen shows
 
         def support(i):
             a, b = truth.endpoints_px[i]
