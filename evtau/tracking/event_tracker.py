@@ -193,22 +193,13 @@ _MIN_PER_POLARITY = 3
 
 
 @njit(cache=True, nogil=True, inline="always")
-def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2, max_resid2=math.inf):
-    """Centroid of the event Hough space of B_l (module docstring): (θ, ρ, defined).
-
-    ``sums_l``: the 6 pooled sums, optionally followed by the 6 sums of the OFF events; with
-    both polarities (at least 3 events each) the fit is the stroke's (module docstring); with
-    one or two events of one polarity only, the fit is the other polarity's alone.
-    θ is given in the representation closest to ``theta_ref``; ρ in centred pixels. The line is
-    defined when those events (at least ``min_events``) spread along it with variance at least
-    ``min_spread2`` and, across it, with variance at most ``max_resid2`` (the within-edge
-    scatter when both polarities are present): B_l is line-like.
-    Clutter that crosses the consistency gate at an angle (the strands of a net, a ball's rim)
-    fills the gate across its width, a line's own events do not.
-    """
+def buffer_moments(sums_l, cx, cy, min_events=2):
+    """B_l's second moments as :func:`fit_buffer` fits them: (defined, λ1, λ2, 2·cuv, cuu − cvv,
+    μu, μv): the variances along and across its line (px²), the doubled angle's arguments and
+    the centroid (centred px); not defined with fewer than ``min_events`` (at least 2) events."""
     n = sums_l[0]
     if n < max(min_events, 2):
-        return theta_ref, 0.0, False
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     su = sums_l[1]
     sv = sums_l[2]
     n0 = sums_l[6] if sums_l.shape[0] >= 12 else 0
@@ -254,7 +245,7 @@ def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2, max_resid2=
                 suv -= sums_l[10]
                 svv -= sums_l[11]
             if n < max(min_events, 2):
-                return theta_ref, 0.0, False
+                return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         # n² × central second moments, exact in int64
         cuu = float(n * suu - su * su)
         cuv = float(n * suv - su * sv)
@@ -265,13 +256,42 @@ def fit_buffer(sums_l, cx, cy, theta_ref, min_spread2, min_events=2, max_resid2=
     half_diff = 0.5 * (cuu - cvv)
     root = math.sqrt(half_diff * half_diff + cuv * cuv)
     lam1 = (0.5 * (cuu + cvv) + root) / nn
-    if lam1 < min_spread2:
+    lam2 = (0.5 * (cuu + cvv) - root) / nn
+    return True, lam1, lam2, 2.0 * cuv, cuu - cvv, mu, mv
+
+
+@njit(cache=True, nogil=True, inline="always")
+def fit_buffer(
+    sums_l,
+    cx,
+    cy,
+    theta_ref,
+    min_spread2,
+    min_events=2,
+    max_resid2=math.inf,
+    line_resid2=math.inf,
+):
+    """Centroid of the event Hough space of B_l (module docstring): (θ, ρ, defined).
+
+    ``sums_l``: the 6 pooled sums, optionally followed by the 6 sums of the OFF events; with
+    both polarities (at least 3 events each) the fit is the stroke's (module docstring); with
+    one or two events of one polarity only, the fit is the other polarity's alone.
+    θ is given in the representation closest to ``theta_ref``; ρ in centred pixels. The line is
+    defined when those events (at least ``min_events``) spread along it with variance at least
+    ``min_spread2`` and, across it, with variance at most ``max_resid2`` (the within-edge
+    scatter when both polarities are present): B_l is line-like; and at most ``line_resid2``,
+    the line's own gate (packet._residual_gate: what is line-like for this line).
+    Clutter that crosses the consistency gate at an angle (the strands of a net, a ball's rim)
+    fills the gate across its width, a line's own events do not.
+    """
+    ok, lam1, lam2, y2, x2, mu, mv = buffer_moments(sums_l, cx, cy, min_events)
+    if not ok or lam1 < min_spread2:
         return theta_ref, 0.0, False
     # λ2: variance of B_l across its line (the TLS residual); a cloud, not a line
-    if (0.5 * (cuu + cvv) - root) / nn > max_resid2:
+    if lam2 > max_resid2 or lam2 > line_resid2:
         return theta_ref, 0.0, False
     # direction of largest spread φ; the normal is φ + π/2
-    theta = 0.5 * math.atan2(2.0 * cuv, cuu - cvv) + 0.5 * math.pi
+    theta = 0.5 * math.atan2(y2, x2) + 0.5 * math.pi
     theta += math.pi * math.floor((theta_ref - theta) / math.pi + 0.5)
     return theta, mu * math.cos(theta) + mv * math.sin(theta), True
 

@@ -32,6 +32,7 @@ from evtau.tracking.event_tracker import (
     SEVERAL_LINES,
     age_line,
     assign_event,
+    buffer_moments,
     consistent_line,
     fit_buffer,
 )
@@ -101,7 +102,9 @@ F_SEG = 15
 # the rest of the pattern's similarity since the start, with F_SCALE: turn φ (rad), shift (px),
 # as fitted at the last event frame (NaN when fewer than three lines determined it)
 F_PHI, F_TX, F_TY = 19, 20, 21
-N_FHEALTH = 22
+F_RESID2 = 22  # the line's usual variance across it in B_l (px², NaN: not seen yet)
+F_RESID_US = 23  # stream time over which it was measured (µs)
+N_FHEALTH = 24
 
 # reasons of a loss (H_LOST_WHY)
 LOST_NONE, LOST_MISSES, LOST_SILENT, LOST_COVARIANCE, LOST_MOTION, LOST_RIGID = 0, 1, 2, 3, 4, 5
@@ -461,10 +464,12 @@ def process_packet(
     rho_t = np.empty(n_lines)
     # per line: stroke width knowledge (WIDTH_*), a lost line placed by its pattern this frame
     sc = Scratch(gates, theta_t, rho_t, np.empty(n_lines, np.int64), np.zeros(n_lines, np.int8))
+    resid2 = np.empty(n_lines)  # per line: B_l's residual gate (px²), its own scatter's
     for l in range(n_lines):
         gates[l] = prm[Param.GATE] + hw[l]
         _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
         health[l, H_PACKET_ACCEPTED] = 0
+        resid2[l] = _residual_gate(l, prm, fhealth)
     cx = prm[Param.CX]
     cy = prm[Param.CY]
     margin = prm[Param.MARGIN]
@@ -583,7 +588,7 @@ def process_packet(
         health[l, H_LAST_T] = ti
         health[l, H_ACCEPTED] += 1
         health[l, H_PACKET_ACCEPTED] += 1
-        dth, drh = _centroid_step(l, fit, x[l, 0], sums, eline, evalid, health)
+        dth, drh = _centroid_step(l, fit, x[l, 0], sums, eline, evalid, health, resid2[l])
         if lost[l]:
             # a lost line holds its last estimate until an event frame re-acquires it there
             # (the events that made it lost must not carry it away)
@@ -614,21 +619,29 @@ def process_packet(
         dt_s = float(max(t_last - t_prev, 0))
         _check_losses(dt_s, prm, x, P, lost, health, fhealth, theta_t, cos_t, sin_t, rho_t)
         _line_health(t_last, t_prev, tau_us, lost, health, fhealth)
+        _line_scatter(dt_s, prm, lost, sums, fhealth)
     return t_last
 
 
 # ------------------------------------------------------------------ the event step (III-A, III-C)
 @njit(cache=True, nogil=True, inline="always")
-def _centroid_step(l, fit, theta_ref, sums, eline, evalid, health):
+def _centroid_step(l, fit, theta_ref, sums, eline, evalid, health, resid2):
     """The motion (dθ, dρ) of B_l's Hough centroid since its last fit (0 when it re-anchored);
-    ``fit`` is records.FitLimits.
+    ``fit`` is records.FitLimits, ``resid2`` the line's own residual gate (:func:`_residual_gate`).
 
     updateHoughSpace(e) happened in assign_event (the sums); its centroid: B_l must be line-like
     across the line: its scatter within each edge (both polarities) or within its one polarity at
     most max_resid — a stroke's two edges pooled, or an edge and the leak events inside the
     stroke, are not one line."""
     th, rh, ok = fit_buffer(
-        sums[l], fit.cx, fit.cy, theta_ref, fit.min_spread2, fit.min_fit, fit.max_resid2
+        sums[l],
+        fit.cx,
+        fit.cy,
+        theta_ref,
+        fit.min_spread2,
+        fit.min_fit,
+        fit.max_resid2,
+        resid2,
     )
     dth = 0.0
     drh = 0.0
@@ -699,6 +712,51 @@ def _rate_limit(l, ti, dth, drh, lim, x, fhealth):
         if fhealth[l, F_EXCESS] > lim.excess_max:
             return dth, drh, False
     return dth, drh, True
+
+
+_SCATTER_WINDOWS = 10.0
+"""The line's usual scatter across it is averaged over this many aging windows."""
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _residual_gate(l, prm, fhealth):
+    """Line l's gate on B_l's variance across the line (px²): RESIDFACTOR² times its usual
+    variance (:func:`_line_scatter`), at least MINRESID; inf until that was measured over a
+    whole averaging window (until then only max_fit_residual_px holds). Hovering, a line's B_l
+    is tight (0.2 px std on the landing pad), and events off it within the fixed 1 px gate
+    turned the line by 2–5° (issue 19 item 7); a line whose events scatter more (a wide or
+    blurred edge, noise) keeps a wider gate."""
+    usual = fhealth[l, F_RESID2]
+    if math.isnan(usual) or fhealth[l, F_RESID_US] < _SCATTER_WINDOWS * prm[Param.AGING]:
+        return math.inf
+    f = prm[Param.RESIDFACTOR]
+    return max(prm[Param.MINRESID], f * f * usual)
+
+
+@njit(cache=True, nogil=True)
+def _line_scatter(dt_us, prm, lost, sums, fhealth):
+    """Each tracked line's usual variance across it (px²): B_l's at the packet's end, taken
+    only as a fit could take it (full enough, spread along the line, within
+    max_fit_residual_px); the mean over the first ``_SCATTER_WINDOWS`` × aging_ms of such
+    samples, then a low-pass of that time constant."""
+    window = _SCATTER_WINDOWS * prm[Param.AGING]
+    mx2 = prm[Param.MAXRESID] * prm[Param.MAXRESID]
+    for l in range(lost.shape[0]):
+        if lost[l]:
+            continue
+        ok, lam1, lam2, _, _, _, _ = buffer_moments(
+            sums[l], prm[Param.CX], prm[Param.CY], int(prm[Param.MINFIT])
+        )
+        if not ok or lam1 < prm[Param.SPREAD2] or lam2 > mx2:
+            continue
+        u = fhealth[l, F_RESID2]
+        if math.isnan(u):
+            fhealth[l, F_RESID2] = lam2
+            fhealth[l, F_RESID_US] = dt_us
+            continue
+        fhealth[l, F_RESID_US] += dt_us
+        a = max(dt_us / max(fhealth[l, F_RESID_US], 1.0), 1.0 - math.exp(-dt_us / window))
+        fhealth[l, F_RESID2] = u + a * (lam2 - u)
 
 
 # ------------------------------------------------------------------ the frame step (III-B, III-C)

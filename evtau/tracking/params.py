@@ -94,6 +94,22 @@ class Algorithm1Config(Section):
         gt=0.0,
         kernel="MAXRESID",
     )
+    fit_residual_factor: float = param(
+        2.5,
+        "… and at most this many times the line's own usual std across it (B_l's, averaged "
+        "over the last ten aging_ms while tracked): a hovering line's B_l is tight, and events "
+        "off it within max_fit_residual_px are not its line",
+        gt=0.0,
+        kernel="RESIDFACTOR",
+    )
+    min_fit_residual_px: float = param(
+        0.3,
+        "… but that gate is never tighter than this (std across the line)",
+        unit="px",
+        gt=0.0,
+        kernel="MINRESID",
+        squared=True,
+    )
     min_fit_events: int = param(
         8,
         "B_l moves the EKF only once it holds at least this many events",

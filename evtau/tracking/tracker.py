@@ -44,6 +44,7 @@ from evtau.tracking.packet import (
     F_GOOD_RH,
     F_GOOD_TH,
     F_PHI,
+    F_RESID2,
     F_RHO0,
     F_SCALE,
     F_SEG,
@@ -306,6 +307,7 @@ class LineTracker:
         self._fh[:, F_TY] = 0.0
         self._fh[:, F_SEG : F_SEG + 4] = segments
         self._fh[:, F_BUD_T] = -1.0  # no event yet
+        self._fh[:, F_RESID2] = math.nan  # its usual scatter not seen yet (the widest gate)
         self._fh[:, F_BUD_TH] = self._x[:, 0]  # the rate-limited reference starts on the line
         self._fh[:, F_BUD_RH] = self._x[:, 1]
         self._tau_us = self.config.loss.support_window_ms * 1000.0

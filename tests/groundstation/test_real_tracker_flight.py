@@ -85,27 +85,51 @@ def test_done_the_line_hold_keeps_the_vehicle_on_the_goal_where_hold_lets_it_dri
     assert hold["hold_error_max_m"] > 2 * held[0] and hold["hold_error_max_m"] > 0.15, hold
 
 
+def _hover_off_share(seconds: float) -> float:
+    """Hovering at 2.5 m, seed 0: the share of healthy (tracked, not stale) line samples, every
+    10 ms, more than 1.5° off their stroke's true θ."""
+    from test_runtime import found_pattern, run
+
+    _, world, rt, t = found_pattern("sim.seed=0", first_events_s=0.3)
+    healthy = off = 0
+    t_end = t + seconds
+    while t < t_end:
+        t = run(rt, 0.01, t)
+        out = rt.output
+        if out is None:
+            continue
+        truth = world.ground_truth()
+        true = truth.hough_px[truth.tracked]
+        d = np.degrees(np.abs((out.lines_px[:, 0] - true[:, 0] + np.pi / 2) % np.pi - np.pi / 2))
+        h = out.tracked & ~out.stale
+        healthy += int(h.sum())
+        off += int((h & (d > 1.5)).sum())
+    return off / max(healthy, 1)
+
+
+def test_hovering_a_line_stays_line_like_by_its_own_scatter():
+    """Issue 19 item 7, the part that is fixed: B_l's fixed 1 px residual gate let events off a
+    hovering line's tight B_l (0.2 px std) turn it; each line's own gate (2.5 × its usual std)
+    refuses them. README: over 30 s of hover, healthy samples more than 1.5° off 1.8 % → 0.76 %
+    (2026-12-24); over this test's 8 s, 1.66 % with the fixed gate alone, 0.31 % now."""
+    share = _hover_off_share(8.0)
+    assert share < 0.008, share
+
+
 @pytest.mark.xfail(
     strict=True,
     reason="open (issue 19 item 7): hovering at 2.5 m in Hold, seed 0, a line reported healthy "
-    "(tracked, not stale) is 2–5° off its stroke for 10–430 ms at a time: 29 such episodes in "
-    "30 s, 1.8 % of the healthy samples over 1.5°. θ moves 1.5–1.8° within 20 ms while the "
-    "line's support rises (new events as the vehicle sways), and back as suddenly: a frame "
-    "update taking a wrong candidate was the suspect, but a tighter frame gate (innovation "
-    "floor 0.5 px) made it worse (61 episodes): Algorithm 1 turns the line, the frames pull it "
-    "back; the EKF's own θ std meanwhile reads 0.05–0.1°. Tried 2026-12-24 on 30 s: the rate "
-    "limit's slack 2° → 0.5°, 14 episodes; B_l line-like within 0.5 px (was 1), 10; both, 4 "
-    "(and clutter lifetimes up on 4 scenes × seeds 0–3), but each alone breaks test_tracker's "
-    "line rotating through θ = 0 at 57°/s (5.4 / 7.9 px, bound 2) and test_segments' net: "
-    "0.5 px is below the events' own spread across a line (it mostly switches Algorithm 1 "
-    "off), and 0.5° of slack cannot follow the turn. Sampled every 2 ms packet (2026-12-24, "
-    "30 s, 30 episodes): 26 began within 40 ms of B_l turning less line-like (across-line "
-    "residual > 0.5 px, against 28 % of random healthy 40 ms windows), 14 with B_l's own fit "
-    "> 2° off (10 %), 18 with B_l under 15 events (17 %). One suspect was that a B_l shrunk by "
-    "aging re-anchors its fit (no motion) and its regrowth is taken for motion; a reference "
-    "kept until B_l is as full again gave 27 episodes, so the cause is what enters B_l: events "
-    "off the line within the 1 px residual gate, in a hover where the line's own motion smears "
-    "it by far less than that",
+    "(tracked, not stale) is 2–4° off its stroke for a while. 2026-12-24: B_l's fixed 1 px "
+    "residual gate was one cause (events off a hovering line's tight B_l, 0.2 px std, turned "
+    "it); with each line's own gate (2.5 × its usual std) these 30 s hold 12 such episodes of "
+    "8–200 ms (30 of up to 430 ms before; none over 50 ms in the first 8 s). What is left is "
+    "the event frames: in one episode their candidates for the line (pairs and lone edges "
+    "alike) sat 2–3° off the truth; in another, lone-edge candidates one Hough bin off the "
+    "estimate walked the line 3° in 40 ms, each frame's window centred where the last one put "
+    "it. Trusting a frame no more than its bins' quantisation (bin²/12 added to the "
+    "observation floor) cut that walk and raised the clutter lifetimes, but a line turning at "
+    "57°/s then lagged 2.2 px (test_tracker, bound 2), a pattern-held line 6.5 px, and the "
+    "lens bench's lifetime fell to 91 %: not taken",
 )
 def test_hovering_no_healthy_line_stays_off_its_stroke():
     from test_runtime import found_pattern, run
@@ -113,7 +137,7 @@ def test_hovering_no_healthy_line_stays_off_its_stroke():
     _, world, rt, t = found_pattern("sim.seed=0", first_events_s=0.3)
     since: dict[int, float] = {}
     longest = 0.0  # s a healthy line stayed more than 2° off the truth
-    t_end = t + 8.0
+    t_end = t + 30.0
     while t < t_end:
         t = run(rt, 0.01, t)
         out = rt.output

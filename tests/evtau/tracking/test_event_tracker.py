@@ -7,6 +7,7 @@ from conftest import events_on_line
 
 from evtau.events.dtype import make_events
 from evtau.tracking.event_tracker import fit_buffer
+from evtau.tracking.packet import F_RESID2
 from evtau.tracking.params import Algorithm1Config as A1
 from evtau.tracking.params import TrackerConfig
 from evtau.tracking.tracker import LineTracker
@@ -103,6 +104,52 @@ def test_a_fit_after_aging_shrank_the_buffer_re_anchors_instead_of_moving_the_li
     assert out.tracked[0]
     assert abs(out.lines_px[0, 0] - before[0]) < 1e-12  # … the fused line did not follow it
     assert abs(out.lines_px[0, 1] - before[1]) < 1e-12
+
+
+def test_each_line_learns_its_own_scatter_across_it(camera):
+    # the residual gate of B_l is the line's own: its usual variance across the line, learned
+    # while it is tracked, follows how widely its events scatter (a sharp edge, a blurred one)
+    usual, measured = [], []
+    for sigma in (0.3, 0.6):
+        rng = np.random.default_rng(3)
+        tr = LineTracker(EBE, camera, [[math.pi / 2, 0.0]])
+        ev = events_on_line(rng, camera, math.pi / 2, 0.0, 6000, dt=50, sigma=sigma)
+        for k in range(0, len(ev), 200):
+            tr.process(ev[k : k + 200])
+        usual.append(tr._fh[0, F_RESID2])
+        measured.append(np.var(ev["y"] - camera.cy))  # across the horizontal line
+    for u, m in zip(usual, measured, strict=True):
+        assert 0.7 * m < u < 1.3 * m, (usual, measured)
+    assert usual[1] > 1.3 * usual[0]
+
+
+def _band_pull(camera, a1: A1, seed: int) -> float:
+    """How far (px) a tight line is pulled in the 50 ms after a quarter of its events begin to
+    come 1 px off it (its usual scatter then adapts to them, over ten aging_ms)."""
+    rng = np.random.default_rng(seed)
+    cfg = TrackerConfig(gamma_e=1.0, gamma_i=0.0, algorithm1=a1)
+    tr = LineTracker(cfg, camera, [[math.pi / 2, 0.5]])  # the pixel row v = cy + 0.5
+    pull = 0.0
+    for k in range(650):
+        u = rng.uniform(-80, 80, 20)
+        v = np.full(20, 0.5)
+        if k >= 600:  # its usual scatter learned (0.5 s), a band of events on the next row
+            v[rng.random(20) < 0.25] = 1.5
+        t = k * 1000 + 50 * np.arange(20)
+        out = tr.process(make_events(t, np.rint(u + camera.cx), np.rint(v + camera.cy), 1))
+        if k >= 600:
+            pull = max(pull, abs(out.lines_px[0, 1] - 0.5))
+    return pull
+
+
+def test_events_off_a_tight_line_within_the_fixed_gate_do_not_pull_it(camera):
+    # issue 19 item 7: a hovering line's B_l is tight, and events off it but within the fixed
+    # 1 px residual gate turned or shifted it; its own gate (2.5 × its usual std, at least
+    # 0.3 px) refuses a B_l that they widen
+    for seed in range(3):
+        kept = _band_pull(camera, A1(), seed)
+        pulled = _band_pull(camera, A1(fit_residual_factor=100.0), seed)  # the fixed gate only
+        assert kept < 0.3 and pulled > 0.35, (seed, kept, pulled)
 
 
 def test_centroid_is_baseline_weighted_mean_of_pair_lines(rng):
