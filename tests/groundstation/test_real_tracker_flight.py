@@ -85,13 +85,12 @@ def test_done_the_line_hold_keeps_the_vehicle_on_the_goal_where_hold_lets_it_dri
     assert hold["hold_error_max_m"] > 2 * held[0] and hold["hold_error_max_m"] > 0.15, hold
 
 
-def _hover_off_share(seconds: float) -> float:
-    """Hovering at 2.5 m, seed 0: the share of healthy (tracked, not stale) line samples, every
-    10 ms, more than 1.5° off their stroke's true θ."""
+def _hover(seconds: float):
+    """Hovering at 2.5 m, seed 0, every 10 ms: (t, healthy mask (tracked, not stale), each
+    line's θ error against its stroke's truth, deg)."""
     from test_runtime import found_pattern, run
 
     _, world, rt, t = found_pattern("sim.seed=0", first_events_s=0.3)
-    healthy = off = 0
     t_end = t + seconds
     while t < t_end:
         t = run(rt, 0.01, t)
@@ -101,7 +100,13 @@ def _hover_off_share(seconds: float) -> float:
         truth = world.ground_truth()
         true = truth.hough_px[truth.tracked]
         d = np.degrees(np.abs((out.lines_px[:, 0] - true[:, 0] + np.pi / 2) % np.pi - np.pi / 2))
-        h = out.tracked & ~out.stale
+        yield t, out.tracked & ~out.stale, d
+
+
+def _hover_off_share(seconds: float) -> float:
+    """The share of healthy line samples of :func:`_hover` more than 1.5° off their stroke."""
+    healthy = off = 0
+    for _, h, d in _hover(seconds):
         healthy += int(h.sum())
         off += int((h & (d > 1.5)).sum())
     return off / max(healthy, 1)
@@ -132,22 +137,11 @@ def test_hovering_a_line_stays_line_like_by_its_own_scatter():
     "lens bench's lifetime fell to 91 %: not taken",
 )
 def test_hovering_no_healthy_line_stays_off_its_stroke():
-    from test_runtime import found_pattern, run
-
-    _, world, rt, t = found_pattern("sim.seed=0", first_events_s=0.3)
     since: dict[int, float] = {}
     longest = 0.0  # s a healthy line stayed more than 2° off the truth
-    t_end = t + 30.0
-    while t < t_end:
-        t = run(rt, 0.01, t)
-        out = rt.output
-        if out is None:
-            continue
-        truth = world.ground_truth()
-        true = truth.hough_px[truth.tracked]
-        off = np.degrees(np.abs((out.lines_px[:, 0] - true[:, 0] + np.pi / 2) % np.pi - np.pi / 2))
+    for t, healthy, off in _hover(30.0):
         for i in range(len(off)):
-            if out.tracked[i] and not out.stale[i] and off[i] > 2.0:
+            if healthy[i] and off[i] > 2.0:
                 longest = max(longest, t - since.setdefault(i, t))
             else:
                 since.pop(i, None)
