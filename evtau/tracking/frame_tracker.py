@@ -8,6 +8,8 @@ each represented by the centroid of the votes of its 3 × 3 neighbourhood (the p
 the Hough space"). A tracked line is associated with the candidate at minimum Manhattan Hough
 distance |Δθ|·s + |Δρ| among the strong ones (at least half the votes of the window's peak), and a
 candidate serves one line only (the nearer one when two tracked lines claim the same cluster).
+Beyond the paper, the associated candidate is refitted to the pixels of its edges: a peak is
+quantised to its bins.
 """
 
 from __future__ import annotations
@@ -113,6 +115,13 @@ def frame_pixels(fr, t_min, undistort, cx, cy):
 
 
 _MAX_PEAKS = 64
+_FIT_MIN_PIXELS = 8
+"""A refitted edge (:func:`_edge_fit`) needs this many pixels in its band."""
+_FIT_MIN_ALONG2 = 9.0
+"""Their variance along the edge (px², std 3 px) that fixes its angle (less: only ρ is fitted)."""
+_FIT_MAX_ACROSS2 = 0.16
+"""Their largest variance across the fitted edge (px², std 0.4 px; a rasterised edge: 0.29 px):
+more is clutter in the band (a ball's or a strand's edge), and the peak is kept."""
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -142,7 +151,8 @@ def frame_candidates(fr, n_pix, lines, lost, hw_lines, width_known, hp):
     representation of ``lines[l]``.
 
     Per line: the window's votes (:func:`_vote`), its peaks (:func:`_peaks`), the peaks paired
-    into strokes and gated (:func:`_choose`), and the extent of the chosen candidate's pixels
+    into strokes and gated (:func:`_choose`), the chosen candidate refitted to its edges'
+    pixels (:func:`_refine`), and the extent of the chosen candidate's pixels
     along the line (:func:`_extent`).
 
     Strokes: a painted or taped line of some width gives two parallel edges, ON events on one
@@ -192,11 +202,14 @@ def frame_candidates(fr, n_pix, lines, lost, hw_lines, width_known, hp):
         if n_pk < 0:
             cand[l, 2] = NO_STRUCTURE
             continue
-        ambiguous = _choose(l, fr, n_pix, win, hw_lines[l], width_known[l], lost[l], hp, pk, n_pk)
+        ambiguous, m, q = _choose(
+            l, fr, n_pix, win, hw_lines[l], width_known[l], lost[l], hp, pk, n_pk
+        )
         if cand[l, 2] <= 0.0:
             if ambiguous:
                 cand[l, 2] = AMBIGUOUS
             continue
+        _refine(l, fr, n_pix, win, hp, pk, m, q)
         cand[l, 6] = _extent(fr, n_pix, win, cand[l, 0], cand[l, 1], cand[l, 4] + 1.5 * hp.d_rho)
 
 
@@ -355,6 +368,8 @@ def _choose(l, fr, n_pix, win, hw_l, wk, lost_l, hp, pk, n_pk):
     pk_t, pk_r, pk_v = pk.theta, pk.rho, pk.votes
     ambiguous = False
     best_d = 1e300
+    best_m = -1
+    best_q = -1
     for m in range(n_pk):
         partner = _partner(m, fr, n_pix, hp, pk, n_pk)
         kind = CAND_DIRECT
@@ -401,7 +416,102 @@ def _choose(l, fr, n_pix, win, hw_l, wk, lost_l, hp, pk, n_pk):
             cand[l, 3] = dist
             cand[l, 4] = hw
             cand[l, 5] = kind
-    return ambiguous
+            best_m = m
+            best_q = partner
+    return ambiguous, best_m, best_q
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _edge_fit(fr, n_pix, win, th, rh, band, pol):
+    """The line fitted (total least squares) to the frame pixels within ``band`` of (θ, ρ) (on
+    the line's segment, if known; of polarity ``pol`` only, unless 0), in θ's representation:
+    (θ, ρ, ok). Where the pixels do not spread along the line enough to fix its angle, θ stays
+    and only ρ is fitted. Not ok: too few pixels, or scattered across the fit like clutter."""
+    pix_x, pix_y = fr.pix_x, fr.pix_y
+    c = math.cos(th)
+    s = math.sin(th)
+    n = 0
+    sx = sy = sxx = syy = sxy = 0.0
+    for i in range(n_pix):
+        x = pix_x[i]
+        y = pix_y[i]
+        if abs(x * c + y * s - rh) > band or fr.pix_p[i] * pol < 0.0:
+            continue
+        if win.seg_on:
+            a_l = -x * win.s + y * win.c
+            if a_l < win.seg_lo or a_l > win.seg_hi:
+                continue
+        n += 1
+        sx += x
+        sy += y
+        sxx += x * x
+        syy += y * y
+        sxy += x * y
+    if n < _FIT_MIN_PIXELS:
+        return th, rh, False
+    mx = sx / n
+    my = sy / n
+    cxx = sxx / n - mx * mx
+    cyy = syy / n - my * my
+    cxy = sxy / n - mx * my
+    # spread along the line (θ's own direction)
+    along2 = cxx * s * s - 2.0 * cxy * s * c + cyy * c * c
+    if along2 < _FIT_MIN_ALONG2:
+        across2 = cxx * c * c + 2.0 * cxy * s * c + cyy * s * s
+        return th, mx * c + my * s, across2 <= _FIT_MAX_ACROSS2
+    # the normal of the pixels' principal axis, in θ's representation (within π/2 of it)
+    t_fit = 0.5 * math.atan2(2.0 * cxy, cxx - cyy) + 0.5 * math.pi
+    t_fit -= math.pi * math.floor((t_fit - th) / math.pi + 0.5)
+    c = math.cos(t_fit)
+    s = math.sin(t_fit)
+    across2 = cxx * c * c + 2.0 * cxy * s * c + cyy * s * s
+    return t_fit, mx * c + my * s, across2 <= _FIT_MAX_ACROSS2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _edge_refit(fr, n_pix, win, hp, pk, m):
+    """Peak m's edge fitted to its pixels within one ρ bin, twice (the second band follows the
+    first fit: a peak a bin off in θ holds only the middle of its edge in its band), on the
+    pixels of the peak's polarity when it is pure (a crossing ball's or strand's edges are of
+    both). (θ, ρ, ok); not ok (the peak stays) when :func:`_edge_fit` is not, or when the fit
+    moved more than 4 θ bins or one ρ bin from the peak."""
+    th, rh = pk.theta[m], pk.rho[m]
+    pol = 0.0
+    if hp.pol_min <= 1.0:
+        if pk.polarity[m] != pk.polarity[m]:
+            pk.polarity[m] = _peak_polarity(fr.pix_x, fr.pix_y, fr.pix_p, n_pix, th, rh, hp.d_rho)
+        if abs(pk.polarity[m]) >= hp.pol_min:
+            pol = 1.0 if pk.polarity[m] > 0.0 else -1.0
+    t1, r1 = th, rh
+    for _ in range(2):
+        t1, r1, ok = _edge_fit(fr, n_pix, win, t1, r1, hp.d_rho, pol)
+        if not ok or abs(t1 - th) > 4.0 * hp.d_theta or abs(r1 - rh) > hp.d_rho:
+            return th, rh, False
+    return t1, r1, True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _refine(l, fr, n_pix, win, hp, pk, m, q):
+    """Line l's candidate, built from peak m (and its stroke partner q ≥ 0), refitted to the
+    pixels of its edges (:func:`_edge_refit`); where an edge's fit is not taken, the peaks'
+    candidate stays. A Hough peak is quantised to its bins, even at the centroid of its 3 × 3
+    votes: a stroke tilted between the θ bins came out 0.2–0.75° off, and hovering, a lone
+    edge's peak a bin off walked its line, each frame's window centred on the last estimate
+    (issue 19 item 7)."""
+    cand = fr.cand
+    t1, r1, ok1 = _edge_refit(fr, n_pix, win, hp, pk, m)
+    if not ok1:
+        return
+    if q < 0:  # one edge (a thin line, or one edge of the stroke shifted by its half width)
+        cand[l, 0] += t1 - pk.theta[m]
+        cand[l, 1] += r1 - pk.rho[m]
+        return
+    t2, r2, ok2 = _edge_refit(fr, n_pix, win, hp, pk, q)
+    if not ok2:
+        return
+    cand[l, 0] = 0.5 * (t1 + t2)
+    cand[l, 1] = 0.5 * (r1 + r2)
+    cand[l, 4] = 0.5 * abs(r1 - r2)
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -134,7 +134,9 @@ def test_hovering_a_line_stays_line_like_by_its_own_scatter():
     "it. Trusting a frame no more than its bins' quantisation (bin²/12 added to the "
     "observation floor) cut that walk and raised the clutter lifetimes, but a line turning at "
     "57°/s then lagged 2.2 px (test_tracker, bound 2), a pattern-held line 6.5 px, and the "
-    "lens bench's lifetime fell to 91 %: not taken",
+    "lens bench's lifetime fell to 91 %: not taken. Each frame candidate refitted to its "
+    "edges' pixels instead (frame_tracker._refine, 2026-12-24): 15 episodes of 10–94 ms, the "
+    "θ error's rms 0.44° → 0.34°; the 94 ms one (line 2 at 13.3 s) lasted 30 ms before it",
 )
 def test_hovering_no_healthy_line_stays_off_its_stroke():
     since: dict[int, float] = {}
