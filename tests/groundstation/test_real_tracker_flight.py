@@ -136,7 +136,14 @@ def test_hovering_a_line_stays_line_like_by_its_own_scatter():
     "57°/s then lagged 2.2 px (test_tracker, bound 2), a pattern-held line 6.5 px, and the "
     "lens bench's lifetime fell to 91 %: not taken. Each frame candidate refitted to its "
     "edges' pixels instead (frame_tracker._refine, 2026-12-24): 15 episodes of 10–94 ms, the "
-    "θ error's rms 0.44° → 0.34°; the 94 ms one (line 2 at 13.3 s) lasted 30 ms before it",
+    "θ error's rms 0.44° → 0.34°. The 94 ms one (line 2 near 13 s): B_l went undefined for "
+    "10 ms, re-anchored on two edges with its fit 3.9° off the line, and as it refilled each "
+    "step of its fit converging back was applied to the line as motion, up to the rate "
+    "limit's 2° slack (+2.5° in one packet, the events' own line +0.3°); the frames then took "
+    "100 ms to pull it back. Not applying the part of B_l's θ step that moves its fit towards "
+    "the fused line (tried 2026-12-25): 4 episodes, longest 32 ms, rms 0.26°, but the flying "
+    "object's lifetimes over 16 seeds fell 99.3 / 97.0 → 99.1 / 94.4 % (mean / worst): not "
+    "taken",
 )
 def test_hovering_no_healthy_line_stays_off_its_stroke():
     since: dict[int, float] = {}

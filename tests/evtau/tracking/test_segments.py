@@ -135,17 +135,21 @@ def test_segments_are_checked_against_their_lines():
 
 
 def test_under_a_net_the_segments_keep_the_pad_tracked():
-    # the first 1.2 s of the safety-net hover, seed 0: without segments the strands along the
+    # the first 1.2 s of the safety-net hover, seeds 2–4: without segments the strands along the
     # rest of the image width pull all four lines off the pad together (the rigid check cannot
-    # see a common drift), with them the pad stays tracked. (Seed 1 was the case until the frame
-    # candidates were refitted to their edges' pixels: 0.93 and 1.9 % without segments since.)
+    # see a common drift), with them the pad stays tracked. Three seeds, not one: each fix of
+    # the tracker moved which single seed showed it (seed 1 until 2026-12-24, seed 0 after)
     from evtau.tracking.cli import run_sim
 
     def fly(*overrides):
-        r = run_sim("safety_net", "good", 1.2, overrides=("sim.seed=0", *overrides), canny=False)
-        return r["lifetime"]["min"], r["false_tracked"]["max"]
+        runs = [
+            run_sim("safety_net", "good", 1.2, overrides=(f"sim.seed={s}", *overrides), canny=False)
+            for s in (2, 3, 4)
+        ]
+        return [r["lifetime"]["min"] for r in runs], [r["false_tracked"]["max"] for r in runs]
 
     life, false = fly()
-    assert life >= 0.95 and false <= 0.03, (life, false)
-    life, false = fly("tracker.frames.segment_margin_px=0")  # 0.88 and 10.7 % (2026-12-25)
-    assert life < 0.93 and false > 0.05, (life, false)
+    assert min(life) >= 0.95 and max(false) <= 0.03, (life, false)
+    # 0.887 / 0.905 / 0.966 and 11.3 / 8.3 / 2.5 % false (2026-12-25); with them 0.98 / 0.99 / 0.97
+    life, false = fly("tracker.frames.segment_margin_px=0")
+    assert np.mean(life) < 0.93 and np.mean(false) > 0.05, (life, false)
