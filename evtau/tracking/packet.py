@@ -49,11 +49,9 @@ from evtau.tracking.frame_tracker import (
 )
 from evtau.tracking.layout import Param
 from evtau.tracking.records import (
-    Algorithm1,
+    EventLimits,
     FitLimits,
-    Frames,
     HoughParams,
-    Lines,
     RateLimits,
     Scratch,
 )
@@ -393,51 +391,7 @@ def _recache(l, ln, sc):
 
 
 @njit(cache=True, nogil=True)
-def process_packet(
-    t,
-    u,
-    v,
-    pol,
-    labels,
-    undistort,
-    prm,
-    x,
-    P,
-    Qacc,
-    cos_t,
-    sin_t,
-    lost,
-    health,
-    hw,
-    proto_u,
-    proto_v,
-    proto_t,
-    buf_u,
-    buf_v,
-    buf_t,
-    buf_p,
-    head,
-    count,
-    sums,
-    eline,
-    evalid,
-    ring_u,
-    ring_v,
-    ring_t,
-    ring_p,
-    fcount,
-    image,
-    pix_x,
-    pix_y,
-    pix_p,
-    acc,
-    cand,
-    seg,
-    counters,
-    t_prev,
-    tau_us,
-    fhealth,
-):
+def process_packet(t, u, v, pol, labels, undistort, prm, ln, a1, fr, counters, t_prev, tau_us):
     """Process one packet in place; returns the timestamp of the last event (−1 if none).
 
     Events labelled 1 go through Algorithm 1 and the EKF prediction (the loop below, Section
@@ -445,44 +399,128 @@ def process_packet(
     many events (:func:`frame_step`: candidates, association, the EKF update, Section III-B); the
     packet ends with the lines' loss and health bookkeeping (:func:`_check_losses`).
 
-    The arguments are the arrays of records.Lines (x … hw, fhealth), records.Algorithm1
-    (proto_u … evalid) and records.Frames (ring_u … seg), loose: the event step reads them
-    directly, as each field read of a record costs a reference count (numba 0.68, the safety
-    net scene, 2026-12-23: with the event step on records the tracker digested 4.6 M events/s,
-    with it on loose arrays 10.6). The frame step takes the records.
+    The state comes as records: records.Lines ``ln``, records.Algorithm1 ``a1``, records.Frames
+    ``fr``. The frame step and the packet's start and end (:func:`_packet_start`,
+    :func:`_packet_end`) take them whole; the event step, this loop, reads their arrays through
+    locals taken out once per packet. A record's array field costs a reference count (an atomic
+    increment and decrement) each time it is read, and the event step read through records, or
+    moved into a function of its own (inlined or not), ran at 330–560 ns/event where this loop
+    runs at 220–260 (`evtau bench tracker`'s 4-line scene, numba 0.68, 2026-12-25, one run
+    each side by side). Taking the records here instead of the 43 loose arrays it took before
+    cost nothing measurable (255 / 254 / 252 against 257 / 254 / 255 ns/event, three pairs).
 
-    ``hw`` (N,) is each line's stroke half width (px), estimated from the paired edges of the
+    ``ln.hw`` (N,) is each line's stroke half width (px), estimated from the paired edges of the
     event frames (:func:`frame_candidates`); the consistency gate of line l is
     ``consistency_px + hw[l]`` so that Algorithm 1 takes the events of both edges of a stroke
     and its line sits on the stroke's centre, not on one edge. ``t_prev`` is the stream time
-    before the packet (for the health bookkeeping of ``fhealth``), ``tau_us`` the time constant
-    of the support-rate average.
+    before the packet (for the health bookkeeping of ``ln.fhealth``), ``tau_us`` the time
+    constant of the support-rate average.
     """
-    n_lines = x.shape[0]
-    gates = np.empty(n_lines)
-    theta_t = np.empty(n_lines)
-    rho_t = np.empty(n_lines)
+    sc, lim = _packet_start(prm, ln)
+    fit, rate = lim.fit, lim.rate
+    margin, near, spacing, reach = lim.assoc
+    q_th, q_rh, rmin_th, rmin_rh = lim.ekf
+    buffer_size, aging = lim.buffer_size, lim.aging
+    # the event step's arrays, out of their records once per packet (see above)
+    x, P, Qacc, cos_t, sin_t, lost, health, _, fhealth = ln
+    proto_u, proto_v, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums, eline, evalid = a1
+    ring_u, ring_v, ring_t, ring_p, fcount = fr[0], fr[1], fr[2], fr[3], fr[4]
+    gates, theta_t, rho_t, resid2 = sc.gates, sc.theta, sc.rho, sc.resid2
+    has_lens = undistort.shape[0] > 0
+    width = fr.image.shape[1]
+    t_last = -1
+    for i in range(t.shape[0]):
+        lab = labels[i]
+        if lab == 0:
+            continue
+        ti = t[i]
+        t_last = ti
+        xi = np.int64(u[i])
+        yi = np.int64(v[i])
+        if lab != 1:  # the event frame (Section III-B)
+            if frame_due(xi, yi, ti, pol[i], prm, ring_u, ring_v, ring_t, ring_p, fcount, counters):
+                frame_step(ti, prm, ln, a1, fr, sc, counters, undistort)
+            continue
+        # --- Algorithm 1 (Section III-A) ----------------------------------------------------
+        if has_lens:  # the sensor pixel's undistorted position (evtau.geometry.undistort)
+            k = yi * width + xi
+            ui = np.float64(undistort[k, 0])
+            vi = np.float64(undistort[k, 1])
+        else:
+            ui = np.float64(xi)
+            vi = np.float64(yi)
+        counters[C_EVENT] += 1
+        l = consistent_line(ui - fit.cx, vi - fit.cy, cos_t, sin_t, rho_t, gates, margin)
+        if l == NO_LINE:
+            counters[C_NONE] += 1
+            continue
+        if l == SEVERAL_LINES:  # line intersections: discarded
+            counters[C_MULTI] += 1
+            continue
+        res = assign_event(
+            l, ui, vi, ti, pol[i], near, spacing, reach, buffer_size, ti - aging,
+            proto_u, proto_v, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums,
+        )  # fmt: skip
+        if res != ACCEPTED:
+            counters[C_SPUR] += 1
+            continue
+        health[l, H_LAST_T] = ti
+        health[l, H_ACCEPTED] += 1
+        health[l, H_PACKET_ACCEPTED] += 1
+        dth, drh = _centroid_step(l, fit, x[l, 0], sums, eline, evalid, health, resid2[l])
+        if lost[l]:
+            # a lost line holds its last estimate until an event frame re-acquires it there
+            # (the events that made it lost must not carry it away)
+            continue
+        dth, drh, ok = _rate_limit(l, ti, dth, drh, rate, x, fhealth)
+        if not ok:
+            _declare_lost(l, LOST_MOTION, x, P, lost, health, fhealth, rmin_th, rmin_rh)
+            fhealth[l, F_BUD_TH] = x[l, 0]
+            fhealth[l, F_BUD_RH] = x[l, 1]
+            _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
+            continue
+        # --- ekfPrediction(l) (Section III-C; ekf.ekf_predict, inlined on the hot path) -----
+        x[l, 0] += dth
+        x[l, 1] += drh
+        P[l, 0, 0] += q_th
+        P[l, 1, 1] += q_rh
+        Qacc[l, 0] += q_th
+        Qacc[l, 1] += q_rh
+        rho_t[l] = x[l, 1]
+        if abs(x[l, 0] - theta_t[l]) > _RECACHE:
+            _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
+        counters[C_PRED] += 1
+    if t_last >= 0:
+        _packet_end(t_last, t_prev, tau_us, prm, ln, a1, sc)
+    return t_last
+
+
+# ------------------------------------------------------------------ the event step (III-A, III-C)
+
+
+@njit(cache=True, nogil=True)
+def _packet_start(prm, ln):
+    """The packet's scratch (records.Scratch: each line's consistency gate, cached θ and ρ, B_l's
+    residual gate) and the event step's limits (records.EventLimits), read once per packet."""
+    n_lines = ln.x.shape[0]
     # per line: stroke width knowledge (WIDTH_*), a lost line placed by its pattern this frame
-    sc = Scratch(gates, theta_t, rho_t, np.empty(n_lines, np.int64), np.zeros(n_lines, np.int8))
-    resid2 = np.empty(n_lines)  # per line: B_l's residual gate (px²), its own scatter's
+    sc = Scratch(
+        np.empty(n_lines),
+        np.empty(n_lines),
+        np.empty(n_lines),
+        np.empty(n_lines, np.int64),
+        np.zeros(n_lines, np.int8),
+        np.empty(n_lines),
+    )
     for l in range(n_lines):
-        gates[l] = prm[Param.GATE] + hw[l]
-        _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
-        health[l, H_PACKET_ACCEPTED] = 0
-        resid2[l] = _residual_gate(l, prm, fhealth)
-    cx = prm[Param.CX]
-    cy = prm[Param.CY]
-    margin = prm[Param.MARGIN]
-    near = prm[Param.NEAR]
-    spacing = prm[Param.SPACING]
-    reach = prm[Param.REACH]
-    buffer_size = int(prm[Param.BUFSIZE])
+        sc.gates[l] = prm[Param.GATE] + ln.hw[l]
+        _recache(l, ln, sc)
+        ln.health[l, H_PACKET_ACCEPTED] = 0
+        sc.resid2[l] = _residual_gate(l, prm, ln.fhealth)
     aging = int(prm[Param.AGING])
-    q_th = prm[Param.QTH]
-    q_rh = prm[Param.QRH]
     fit = FitLimits(
-        cx,
-        cy,
+        prm[Param.CX],
+        prm[Param.CY],
         prm[Param.SPREAD2],
         int(prm[Param.MINFIT]),
         prm[Param.MAXRESID] * prm[Param.MAXRESID],
@@ -498,132 +536,35 @@ def process_packet(
         prm[Param.EXCESS],
         aging,
     )
-    t_last = -1
-    has_lens = undistort.shape[0] > 0
-    width = image.shape[1]
-    for i in range(t.shape[0]):
-        lab = labels[i]
-        if lab == 0:
-            continue
-        ti = t[i]
-        t_last = ti
-        xi = np.int64(u[i])
-        yi = np.int64(v[i])
-        if lab != 1:
-            if frame_due(xi, yi, ti, pol[i], prm, ring_u, ring_v, ring_t, ring_p, fcount, counters):
-                # the records are made here, not once per packet: each costs a reference count
-                # per array (in numba, per field read too), and most packets make no frame
-                ln = Lines(x, P, Qacc, cos_t, sin_t, lost, health, hw, fhealth)
-                a1 = Algorithm1(
-                    proto_u,
-                    proto_v,
-                    proto_t,
-                    buf_u,
-                    buf_v,
-                    buf_t,
-                    buf_p,
-                    head,
-                    count,
-                    sums,
-                    eline,
-                    evalid,
-                )
-                fr = Frames(
-                    ring_u,
-                    ring_v,
-                    ring_t,
-                    ring_p,
-                    fcount,
-                    image,
-                    pix_x,
-                    pix_y,
-                    pix_p,
-                    acc,
-                    cand,
-                    seg,
-                )
-                frame_step(ti, prm, ln, a1, fr, sc, counters, undistort)
-            continue
-        # --- Algorithm 1 -------------------------------------------------------------------
-        if has_lens:  # the sensor pixel's undistorted position (evtau.geometry.undistort)
-            k = yi * width + xi
-            ui = np.float64(undistort[k, 0])
-            vi = np.float64(undistort[k, 1])
-        else:
-            ui = np.float64(xi)
-            vi = np.float64(yi)
-        counters[C_EVENT] += 1
-        l = consistent_line(ui - cx, vi - cy, cos_t, sin_t, rho_t, gates, margin)
-        if l == NO_LINE:
-            counters[C_NONE] += 1
-            continue
-        if l == SEVERAL_LINES:  # line intersections: discarded
-            counters[C_MULTI] += 1
-            continue
-        res = assign_event(
-            l,
-            ui,
-            vi,
-            ti,
-            pol[i],
-            near,
-            spacing,
-            reach,
-            buffer_size,
-            ti - aging,
-            proto_u,
-            proto_v,
-            proto_t,
-            buf_u,
-            buf_v,
-            buf_t,
-            buf_p,
-            head,
-            count,
-            sums,
-        )
-        if res != ACCEPTED:
-            counters[C_SPUR] += 1
-            continue
-        health[l, H_LAST_T] = ti
-        health[l, H_ACCEPTED] += 1
-        health[l, H_PACKET_ACCEPTED] += 1
-        dth, drh = _centroid_step(l, fit, x[l, 0], sums, eline, evalid, health, resid2[l])
-        if lost[l]:
-            # a lost line holds its last estimate until an event frame re-acquires it there
-            # (the events that made it lost must not carry it away)
-            continue
-        dth, drh, ok = _rate_limit(l, ti, dth, drh, rate, x, fhealth)
-        if not ok:
-            _declare_lost(
-                l, LOST_MOTION, x, P, lost, health, fhealth, prm[Param.RMINTH], prm[Param.RMINRH]
-            )
-            fhealth[l, F_BUD_TH] = x[l, 0]
-            fhealth[l, F_BUD_RH] = x[l, 1]
-            _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
-            continue
-        # ekfPrediction(l) (ekf.ekf_predict, inlined on the hot path)
-        x[l, 0] += dth
-        x[l, 1] += drh
-        P[l, 0, 0] += q_th
-        P[l, 1, 1] += q_rh
-        Qacc[l, 0] += q_th
-        Qacc[l, 1] += q_rh
-        rho_t[l] = x[l, 1]
-        if abs(x[l, 0] - theta_t[l]) > _RECACHE:
-            _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
-        counters[C_PRED] += 1
-    if t_last >= 0:
-        # the end of the packet
-        _age_lines(t_last - aging, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums, evalid)
-        dt_s = float(max(t_last - t_prev, 0))
-        _check_losses(dt_s, prm, x, P, lost, health, fhealth, theta_t, cos_t, sin_t, rho_t)
-        _line_health(t_last, t_prev, tau_us, lost, health, fhealth)
-        _line_scatter(dt_s, prm, lost, sums, fhealth)
-    return t_last
+    assoc = (prm[Param.MARGIN], prm[Param.NEAR], prm[Param.SPACING], prm[Param.REACH])
+    ekf = (prm[Param.QTH], prm[Param.QRH], prm[Param.RMINTH], prm[Param.RMINRH])
+    return sc, EventLimits(fit, rate, assoc, int(prm[Param.BUFSIZE]), aging, ekf)
 
 
-# ------------------------------------------------------------------ the event step (III-A, III-C)
+@njit(cache=True, nogil=True)
+def _packet_end(t_last, t_prev, tau_us, prm, ln, a1, sc):
+    """The end of a packet: B_l aged to its last event, the losses (Section III-D's checks), the
+    support rates and B_l's usual scatter."""
+    aging = int(prm[Param.AGING])
+    x, P, _, cos_t, sin_t, lost, health, _, fhealth = ln
+    _age_lines(
+        t_last - aging,
+        a1.proto_t,
+        a1.buf_u,
+        a1.buf_v,
+        a1.buf_t,
+        a1.buf_p,
+        a1.head,
+        a1.count,
+        a1.sums,
+        a1.evalid,
+    )
+    dt_s = float(max(t_last - t_prev, 0))
+    _check_losses(dt_s, prm, x, P, lost, health, fhealth, sc.theta, cos_t, sin_t, sc.rho)
+    _line_health(t_last, t_prev, tau_us, lost, health, fhealth)
+    _line_scatter(dt_s, prm, lost, a1.sums, fhealth)
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _centroid_step(l, fit, theta_ref, sums, eline, evalid, health, resid2):
     """The motion (dθ, dρ) of B_l's Hough centroid since its last fit (0 when it re-anchored);

@@ -3,8 +3,9 @@
 Each record groups the arrays of one concern, so that a kernel takes a few records instead of
 dozens of loose arrays. They are plain ``collections.namedtuple`` s, which numba types and reads
 by field name. Reading an array field costs a reference count (an atomic increment and
-decrement), so the per-event step (packet.process_packet's loop) reads its arrays loose, and
-the per-frame and per-packet steps take records. The arrays are owned and allocated by
+decrement) at each read, so the per-event step (packet.process_packet's loop) reads its arrays
+through locals taken out of the records once per packet, and the per-frame and per-packet steps
+take the records. The arrays are owned and allocated by
 :class:`~evtau.tracking.tracker.LineTracker`, :class:`~evtau.tracking.event_tracker.EventTrackerState`
 and :class:`~evtau.tracking.frame_tracker.FrameTrackerState`, and updated in place.
 """
@@ -15,6 +16,7 @@ from collections import namedtuple
 
 __all__ = [
     "Algorithm1",
+    "EventLimits",
     "FitLimits",
     "Frames",
     "HoughParams",
@@ -42,9 +44,10 @@ Frames = namedtuple(
 """The event-frame ring, its counters, the frame's scratch image and pixels, the Hough window,
 the per-line candidates and voting segments (frame_tracker.py)."""
 
-Scratch = namedtuple("Scratch", "gates theta rho wknown riding")
+Scratch = namedtuple("Scratch", "gates theta rho wknown riding resid2")
 """Per packet, per line: the consistency gate (px), the θ and ρ its cos/sin were taken at, the
-stroke width knowledge (WIDTH_*) and whether a lost line rides with its pattern."""
+stroke width knowledge (WIDTH_*), whether a lost line rides with its pattern and B_l's residual
+gate (px², the line's own scatter's)."""
 
 FitLimits = namedtuple("FitLimits", "cx cy min_spread2 min_fit max_resid2 max_step max_step_rh")
 """The event step's limits on B_l's Hough centroid (packet._centroid_step), read from the
@@ -53,6 +56,11 @@ does."""
 
 RateLimits = namedtuple("RateLimits", "rate_th rate_rh slack_th slack_rh scale excess_max aging")
 """The event step's rate limit on the fused line (packet._rate_limit), once per packet."""
+
+EventLimits = namedtuple("EventLimits", "fit rate assoc buffer_size aging ekf")
+"""All the event step reads of the parameters (packet._event_step), once per packet: FitLimits,
+RateLimits, Algorithm 1's association (margin, near, spacing, reach; px), |B_l|, the aging (µs)
+and the EKF's (q_θ, q_ρ, r_min θ, r_min ρ)."""
 
 HoughParams = namedtuple(
     "HoughParams",

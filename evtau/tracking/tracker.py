@@ -68,6 +68,7 @@ from evtau.tracking.packet import (
     process_packet,
 )
 from evtau.tracking.params import EkfConfig, TrackerConfig
+from evtau.tracking.records import Lines
 from evtau.tracking.split import EventSplitter
 
 __all__ = ["LineTracker", "TrackerOutput", "check_events"]
@@ -355,20 +356,22 @@ class LineTracker:
             labels,
             self._undistort,
             self._prm,
-            self._x,
-            self._P,
-            self._Qacc,
-            self._cos,
-            self._sin,
-            self._lost,
-            self._hl,
-            self._hw,
-            *ev.record(),
-            *fr.record(),
+            Lines(
+                self._x,
+                self._P,
+                self._Qacc,
+                self._cos,
+                self._sin,
+                self._lost,
+                self._hl,
+                self._hw,
+                self._fh,
+            ),
+            ev.record(),
+            fr.record(),
             self._counters,
             t_prev,
             self._tau_us,
-            self._fh,
         )
         if t_last >= 0:
             self._t_us = int(t_last)
