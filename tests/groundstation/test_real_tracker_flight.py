@@ -143,7 +143,9 @@ def test_hovering_a_line_stays_line_like_by_its_own_scatter():
     "100 ms to pull it back. Not applying the part of B_l's θ step that moves its fit towards "
     "the fused line (tried 2026-12-25): 4 episodes, longest 32 ms, rms 0.26°, but the flying "
     "object's lifetimes over 16 seeds fell 99.3 / 97.0 → 99.1 / 94.4 % (mean / worst): not "
-    "taken",
+    "taken. The same only while B_l is not full (refilling): 9 episodes, longest 60 ms, rms "
+    "0.30°; flying object 99.4 / 98.3 %, office 99.0 / 95.4 (was 99.1 / 96.7), net 99.3 / 98.0 "
+    "(was 99.4 / 98.7): not taken either",
 )
 def test_hovering_no_healthy_line_stays_off_its_stroke():
     since: dict[int, float] = {}
