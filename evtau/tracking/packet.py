@@ -394,10 +394,11 @@ def _recache(l, ln, sc):
 def process_packet(t, u, v, pol, labels, undistort, prm, ln, a1, fr, counters, t_prev, tau_us):
     """Process one packet in place; returns the timestamp of the last event (−1 if none).
 
-    Events labelled 1 go through Algorithm 1 and the EKF prediction (the loop below, Section
-    III-A and III-C), those labelled 2 into the event-frame ring, which makes a frame every so
-    many events (:func:`frame_step`: candidates, association, the EKF update, Section III-B); the
-    packet ends with the lines' loss and health bookkeeping (:func:`_check_losses`).
+    Events labelled 1 go through Algorithm 1 and the EKF prediction (the loop below: Section
+    III-A, and the EKF of Section III's opening), those labelled 2 into the event-frame ring,
+    which makes a frame every so many events (:func:`frame_step`: candidates, association, the
+    EKF update, Section III-B); the packet ends with the lines' loss and health bookkeeping
+    (:func:`_packet_end`).
 
     The state comes as records: records.Lines ``ln``, records.Algorithm1 ``a1``, records.Frames
     ``fr``. The frame step and the packet's start and end (:func:`_packet_start`,
@@ -422,9 +423,13 @@ def process_packet(t, u, v, pol, labels, undistort, prm, ln, a1, fr, counters, t
     q_th, q_rh, rmin_th, rmin_rh = lim.ekf
     buffer_size, aging = lim.buffer_size, lim.aging
     # the event step's arrays, out of their records once per packet (see above)
-    x, P, Qacc, cos_t, sin_t, lost, health, _, fhealth = ln
-    proto_u, proto_v, proto_t, buf_u, buf_v, buf_t, buf_p, head, count, sums, eline, evalid = a1
-    ring_u, ring_v, ring_t, ring_p, fcount = fr[0], fr[1], fr[2], fr[3], fr[4]
+    x, P, Qacc, cos_t, sin_t = ln.x, ln.P, ln.Qacc, ln.cos, ln.sin
+    lost, health, fhealth = ln.lost, ln.health, ln.fhealth
+    proto_u, proto_v, proto_t = a1.proto_u, a1.proto_v, a1.proto_t
+    buf_u, buf_v, buf_t, buf_p = a1.buf_u, a1.buf_v, a1.buf_t, a1.buf_p
+    head, count = a1.head, a1.count
+    sums, eline, evalid = a1.sums, a1.eline, a1.evalid
+    ring_u, ring_v, ring_t, ring_p, fcount = fr.ring_u, fr.ring_v, fr.ring_t, fr.ring_p, fr.fcount
     gates, theta_t, rho_t, resid2 = sc.gates, sc.theta, sc.rho, sc.resid2
     has_lens = undistort.shape[0] > 0
     width = fr.image.shape[1]
@@ -479,7 +484,7 @@ def process_packet(t, u, v, pol, labels, undistort, prm, ln, a1, fr, counters, t
             fhealth[l, F_BUD_RH] = x[l, 1]
             _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
             continue
-        # --- ekfPrediction(l) (Section III-C; ekf.ekf_predict, inlined on the hot path) -----
+        # --- ekfPrediction(l) (Section III, the EKF; ekf.ekf_predict, inlined) ---------------
         x[l, 0] += dth
         x[l, 1] += drh
         P[l, 0, 0] += q_th
@@ -495,7 +500,7 @@ def process_packet(t, u, v, pol, labels, undistort, prm, ln, a1, fr, counters, t
     return t_last
 
 
-# ------------------------------------------------------------------ the event step (III-A, III-C)
+# ------------------------------------------------------------ the event step (III-A, the EKF)
 
 
 @njit(cache=True, nogil=True)
@@ -543,10 +548,18 @@ def _packet_start(prm, ln):
 
 @njit(cache=True, nogil=True)
 def _packet_end(t_last, t_prev, tau_us, prm, ln, a1, sc):
-    """The end of a packet: B_l aged to its last event, the losses (Section III-D's checks), the
-    support rates and B_l's usual scatter."""
+    """The end of a packet: B_l aged to its last event (Section III-A), the losses (ours: the
+    paper does not say when a line is lost), the support rates and B_l's usual scatter."""
     aging = int(prm[Param.AGING])
-    x, P, _, cos_t, sin_t, lost, health, _, fhealth = ln
+    x, P, cos_t, sin_t, lost, health, fhealth = (
+        ln.x,
+        ln.P,
+        ln.cos,
+        ln.sin,
+        ln.lost,
+        ln.health,
+        ln.fhealth,
+    )
     _age_lines(
         t_last - aging,
         a1.proto_t,
@@ -700,7 +713,7 @@ def _line_scatter(dt_us, prm, lost, sums, fhealth):
         fhealth[l, F_RESID2] = u + a * (lam2 - u)
 
 
-# ------------------------------------------------------------------ the frame step (III-B, III-C)
+# ------------------------------------------------------------ the frame step (III-B, the EKF)
 @njit(cache=True, nogil=True, inline="always")
 def frame_due(xi, yi, ti, p, prm, ring_u, ring_v, ring_t, ring_p, fc, counters):
     """One event into the event-frame ring (records.Frames' ring_* and fcount); True when a
@@ -735,7 +748,7 @@ def frame_due(xi, yi, ti, p, prm, ring_u, ring_v, ring_t, ring_p, fc, counters):
 def frame_step(ti, prm, ln, a1, fr, sc, counters, undistort):
     """One event frame (Section III-B): Hough line candidates near each line in the frame of the
     ring's events, each associated with its line or refused, and the EKF update of the line from
-    its candidate (Section III-C) — or the re-acquisition of a lost line."""
+    its candidate (Section III-B, the EKF update) — or the re-acquisition of a lost line."""
     _frame_prepare(prm, ln, a1, fr, sc)
     n_pix = frame_pixels(fr, ti - prm[Param.FMAXAGE], undistort, prm[Param.CX], prm[Param.CY])
     hough = HoughParams(
@@ -914,7 +927,7 @@ def _missed(l, prm, ln, a1, sc):
 @njit(cache=True, nogil=True, inline="always")
 def _observe(l, ti, prm, ln, a1, fr, sc, counters):
     """Line l's associated candidate: the stroke's width and extent, then the EKF update
-    (Section III-C, ekf.ekf_update) or, for a lost line, its re-acquisition there."""
+    (Section III-B, ekf.ekf_update) or, for a lost line, its re-acquisition there."""
     cand, x, hw, health, fhealth = fr.cand, ln.x, ln.hw, ln.health, ln.fhealth
     health[l, H_MISSES] = 0
     if cand[l, 5] == CAND_DIRECT:
