@@ -550,18 +550,9 @@ def _packet_start(prm, ln):
 def _packet_end(t_last, t_prev, tau_us, prm, ln, a1, sc):
     """The end of a packet: B_l aged to its last event (Section III-A), the losses (ours: the
     paper does not say when a line is lost), the support rates and B_l's usual scatter."""
-    aging = int(prm[Param.AGING])
-    x, P, cos_t, sin_t, lost, health, fhealth = (
-        ln.x,
-        ln.P,
-        ln.cos,
-        ln.sin,
-        ln.lost,
-        ln.health,
-        ln.fhealth,
-    )
+    lost, health, fhealth = ln.lost, ln.health, ln.fhealth
     _age_lines(
-        t_last - aging,
+        t_last - int(prm[Param.AGING]),
         a1.proto_t,
         a1.buf_u,
         a1.buf_v,
@@ -573,7 +564,7 @@ def _packet_end(t_last, t_prev, tau_us, prm, ln, a1, sc):
         a1.evalid,
     )
     dt_s = float(max(t_last - t_prev, 0))
-    _check_losses(dt_s, prm, x, P, lost, health, fhealth, sc.theta, cos_t, sin_t, sc.rho)
+    _check_losses(dt_s, prm, ln.x, ln.P, lost, health, fhealth, sc.theta, ln.cos, ln.sin, sc.rho)
     _line_health(t_last, t_prev, tau_us, lost, health, fhealth)
     _line_scatter(dt_s, prm, lost, a1.sums, fhealth)
 

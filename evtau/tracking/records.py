@@ -58,9 +58,9 @@ RateLimits = namedtuple("RateLimits", "rate_th rate_rh slack_th slack_rh scale e
 """The event step's rate limit on the fused line (packet._rate_limit), once per packet."""
 
 EventLimits = namedtuple("EventLimits", "fit rate assoc buffer_size aging ekf")
-"""All the event step reads of the parameters (packet._event_step), once per packet: FitLimits,
-RateLimits, Algorithm 1's association (margin, near, spacing, reach; px), |B_l|, the aging (µs)
-and the EKF's (q_θ, q_ρ, r_min θ, r_min ρ)."""
+"""All the event step (packet.process_packet's loop) reads of the parameters, once per packet:
+FitLimits, RateLimits, Algorithm 1's association (margin, near, spacing, reach; px), |B_l|, the
+aging (µs) and the EKF's (q_θ, q_ρ, r_min θ, r_min ρ)."""
 
 HoughParams = namedtuple(
     "HoughParams",

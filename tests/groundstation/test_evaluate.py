@@ -89,13 +89,13 @@ def test_quick_evaluation_figures_are_the_pipelines(quick):
         row = r["fig6"]["rows"][Tg]
         assert row["runs"] == 1 and row["pose_error_tg_m"] < 0.10
     assert r["fig7"]["flights"]["dark"]["state"] == "done"
-    # README: 0.34 / 0.56 px against the truth; Canny 3.35 / 3.27 px, the strokes' half width
+    # README: 0.32 / 0.53 px against the truth; Canny 3.35 / 3.27 px, the strokes' half width
     # (3.3 px over the descent), not the centre line
     for light, bound in (("good", 0.5), ("dark", 0.75)):
         assert r["tracking"][light]["tracking_error_px"] < bound
         assert 2.8 < r["tracking"][light]["canny_error_px"] < 3.8
         assert r["tracking"][light]["canny_line_error_px"] < 1.0
-    for t in r["table1"].values():  # README: worst seed of 16 at 92.2 %; this is seed 0
+    for t in r["table1"].values():  # README: worst seed of 16 at 96.7 %; this is seed 0
         assert 0.9 < t["lifetime_worst"] <= 1.0
     t2 = r["table2"]
     assert t2["ratio_vs_method2"] > 1.0
