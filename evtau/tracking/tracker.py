@@ -118,11 +118,8 @@ class TrackerOutput:
     n_reacquired: int
 
 
-def check_events(events: np.ndarray, camera: Camera, t_min: int | None = None) -> None:
-    """Raise ValueError/TypeError if ``events`` is not a valid, time-ordered packet for ``camera``.
-
-    ``t_min``: the previous packet's last timestamp (time must not run backwards across packets).
-    """
+def check_events_type(events: np.ndarray) -> None:
+    """Raise TypeError/ValueError if ``events`` is not a 1-d numpy array of EVENT_DTYPE."""
     if not isinstance(events, np.ndarray) or (
         events.dtype is not EVENT_DTYPE and events.dtype != EVENT_DTYPE
     ):
@@ -130,9 +127,34 @@ def check_events(events: np.ndarray, camera: Camera, t_min: int | None = None) -
         raise TypeError(f"events: expected a numpy array of EVENT_DTYPE {EVENT_DTYPE}, got {got}")
     if events.ndim != 1:
         raise ValueError(f"events: expected shape (N,), got {events.shape}")
+
+
+def check_events(events: np.ndarray, camera: Camera, t_min: int | None = None) -> None:
+    """Raise ValueError/TypeError if ``events`` is not a valid, time-ordered packet for ``camera``.
+
+    ``t_min``: the previous packet's last timestamp (time must not run backwards across packets).
+    """
+    check_events_type(events)
     if len(events) == 0:
         return
-    t, x, y = events["t"], events["x"], events["y"]
+    _check_columns(events_columns(events)[:3], camera, t_min)
+
+
+def events_columns(events: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The packet's t, x, y, p as C-contiguous writable arrays: the one layout the kernels are
+    compiled for. numba compiles a function again for each new layout and for read-only arrays:
+    a one-event packet read from a read-only buffer (np.frombuffer, the simulated camera's chunks)
+    is a contiguous read-only view that would compile the whole tracker mid-flight (a 14 s stall
+    of the loop on PX4 SITL, 2026-12-25; about a minute on a fresh install)."""
+    out = []
+    for name in ("t", "x", "y", "p"):
+        a = np.ascontiguousarray(events[name])
+        out.append(a if a.flags.writeable else a.copy())
+    return tuple(out)
+
+
+def _check_columns(columns, camera: Camera, t_min: int | None) -> None:
+    t, x, y = columns
     code, i = check_packet(
         t, x, y, -(2**62) if t_min is None else t_min, camera.width, camera.height
     )
@@ -335,13 +357,16 @@ class LineTracker:
         then ignored by the event frame but are not otherwise rejected).
         """
         if check:
-            check_events(events, self.camera, self._t_us if self._t_us >= 0 else None)
+            check_events_type(events)
         n = len(events)
-        self._counters[:] = 0
         if n == 0:
+            self._counters[:] = 0
             return self._output()
-        # contiguous columns: one compiled specialisation, streaming memory access
-        t = np.ascontiguousarray(events["t"])
+        # contiguous writable columns: one compiled specialisation, streaming memory access
+        t, x, y, p = events_columns(events)
+        if check:
+            _check_columns((t, x, y), self.camera, self._t_us if self._t_us >= 0 else None)
+        self._counters[:] = 0
         if self._t_start < 0:
             self._t_start = int(t[0])
             self._hl[self._hl[:, H_LAST_T] < 0, H_LAST_T] = int(t[0])
@@ -350,9 +375,9 @@ class LineTracker:
         ev, fr = self._ev, self._fr
         t_last = process_packet(
             t,
-            np.ascontiguousarray(events["x"]),
-            np.ascontiguousarray(events["y"]),
-            np.ascontiguousarray(events["p"]),
+            x,
+            y,
+            p,
             labels,
             self._undistort,
             self._prm,

@@ -122,6 +122,25 @@ def test_malformed_input_is_refused_with_a_clear_error(camera):
             tr.reset(bad)
 
 
+def test_read_only_and_strided_packets_use_the_one_compiled_kernel(camera):
+    """Packets from a read-only buffer (np.frombuffer: the simulated camera's chunks, a file)
+    and single events are tracked by the kernel compiled for the usual packet, not a new
+    specialisation: numba compiles again for each new array layout or a read-only array, and a
+    one-event read-only packet compiled the whole tracker mid-flight (a 14 s stall on PX4 SITL)."""
+    from evtau.tracking.packet import check_packet, process_packet
+
+    tr = LineTracker(TrackerConfig(), camera, [[0.5, 10.0]])
+    tr.process(make_events([100, 200], [1, 2], [1, 2], 1))  # the usual packet: compiled
+    kernels = (process_packet, check_packet)
+    before = [len(k.signatures) for k in kernels]
+    raw = make_events([300, 400, 500], [3, 4, 5], [3, 4, 5], 1).tobytes()
+    ev = np.frombuffer(raw, dtype=make_events([], [], [], []).dtype)
+    assert not ev.flags.writeable
+    for packet in (ev[:1], ev[1:2], ev[2:]):  # one-event views: contiguous and read-only
+        assert tr.process(packet).t_us == int(packet["t"][-1])
+    assert [len(k.signatures) for k in kernels] == before
+
+
 def test_reset_and_outputs_are_canonical(camera):
     tr = LineTracker(TrackerConfig(), camera, [[math.pi + 0.2, 5.0]])
     assert np.allclose(tr.lines_px, [[0.2, -5.0]])
