@@ -215,6 +215,15 @@ class GuidanceConfig(Section):
         gt=0.0,
         le=20.0,
     )
+    tilt_bias_step_deg: float = param(
+        1.0,
+        "Once the tilt bias has been measured for tilt_bias_tau_s, one sample pulls it by at most "
+        "its gain × this (a Huber mean): four lines fix the plane exactly, and one line 2–3° off "
+        "its stroke gives samples 5–11° off (PX4 SITL); 0: unlimited",
+        unit="deg",
+        ge=0.0,
+        le=20.0,
+    )
     max_condition: float = param(
         200.0, "Largest condition number of J accepted before launch", gt=1.0
     )

@@ -200,7 +200,9 @@ class Runtime:
             vertical_max_m_s=self.guidance.velocity_bias_vertical_max_m_s,
         )
         self.tilt_bias = TiltBias(
-            self.guidance.tilt_bias_tau_s, math.radians(self.guidance.tilt_bias_limit_deg)
+            self.guidance.tilt_bias_tau_s,
+            math.radians(self.guidance.tilt_bias_limit_deg),
+            step_rad=math.radians(self.guidance.tilt_bias_step_deg),
         )
         """The attitude estimate's roll/pitch bias seen in the lines (evtau/guidance/tilt.py):
         :meth:`vehicle_state` takes it out; a reference that is not a level pattern resets it."""
@@ -637,7 +639,11 @@ class Runtime:
             return
         tb.tau_s = self.guidance.tilt_bias_tau_s
         tb.limit_rad = math.radians(self.guidance.tilt_bias_limit_deg)
-        seen = np.asarray(out.tracked, dtype=bool)
+        tb.step_rad = math.radians(self.guidance.tilt_bias_step_deg)
+        # tracked and fed within one sample period: a line that left the image keeps its last
+        # estimate, tracked, until it is lost (300 ms), and would tilt the plane it reads (on PX4
+        # SITL one frozen 25 px off its stroke held the samples 2–9° off)
+        seen = np.asarray(out.tracked, dtype=bool) & (out.age_us <= tb.period_s * 1e6)
         if np.count_nonzero(seen) < 4:
             return
         tb.update(

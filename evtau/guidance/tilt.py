@@ -19,6 +19,12 @@ where the ground is:
   drifts over seconds, a single frame's lines are noisy (0.2° at 1 m, 0.5° at 2.5 m for the
   pad's 1 m square with 0.3 px / 0.15° line noise). Samples taken while the vehicle turns
   quickly are skipped: its attitude and the lines are not sampled at the same instant.
+- Four lines fix H exactly, so one wrong line is not seen in its sample: on PX4 SITL a healthy,
+  fresh line 2–3.4° off its stroke for 100 ms gave samples 5–11° off the truth (2026-12-25, 22
+  flights: the samples' error p50 0.35°, p90 1.2°; from the true lines 0.02° / 0.07°, so the
+  lines, not the timing). Once the bias has been measured for ``tau_s``, a sample moves it by at
+  most its gain × ``step_rad`` (a Huber mean): such an episode shifts it by a tenth of a degree,
+  not by 1–2°.
 
 This is not in the paper, which trusts the IMU's attitude. Rotation about the ground's normal
 (yaw) is not observable this way and is left alone: the θ gaps servo it.
@@ -120,8 +126,9 @@ class TiltBias:
     """The estimate's roll and pitch bias (2,) rad, seen in the lines: low-passed with
     ``tau_s``, one sample per ``period_s`` at most, never larger than ``limit_rad``. A sample
     further than ``limit_rad`` from the bias so far, from lines that barely fix the plane, or
-    taken while the body turns faster than ``max_rate_rad_s`` is skipped. The corrected
-    attitude is (roll, pitch) + :attr:`value`."""
+    taken while the body turns faster than ``max_rate_rad_s`` is skipped; once measured for
+    ``tau_s``, a sample's pull on the bias is limited to ``step_rad`` (0: unlimited). The
+    corrected attitude is (roll, pitch) + :attr:`value`."""
 
     def __init__(
         self,
@@ -130,8 +137,10 @@ class TiltBias:
         max_rate_rad_s: float = math.radians(15.0),
         period_s: float = 0.02,
         min_conditioning: float = 1e-3,
+        step_rad: float = math.radians(1.0),
     ) -> None:
         self.tau_s = float(tau_s)
+        self.step_rad = float(step_rad)
         self.limit_rad = float(limit_rad)
         self.max_rate_rad_s = float(max_rate_rad_s)
         self.period_s = float(period_s)
@@ -187,7 +196,11 @@ class TiltBias:
         self.measured_s += min(dt, MEASURE_GAP_S)
         # the mean of the first samples, then a low-pass: no slow climb from zero
         a = max(1.0 / self.samples, 1.0 - math.exp(-dt / self.tau_s))
-        value = self.value + a * (sample - self.value)
+        pull = sample - self.value
+        size = float(np.hypot(*pull))
+        if self.step_rad > 0.0 and self.measured_s >= self.tau_s and size > self.step_rad:
+            pull *= self.step_rad / size  # measured: one wrong line's samples barely move it
+        value = self.value + a * pull
         size = float(np.hypot(*value))
         self.value = value if size <= self.limit_rad else value * (self.limit_rad / size)
         return self.value

@@ -120,3 +120,34 @@ def test_a_pattern_that_is_not_level_gives_no_plane_coordinates_and_bad_shapes_a
         level_plane_coordinates(PAD[:, 0])
     with pytest.raises(ValueError, match=r"segments_xy \(N, 2, 2\), got \(4, 2\) and \(3, 2, 2\)"):
         ground_normal_from_lines(np.zeros((4, 2)), xy[:3])
+
+
+def test_once_measured_one_wrong_line_barely_moves_the_bias(rng):
+    """Four lines fix H exactly, so one line off its stroke is not seen in its sample: one of the
+    pad's lines 3° off for 200 ms (ten samples; a healthy line was 2–3.4° off for 100–300 ms on
+    PX4 SITL)
+    gives samples 2.6–3.2° off. Once the bias has been measured for tau_s, their pull is
+    limited to step_rad (ten samples × gain 0.04 × 1°); unlimited, they move it by about a degree."""
+    xy = level_plane_coordinates(PAD)
+    bias = np.radians([2.0, -3.0])
+    moved, off = {}, []
+    for step_deg in (0.0, 1.0):
+        tb = TiltBias(tau_s=0.5, step_rad=math.radians(step_deg))
+        t = 0.0
+        for _ in range(100):  # 2 s of good samples
+            lines_v, est = _seen(rng, 1.0, *rng.normal(0, 0.03, 2), 0.3, bias, 0.3, 0.15)
+            tb.update(t, lines_v, xy, *est, 0.0, R_BODY_CAM)
+            t += 0.02
+        value = tb.value.copy()
+        assert np.all(np.abs(np.degrees(value + bias)) < 0.2), np.degrees(value)
+        for _ in range(10):
+            lines_v, est = _seen(rng, 1.0, *rng.normal(0, 0.03, 2), 0.3, bias, 0.3, 0.15)
+            lines_v[0, 0] += math.radians(3.0)
+            seen = ground_normal_from_lines(lines_v, xy)[0]
+            r, p = corrected_roll_pitch(*est, R_BODY_CAM, seen)
+            off.append(np.degrees(np.hypot(r - est[0] + bias[0], p - est[1] + bias[1])))
+            tb.update(t, lines_v, xy, *est, 0.0, R_BODY_CAM)
+            t += 0.02
+        moved[step_deg] = float(np.degrees(np.hypot(*(tb.value - value))))
+    assert min(off) > 2.0, off  # each wrong sample is degrees off the truth
+    assert moved[0.0] > 0.9 and moved[1.0] < 0.45, moved
