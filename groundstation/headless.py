@@ -119,15 +119,32 @@ def _pose_error(state, goal) -> tuple[float, float]:
     return d, yaw
 
 
+def _tilt_error_deg(s, truth) -> float:
+    """The roll/pitch error of ``s`` against ``truth`` (deg, magnitude)."""
+    d = (np.array([s.roll - truth.roll, s.pitch - truth.pitch]) + np.pi) % (2 * np.pi) - np.pi
+    return float(np.degrees(np.hypot(*d)))
+
+
 def _tilt_errors(out: dict[str, Any], estimate, used, truth) -> None:
     """The roll/pitch error against the truth (deg, magnitude) of the vehicle's attitude
     estimate (``tilt_error_estimate_tg_deg``) and of the attitude the station used, its tilt
     bias taken out (``tilt_error_tg_deg``; evtau/guidance/tilt.py)."""
     if estimate is None or used is None or truth is None:
         return
-    for key, s in (("tilt_error_estimate_tg_deg", estimate), ("tilt_error_tg_deg", used)):
-        d = (np.array([s.roll - truth.roll, s.pitch - truth.pitch]) + np.pi) % (2 * np.pi) - np.pi
-        out[key] = float(np.degrees(np.hypot(*d)))
+    out["tilt_error_estimate_tg_deg"] = _tilt_error_deg(estimate, truth)
+    out["tilt_error_tg_deg"] = _tilt_error_deg(used, truth)
+
+
+def _tilt_spread(out: dict[str, Any], samples: list[tuple[float, float]]) -> None:
+    """The same two errors over the maneuver, from launch to its end (one sample per loop step
+    or poll): ``tilt_error_{estimate_,}p50_deg`` and ``…p90_deg``. One instant (Tg) can fall
+    inside a short episode of a wrong line; these say how the attitude was flown."""
+    if not samples:
+        return
+    a = np.asarray(samples, dtype=float)
+    for i, key in ((0, "tilt_error_estimate"), (1, "tilt_error")):
+        out[f"{key}_p50_deg"] = float(np.percentile(a[:, i], 50))
+        out[f"{key}_p90_deg"] = float(np.percentile(a[:, i], 90))
 
 
 def fly(
@@ -243,6 +260,7 @@ def _fly_lockstep(
 
     rt.on_command = on_command
     state_at_tg = truth_at_tg = attitude_at_tg = None
+    tilts: list[tuple[float, float]] = []
     Tg = rt.guidance.Tg_s
     t_end = None
     while True:
@@ -252,6 +270,11 @@ def _fly_lockstep(
         tm = rt.maneuver.elapsed(t)
         if trace is not None and np.isfinite(tm):
             _trace_sample(trace, tm, world)
+        if np.isfinite(tm):
+            truth = world.true_state()
+            tilts.append(
+                (_tilt_error_deg(world.state(), truth), _tilt_error_deg(rt.vehicle_state(), truth))
+            )
         if state_at_tg is None and np.isfinite(tm) and tm >= Tg:
             state_at_tg, truth_at_tg = world.true_state(), world.ground_truth()
             attitude_at_tg = (world.state(), rt.vehicle_state())
@@ -285,6 +308,7 @@ def _fly_lockstep(
         d, y = _pose_error(state_at_tg, goal)
         out["pose_error_tg_m"], out["yaw_error_tg_deg"] = d, y
         _tilt_errors(out, *attitude_at_tg, state_at_tg)
+    _tilt_spread(out, tilts)
     d, y = _pose_error(end, goal)
     out["pose_error_settled_m"], out["yaw_error_settled_deg"] = d, y
     out["predicted_arrival_error_m"] = float(rt.summary.get("predicted_arrival_m", np.nan))
@@ -444,7 +468,13 @@ def fly_mavsdk(
         at_tg = true_at_tg = lines_at_tg = used_at_tg = None
         _wait(lambda: rt.maneuver.state != ManeuverState.READY, 10, 0.002)
         steps0, wall0 = rt.steps, time.monotonic()
+        tilts: list[tuple[float, float]] = []
+        t_tilt = 0.0
         while rt.maneuver.state not in (ManeuverState.DONE, ManeuverState.ABORTED):
+            if time.monotonic() - t_tilt >= 0.02 and (truth := vehicle.true_state()) is not None:
+                t_tilt = time.monotonic()  # every 20 ms: this thread shares the loop's cores
+                est, used = vehicle.state(), rt.vehicle_state()
+                tilts.append((_tilt_error_deg(est, truth), _tilt_error_deg(used, truth)))
             if at_tg is None and rt.maneuver.elapsed(rt.source.now()) >= Tg:
                 at_tg, true_at_tg = vehicle.state(), vehicle.true_state()
                 used_at_tg = rt.vehicle_state()
@@ -481,6 +511,7 @@ def fly_mavsdk(
                 pos = fit.pattern_from_world(pos, est.yaw)[0]
             out["launch_position_error_m"] = float(np.linalg.norm(pos - truth.position_ned_m))
         _tilt_errors(out, at_tg, used_at_tg, true_at_tg)
+        _tilt_spread(out, tilts)
         for key, truth in (("tg", true_at_tg), ("settled", vehicle.true_state())):
             if truth is not None:
                 d, y = _pose_error(truth, true_goal)

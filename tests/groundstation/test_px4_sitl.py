@@ -121,8 +121,11 @@ def test_the_maneuver_reaches_the_goal_on_px4(flights):
     # the summary says when it ended and why, in the messages too (the ending thread's)
     assert f["t_end_s"] >= f["Tg_s"], f
     assert any("maneuver done" in m for m in f["messages"]), f["messages"]
-    # PX4's roll/pitch was 0.3–3.2° off SIH's truth at Tg, the attitude used 0.05–0.63°
-    assert f["tilt_error_tg_deg"] <= 1.0, f
+    # the attitude flown, over the maneuver: 14 done flights (2026-12-25), PX4's roll/pitch
+    # 0.52–2.28° off SIH's truth (median of each flight), the one used 0.21–0.38° (p90 0.39–0.75°;
+    # at Tg 0.09–0.61°). Before one sample's pull was limited and stale lines left out (14
+    # flights): 0.16–1.40° (p90 0.37–2.27°; at Tg 0.03–1.99°, and 3.54° in a CI run)
+    assert f["tilt_error_p50_deg"] <= 0.75 and f["tilt_error_p90_deg"] <= 1.5, f
 
 
 def test_abort_gives_zero_velocity_then_hold(px4, flights):

@@ -46,8 +46,9 @@ def test_gap_errors_self_reported_and_true(flights):
 
 
 def test_the_attitude_the_station_uses_has_the_tilt_seen_in_the_lines_taken_out(flights):
-    """README: at Tg the roll/pitch the station used was 0.47° off the truth on average (0.72°
-    worst) where the vehicle's estimate was 1.37° (1.84°) off (evtau/guidance/tilt.py)."""
+    """README: at Tg the roll/pitch the station used was 0.41° off the truth on average (0.64°
+    worst) where the vehicle's estimate was 1.36° (1.84°) off (evtau/guidance/tilt.py); over
+    each maneuver, median 0.39° (0.48°) where the estimate's was 1.57° (2.30°)."""
     estimate = np.array([f["tilt_error_estimate_tg_deg"] for f in flights])
     used = np.array([f["tilt_error_tg_deg"] for f in flights])
     assert estimate.mean() > 1.0  # the estimate is off here: the test can tell
@@ -55,6 +56,9 @@ def test_the_attitude_the_station_uses_has_the_tilt_seen_in_the_lines_taken_out(
         used,
         estimate,
     )
+    estimate = np.array([f["tilt_error_estimate_p50_deg"] for f in flights])
+    used = np.array([f["tilt_error_p50_deg"] for f in flights])
+    assert used.mean() < 0.5 * estimate.mean() and used.max() < 0.8, (used, estimate)
 
 
 def test_flying_the_velocity_bias_out_is_what_keeps_the_vehicle_on_the_pattern():
