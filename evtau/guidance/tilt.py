@@ -23,8 +23,8 @@ where the ground is:
   fresh line 2–3.4° off its stroke for 100 ms gave samples 5–11° off the truth (2026-12-25, 22
   flights: the samples' error p50 0.35°, p90 1.2°; from the true lines 0.02° / 0.07°, so the
   lines, not the timing). Once the bias has been measured for ``tau_s``, a sample moves it by at
-  most its gain × ``step_rad`` (a Huber mean): such an episode shifts it by a tenth of a degree,
-  not by 1–2°.
+  most its gain × ``step_rad`` (a Huber mean): at the gain 0.04 of a 20 ms period, five samples
+  7° off shift it by 0.2°, not 1.4°.
 
 This is not in the paper, which trusts the IMU's attitude. Rotation about the ground's normal
 (yaw) is not observable this way and is left alone: the θ gaps servo it.
