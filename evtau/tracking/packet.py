@@ -106,7 +106,6 @@ N_FHEALTH = 24
 
 # reasons of a loss (H_LOST_WHY)
 LOST_NONE, LOST_MISSES, LOST_SILENT, LOST_COVARIANCE, LOST_MOTION, LOST_RIGID = 0, 1, 2, 3, 4, 5
-LOST_ASTRAY = 6
 
 
 # cos/sin of the gate are refreshed when θ moved more than this (0.02 px at 200 px)
@@ -1019,8 +1018,6 @@ def _check_losses(dt_s, prm, x, P, lost, health, fhealth, theta_t, cos_t, sin_t,
         why = LOST_NONE
         if fhealth[l, F_SILENT_US] > prm[Param.LOSTAGE]:
             why = LOST_SILENT
-        elif _astray(l, prm, x, lost, fhealth):
-            why = LOST_ASTRAY
         elif rigid_tol > 0.0 and rigid_disagreement(l, x[l, 0], x, lost, fhealth) > 2.0 * rigid_tol:
             # the line turned away from the rest of its pattern: it follows clutter (twice the
             # re-acquisition tolerance: the turns of lines fed by few events jitter by a few
@@ -1032,24 +1029,6 @@ def _check_losses(dt_s, prm, x, P, lost, health, fhealth, theta_t, cos_t, sin_t,
             _declare_lost(l, why, x, P, lost, health, fhealth, prm[Param.RMINTH], prm[Param.RMINRH])
             if why == LOST_RIGID:
                 _cache_line(l, x, theta_t, cos_t, sin_t, rho_t)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _astray(l, prm, x, lost, fhealth):
-    """Whether silent line l is no longer where its estimate stands: silent for
-    ``lost_astray_ms`` while other lines accept events, and its rigid pattern (the other tracked
-    lines) puts it beyond the pattern gate. A stroke that left the image, or was covered, makes
-    no events, so its estimate froze while the camera moved; it is not where the servo would
-    read it. Silence alone waits for ``lost_age_ms`` (a hovering camera's lines fall silent in
-    turn, the pattern then puts them where they are)."""
-    astray = prm[Param.LOSTASTRAY]
-    if astray <= 0.0 or fhealth[l, F_SILENT_US] <= astray:
-        return False
-    pth, prh, ok = pattern_line(l, x, lost, fhealth)
-    if not ok:
-        return False
-    d_th, d_rh = innovation(x[l, 0], x[l, 1], pth, prh)
-    return abs(d_rh) > prm[Param.RIDERH] or abs(d_th) > prm[Param.RIGID]
 
 
 @njit(cache=True, nogil=True, inline="always")

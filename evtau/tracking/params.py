@@ -329,15 +329,6 @@ class LossConfig(Section):
         gt=0.0,
         kernel="LOSTAGE",
     )
-    lost_astray_ms: float = param(
-        20.0,
-        "A line silent this long while other lines accept events, and that its rigid pattern puts "
-        "beyond pattern_gate_px (or rigid_tolerance_deg) of its estimate, is lost: it left the "
-        "image or was covered while the camera moved, and its estimate froze (0: off)",
-        unit="ms",
-        ge=0.0,
-        kernel="LOSTASTRAY",
-    )
     lost_std_px: float = param(
         5.0,
         "A line whose ρ standard deviation exceeds this is lost",

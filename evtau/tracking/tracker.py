@@ -81,7 +81,6 @@ _LOST_REASONS = (
     "covariance",
     "implausibly fast motion",
     "turned away from the other lines of its pattern",
-    "silent where its pattern moved on (out of view or covered)",
 )
 
 

@@ -264,36 +264,3 @@ def test_a_line_the_frames_miss_stays_tracked_while_its_pattern_holds_it():
         TrackerConfig(pattern=Pattern(pattern_gate_px=0.0))
     )
     assert lost_ms > 0 and worst > 5.0, (lost_ms, worst)
-
-
-def _silent_side(cfg):
-    """A square shifting at up to 250 px/s whose side 3 stops making events at 0.3 s (out of
-    view, covered): (ms it was reported tracked more than 3 px off, when it was first lost,
-    the last output and its errors)."""
-    motion = dict(omega_rad_s=0.3, amplitude_px=(40.0, 25.0), frequency_hz=1.0)
-    square = square_pattern(60.0)
-    scene = MovingSegments(square, **motion)
-    three = MovingSegments(square[:3], **motion).events(0.7, seed=1)
-    side = MovingSegments(square[3:], **motion).events(0.7, noise_rate_hz=0.0, seed=2)
-    events = np.sort(np.concatenate([three, side[side["t"] < 300_000]]), order="t")
-    wrong, lost_at = 0, None
-    for out, err in _run_1ms(cfg, scene, events, 700_000):
-        if out.t_us >= 300_000:
-            wrong += int(out.tracked[3] and err[3] > 3.0)
-            if lost_at is None and not out.tracked[3]:
-                lost_at = out.t_us
-    return wrong, lost_at, out, err
-
-
-def test_a_silent_line_its_pattern_moved_on_from_is_lost_at_once():
-    """A silent line's estimate freezes. On PX4 SITL one side of the pad left the image and
-    stayed tracked 300 ms (until lost_age_ms), frozen 25 px off its stroke, and the servo and
-    the tilt read it there. Once its pattern puts it beyond the pattern gate it is lost and
-    rides with the pattern (measured: lost 24 ms after its last event, never tracked > 3 px
-    off; without the rule 144 ms tracked > 3 px off, lost after 169 ms); the others stay."""
-    wrong, lost_at, out, err = _silent_side(TrackerConfig())
-    off_wrong, off_lost_at, _, _ = _silent_side(TrackerConfig(loss=Loss(lost_astray_ms=0.0)))
-    assert lost_at is not None and lost_at - 300_000 < 50_000, lost_at
-    assert wrong <= 5, wrong
-    assert off_wrong >= 50 and off_lost_at - 300_000 > 100_000, (off_wrong, off_lost_at)
-    assert out.tracked[:3].all() and err[:3].max() < 1.0, err
