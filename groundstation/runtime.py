@@ -641,8 +641,8 @@ class Runtime:
         tb.limit_rad = math.radians(self.guidance.tilt_bias_limit_deg)
         tb.step_rad = math.radians(self.guidance.tilt_bias_step_deg)
         # tracked and fed within one sample period: a line that left the image keeps its last
-        # estimate, tracked, until it is lost (tracker.loss.lost_astray_ms), and would tilt the
-        # plane it reads (on PX4 SITL one frozen 25 px off its stroke held the samples 2–9° off)
+        # estimate, tracked, until it is lost (300 ms), and would tilt the plane it reads (on PX4
+        # SITL one frozen 25 px off its stroke held the samples 2–9° off)
         seen = np.asarray(out.tracked, dtype=bool) & (out.age_us <= tb.period_s * 1e6)
         if np.count_nonzero(seen) < 4:
             return
